@@ -1,0 +1,104 @@
+//! Runs the SIMBICON demonstrator on the fixed terrains (or any terrain) under the
+//! paper's protocol, prints a per-terrain table and, as the last line, a JSON summary.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use gps_biped::evaluation::evaluate;
+use gps_biped::render::render;
+use gps_biped::rollout::RolloutConfig;
+use gps_biped::simbicon::{Gait, Simbicon};
+use gps_biped::simulator::SimConfig;
+use gps_biped::task::FEATURE_DIM;
+use gps_biped::terrain::{self, Terrain, TerrainSet, TerrainSpec};
+
+#[derive(Parser, Debug)]
+#[command(about = "Run the SIMBICON demonstrator under the paper's evaluation protocol")]
+struct Args {
+    /// Which fixed terrains to run on (ignored when --terrain or --terrain-seed is given).
+    #[arg(long, value_enum, default_value = "all")]
+    set: TerrainSet,
+    /// Noisy trials per terrain.
+    #[arg(long, default_value_t = 5)]
+    trials: usize,
+    /// A fixed terrain's name (train-03) or a terrain file; may be repeated.
+    #[arg(long)]
+    terrain: Vec<String>,
+    /// Generate terrains on the fly from these seeds; may be repeated.
+    #[arg(long)]
+    terrain_seed: Vec<u64>,
+    /// Write a picture of the first trial on each terrain (.png or .svg).
+    #[arg(long)]
+    render: Option<PathBuf>,
+    /// The SIMBICON gait file.
+    #[arg(long)]
+    gait: Option<PathBuf>,
+    /// Motor noise standard deviation in N·m (default: the simulator's).
+    #[arg(long)]
+    noise: Option<f64>,
+    /// Control steps per trial.
+    #[arg(long, default_value_t = 700)]
+    steps: usize,
+    /// Base seed of the trials' motor noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn run(args: Args) -> Result<()> {
+    let gait = Gait::load(&args.gait.clone().unwrap_or_else(Gait::default_path))?;
+    let mut terrains: Vec<Terrain> = args.terrain.iter().map(|t| terrain::resolve(t)).collect::<Result<_>>()?;
+    terrains.extend(
+        args.terrain_seed
+            .iter()
+            .map(|&s| Terrain::generate(format!("seed-{s}"), s, TerrainSpec::default())),
+    );
+    if terrains.is_empty() {
+        terrains = terrain::load_set(args.set)?;
+    }
+    let terrains: Vec<Arc<Terrain>> = terrains.into_iter().map(Arc::new).collect();
+    let mut sim = SimConfig::default();
+    if let Some(noise) = args.noise {
+        sim.motor_noise = noise;
+    }
+    sim.validate()?;
+    let rollout = RolloutConfig {
+        steps: args.steps,
+        ..RolloutConfig::default()
+    };
+    anyhow::ensure!(args.trials > 0, "--trials must be at least 1");
+    let (report, trajectories) = evaluate(&terrains, || Simbicon::new(gait), args.trials, &sim, &rollout, args.seed)?;
+    print!("{}", report.table());
+    if let Some(path) = &args.render {
+        let firsts: Vec<_> = trajectories.iter().step_by(args.trials).collect();
+        let ts: Vec<&Terrain> = terrains.iter().map(|t| t.as_ref()).collect();
+        render(path, &ts, &firsts).with_context(|| format!("cannot render {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    let summary = serde_json::json!({
+        "controller": "simbicon",
+        "success_rate": report.success_rate,
+        "trials": report.trials,
+        "mean_speed": report.mean_speed,
+        "mean_return": report.mean_return,
+        "feature_dim": FEATURE_DIM,
+        "control_dt": sim.control_dt,
+        "steps": rollout.steps,
+        "motor_noise": sim.motor_noise,
+        "terrains": terrains.len(),
+    });
+    println!("{summary}");
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,139 @@
+//! The paper's evaluation protocol: several noisy trials of a controller on each
+//! terrain, scored by the fraction of trials that succeed.
+
+use std::sync::Arc;
+
+use anyhow::Result;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::rollout::{Controller, RolloutConfig, Trajectory, run_trial};
+use crate::simulator::SimConfig;
+use crate::task::Failure;
+use crate::terrain::Terrain;
+
+/// The motor-noise seed of trial `trial` on terrain `name`: fixed, so every
+/// evaluation of every controller sees the same noise on the same trial.
+pub fn trial_seed(base: u64, name: &str, trial: usize) -> u64 {
+    // FNV-1a over the name, then mixed with the base seed and the trial index.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in name.bytes() {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    h ^ base.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (trial as u64).wrapping_mul(0xbf58_476d_1ce4_e5b9)
+}
+
+/// Results on one terrain.
+#[derive(Debug, Clone, Serialize)]
+pub struct TerrainReport {
+    pub name: String,
+    pub successes: usize,
+    pub trials: usize,
+    /// Mean forward speed over the successful trials, m/s (0 if none).
+    pub mean_speed: f64,
+    pub mean_return: f64,
+    /// The first failure of each failed trial, with the step it happened at.
+    pub failures: Vec<(Failure, usize)>,
+}
+
+/// Results over a set of terrains.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub per_terrain: Vec<TerrainReport>,
+    pub success_rate: f64,
+    pub trials: usize,
+    /// Mean forward speed over all successful trials, m/s.
+    pub mean_speed: f64,
+    pub mean_return: f64,
+}
+
+impl Report {
+    fn new(per_terrain: Vec<TerrainReport>, trajectories: &[Trajectory]) -> Self {
+        let trials = trajectories.len();
+        let successes: Vec<&Trajectory> = trajectories.iter().filter(|t| t.outcome.success).collect();
+        let mean = |xs: &mut dyn Iterator<Item = f64>, n: usize| if n == 0 { 0.0 } else { xs.sum::<f64>() / n as f64 };
+        Self {
+            per_terrain,
+            success_rate: successes.len() as f64 / trials.max(1) as f64,
+            trials,
+            mean_speed: mean(&mut successes.iter().map(|t| t.outcome.mean_speed), successes.len()),
+            mean_return: mean(&mut trajectories.iter().map(Trajectory::total_reward), trials),
+        }
+    }
+
+    /// A fixed-width table, one line per terrain.
+    pub fn table(&self) -> String {
+        let mut out = format!(
+            "{:<12} {:>9} {:>10} {:>11}  {}\n",
+            "terrain", "success", "speed m/s", "return", "failures (kind@step)"
+        );
+        for t in &self.per_terrain {
+            let failures: Vec<String> = t.failures.iter().map(|(f, s)| format!("{f:?}@{s}")).collect();
+            out += &format!(
+                "{:<12} {:>5}/{:<3} {:>10.3} {:>11.1}  {}\n",
+                t.name,
+                t.successes,
+                t.trials,
+                t.mean_speed,
+                t.mean_return,
+                failures.join(" ")
+            );
+        }
+        out += &format!(
+            "{:<12} {:>8.1}% {:>10.3} {:>11.1}\n",
+            "all",
+            100.0 * self.success_rate,
+            self.mean_speed,
+            self.mean_return
+        );
+        out
+    }
+}
+
+/// Runs `trials` noisy trials of a controller from `make` on every terrain, in
+/// parallel, and returns the report with every trajectory (terrain-major order).
+pub fn evaluate<C, F>(
+    terrains: &[Arc<Terrain>],
+    make: F,
+    trials: usize,
+    sim: &SimConfig,
+    rollout: &RolloutConfig,
+    base_seed: u64,
+) -> Result<(Report, Vec<Trajectory>)>
+where
+    C: Controller,
+    F: Fn() -> C + Sync,
+{
+    let jobs: Vec<(usize, usize)> = (0..terrains.len())
+        .flat_map(|t| (0..trials).map(move |k| (t, k)))
+        .collect();
+    let trajectories: Vec<Trajectory> = jobs
+        .par_iter()
+        .map(|&(t, k)| {
+            let terrain = &terrains[t];
+            let mut controller = make();
+            run_trial(terrain, sim, &mut controller, rollout, trial_seed(base_seed, &terrain.name, k))
+        })
+        .collect::<Result<_>>()?;
+    let per_terrain = terrains
+        .iter()
+        .enumerate()
+        .map(|(t, terrain)| {
+            let mine = &trajectories[t * trials..(t + 1) * trials];
+            let ok: Vec<&Trajectory> = mine.iter().filter(|x| x.outcome.success).collect();
+            TerrainReport {
+                name: terrain.name.clone(),
+                successes: ok.len(),
+                trials,
+                mean_speed: if ok.is_empty() {
+                    0.0
+                } else {
+                    ok.iter().map(|x| x.outcome.mean_speed).sum::<f64>() / ok.len() as f64
+                },
+                mean_return: mine.iter().map(Trajectory::total_reward).sum::<f64>() / trials.max(1) as f64,
+                failures: mine.iter().filter_map(|x| x.outcome.failure).collect(),
+            }
+        })
+        .collect();
+    Ok((Report::new(per_terrain, &trajectories), trajectories))
+}

@@ -1,0 +1,17 @@
+//! Guided policy search for deep and recurrent neural network controllers of a planar
+//! biped on rough terrain: a reproduction of Levine (2013), "Exploring Deep and
+//! Recurrent Architectures for Optimal Control".
+//!
+//! Data flows one way: [`terrain`] → [`simulator`] (the [`biped`] in rapier2d) →
+//! a [`rollout::Controller`] such as [`simbicon`] → a [`rollout::Trajectory`] scored
+//! by the [`task`] → [`evaluation`].
+
+pub mod biped;
+pub mod evaluation;
+pub mod io;
+pub mod render;
+pub mod rollout;
+pub mod simbicon;
+pub mod simulator;
+pub mod task;
+pub mod terrain;

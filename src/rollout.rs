@@ -1,0 +1,183 @@
+//! The one rollout path every controller uses — SIMBICON, the DDP controller and each
+//! network — and the trajectory it records.
+
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::biped::{Action, State};
+use crate::simulator::{SimConfig, Simulator};
+use crate::task::{self, Failure, Features, RewardConfig, SuccessCriterion};
+use crate::terrain::Terrain;
+
+/// What a controller sees at each control step.
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    /// Control step index, from 0.
+    pub step: usize,
+    /// Seconds since the start of the trial.
+    pub time: f64,
+    pub state: &'a State,
+    pub features: &'a Features,
+    /// Whether each foot (left, right) touched the ground during the previous step.
+    pub foot_contact: [bool; 2],
+}
+
+/// Anything that turns observations into joint torques. Recurrent controllers keep
+/// their hidden state inside and clear it in [`Controller::reset`].
+pub trait Controller {
+    /// Called once before the first step of every trial.
+    fn reset(&mut self) {}
+    /// The commanded torques for this step.
+    fn act(&mut self, obs: &Observation) -> Action;
+}
+
+/// How long a rollout runs and what it scores.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RolloutConfig {
+    /// Control steps per trial (the paper's 700).
+    pub steps: usize,
+    /// Stop at the first failure instead of simulating the remaining steps (the trial
+    /// outcome is the same; samples for learning keep their full length).
+    pub stop_at_failure: bool,
+    pub reward: RewardConfig,
+    pub success: SuccessCriterion,
+}
+
+impl Default for RolloutConfig {
+    fn default() -> Self {
+        Self {
+            steps: 700,
+            stop_at_failure: false,
+            reward: RewardConfig::default(),
+            success: SuccessCriterion::default(),
+        }
+    }
+}
+
+/// How a trial ended.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Outcome {
+    /// No fall and steady progress for every step.
+    pub success: bool,
+    /// The first failure and the step it happened at.
+    pub failure: Option<(Failure, usize)>,
+    /// Horizontal distance the hip travelled, m.
+    pub distance: f64,
+    /// Average forward speed of the hip over the trial, m/s.
+    pub mean_speed: f64,
+}
+
+/// A recorded trial: `states` has one more entry than the per-step vectors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Trajectory {
+    pub terrain: String,
+    pub noise_seed: u64,
+    pub control_dt: f64,
+    pub states: Vec<State>,
+    pub features: Vec<Features>,
+    pub actions: Vec<Action>,
+    pub rewards: Vec<f64>,
+    pub foot_contacts: Vec<[bool; 2]>,
+    pub outcome: Outcome,
+}
+
+impl Trajectory {
+    /// Number of control steps recorded.
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+
+    /// Sum of the rewards.
+    pub fn total_reward(&self) -> f64 {
+        self.rewards.iter().sum()
+    }
+}
+
+/// Runs `controller` on `sim` from its current state for `config.steps` steps.
+pub fn rollout(sim: &mut Simulator, controller: &mut dyn Controller, config: &RolloutConfig) -> Result<Trajectory> {
+    let terrain = sim.terrain().clone();
+    let dt = sim.config().control_dt;
+    let mut traj = Trajectory {
+        terrain: terrain.name.clone(),
+        noise_seed: 0,
+        control_dt: dt,
+        states: Vec::with_capacity(config.steps + 1),
+        features: Vec::with_capacity(config.steps),
+        actions: Vec::with_capacity(config.steps),
+        rewards: Vec::with_capacity(config.steps),
+        foot_contacts: Vec::with_capacity(config.steps),
+        outcome: Outcome {
+            success: false,
+            failure: None,
+            distance: 0.0,
+            mean_speed: 0.0,
+        },
+    };
+    controller.reset();
+    let mut state = sim.state();
+    let mut contact = sim.foot_contact();
+    traj.states.push(state);
+    for step in 0..config.steps {
+        let features = task::features(&state, contact, &terrain);
+        let obs = Observation {
+            step,
+            time: step as f64 * dt,
+            state: &state,
+            features: &features,
+            foot_contact: contact,
+        };
+        let action = controller.act(&obs);
+        let reward = task::reward(&config.reward, &state, &action, &terrain);
+        let info = sim
+            .step(&action)
+            .with_context(|| format!("rollout on terrain '{}'", terrain.name))?;
+        traj.features.push(features);
+        traj.actions.push(action);
+        traj.rewards.push(reward);
+        traj.foot_contacts.push(contact);
+        state = sim.state();
+        contact = info.foot_contact;
+        traj.states.push(state);
+        if traj.outcome.failure.is_none() {
+            let failure = config
+                .success
+                .fall(&state, info.body_contact, &terrain)
+                .or_else(|| config.success.stalled(&traj.states, dt).then_some(Failure::NoProgress));
+            if let Some(f) = failure {
+                traj.outcome.failure = Some((f, step + 1));
+                if config.stop_at_failure {
+                    break;
+                }
+            }
+        }
+    }
+    let x0 = traj.states[0][crate::biped::X];
+    let x1 = traj.states[traj.states.len() - 1][crate::biped::X];
+    traj.outcome.distance = x1 - x0;
+    traj.outcome.mean_speed = traj.outcome.distance / (traj.len().max(1) as f64 * dt);
+    traj.outcome.success = traj.outcome.failure.is_none() && traj.len() == config.steps;
+    Ok(traj)
+}
+
+/// One trial of the paper's protocol: a fresh simulator on `terrain` at the start
+/// state, motor noise seeded with `noise_seed`, then [`rollout`].
+pub fn run_trial(
+    terrain: &Arc<Terrain>,
+    sim_config: &SimConfig,
+    controller: &mut dyn Controller,
+    config: &RolloutConfig,
+    noise_seed: u64,
+) -> Result<Trajectory> {
+    let mut sim = Simulator::new(terrain.clone(), *sim_config, noise_seed)?;
+    sim.set_state(&task::initial_state(terrain));
+    let mut traj = rollout(&mut sim, controller, config)?;
+    traj.noise_seed = noise_seed;
+    Ok(traj)
+}

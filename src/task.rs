@@ -1,0 +1,233 @@
+//! The paper's task on top of the simulator: the 30-dimensional policy input, the
+//! reward, the start state, and the success criterion (no fall, steady progress).
+
+use serde::{Deserialize, Serialize};
+
+use crate::biped::{self, ACTION_DIM, Action, NQ, STATE_DIM, Skeleton, State};
+use crate::terrain::Terrain;
+
+/// Length of the policy's input vector.
+pub const FEATURE_DIM: usize = 30;
+/// The policy's input, laid out as [`FEATURE_NAMES`].
+pub type Features = [f64; FEATURE_DIM];
+
+/// What each entry of [`Features`] is. Positions "rel. hip" are world-axis offsets
+/// from the hip joint (so they carry the body's posture relative to gravity without
+/// its horizontal position); heights are above the ground directly below.
+pub const FEATURE_NAMES: [&str; FEATURE_DIM] = [
+    "hip height above ground",
+    "trunk angle",
+    "left hip angle",
+    "left knee angle",
+    "left ankle angle",
+    "right hip angle",
+    "right knee angle",
+    "right ankle angle",
+    "hip velocity x",
+    "hip velocity y",
+    "trunk angular velocity",
+    "left hip velocity",
+    "left knee velocity",
+    "left ankle velocity",
+    "right hip velocity",
+    "right knee velocity",
+    "right ankle velocity",
+    "left foot contact",
+    "right foot contact",
+    "left knee x rel. hip",
+    "left knee y rel. hip",
+    "right knee x rel. hip",
+    "right knee y rel. hip",
+    "left sole x rel. hip",
+    "left sole y rel. hip",
+    "right sole x rel. hip",
+    "right sole y rel. hip",
+    "centre of mass x rel. hip",
+    "centre of mass y rel. hip",
+    "lowest sole height above ground",
+];
+
+/// Computes the policy input from the state, the foot contacts and the terrain.
+pub fn features(state: &State, foot_contact: [bool; 2], terrain: &Terrain) -> Features {
+    let sk = Skeleton::new(&state[..NQ]);
+    let [hx, hy] = sk.hip;
+    let mut f = [0.0; FEATURE_DIM];
+    f[0] = hy - terrain.height(hx);
+    f[1..8].copy_from_slice(&state[biped::ANGLE..NQ]);
+    f[8..17].copy_from_slice(&state[NQ..STATE_DIM]);
+    f[17] = f64::from(u8::from(foot_contact[0]));
+    f[18] = f64::from(u8::from(foot_contact[1]));
+    let rel = |p: [f64; 2]| [p[0] - hx, p[1] - hy];
+    let points = [sk.knee[0], sk.knee[1], sk.sole[0], sk.sole[1], sk.com];
+    for (k, p) in points.into_iter().enumerate() {
+        let [dx, dy] = rel(p);
+        f[19 + 2 * k] = dx;
+        f[20 + 2 * k] = dy;
+    }
+    f[29] = sk
+        .sole
+        .iter()
+        .map(|p| p[1] - terrain.height(p[0]))
+        .fold(f64::INFINITY, f64::min);
+    f
+}
+
+/// The reward's targets and weights (the paper's values by default).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// Target forward speed of the hip, m/s.
+    pub target_speed: f64,
+    /// Target height of the head point ([`biped::HEAD_HEIGHT`]) above the ground, m.
+    pub target_height: f64,
+    pub torque_weight: f64,
+    pub speed_weight: f64,
+    pub height_weight: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            target_speed: 1.2,
+            target_height: 1.5,
+            torque_weight: 1e-4,
+            speed_weight: 1.0,
+            height_weight: 10.0,
+        }
+    }
+}
+
+/// The reward's `p_y`: height of the head point above the ground below the hip.
+pub fn head_height(state: &State, terrain: &Terrain) -> f64 {
+    Skeleton::new(&state[..NQ]).head[1] - terrain.height(state[biped::X])
+}
+
+/// `r(x, u) = −1e-4 |u|² − (v_x − 1.2)² − 10 (p_y − 1.5)²`, for the commanded torques.
+pub fn reward(config: &RewardConfig, state: &State, action: &Action, terrain: &Terrain) -> f64 {
+    let torque_sq: f64 = action.iter().map(|u| u * u).sum();
+    let vx = state[NQ + biped::X];
+    let py = head_height(state, terrain);
+    -config.torque_weight * torque_sq
+        - config.speed_weight * (vx - config.target_speed).powi(2)
+        - config.height_weight * (py - config.target_height).powi(2)
+}
+
+/// Why a trial failed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Failure {
+    /// A link other than a foot touched the ground.
+    BodyContact,
+    /// The trunk tilted past the limit.
+    TrunkTilt,
+    /// The hip came too close to the ground.
+    HipTooLow,
+    /// The hip advanced less than the required distance over the last window.
+    NoProgress,
+}
+
+/// The paper's criterion made precise: a trial succeeds if, for all of its steps, the
+/// walker has not fallen (no non-foot contact, |trunk angle| ≤ `max_trunk_angle`, hip
+/// at least `min_hip_height` above the ground) and keeps progressing (from
+/// `progress_window` seconds on, the hip moved forward at least `min_progress` metres
+/// over every window of that length).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SuccessCriterion {
+    pub max_trunk_angle: f64,
+    pub min_hip_height: f64,
+    pub progress_window: f64,
+    pub min_progress: f64,
+}
+
+impl Default for SuccessCriterion {
+    fn default() -> Self {
+        Self {
+            max_trunk_angle: 1.0,
+            min_hip_height: 0.5,
+            progress_window: 1.0,
+            min_progress: 0.3,
+        }
+    }
+}
+
+impl SuccessCriterion {
+    /// Checks whether the walker has fallen in `state` (after a step with `body_contact`).
+    pub fn fall(&self, state: &State, body_contact: bool, terrain: &Terrain) -> Option<Failure> {
+        if body_contact {
+            Some(Failure::BodyContact)
+        } else if state[biped::ANGLE].abs() > self.max_trunk_angle {
+            Some(Failure::TrunkTilt)
+        } else if state[biped::Y] - terrain.height(state[biped::X]) < self.min_hip_height {
+            Some(Failure::HipTooLow)
+        } else {
+            None
+        }
+    }
+
+    /// Checks progress at step `t` (states `0..=t` recorded), with `dt` s per step.
+    pub fn stalled(&self, states: &[State], dt: f64) -> bool {
+        let window = (self.progress_window / dt).round() as usize;
+        let t = states.len() - 1;
+        t >= window && states[t][biped::X] - states[t - window][biped::X] < self.min_progress
+    }
+}
+
+/// The state every trial starts from: the demonstrator's jog, caught mid-stride on
+/// the flat run-up (left foot in stance, right leg swinging forward), lifted so that
+/// the stance sole rests on the ground.
+pub fn initial_state(terrain: &Terrain) -> State {
+    let mut s = [0.0; STATE_DIM];
+    let q = [
+        0.0, 0.0, 0.0, // trunk x, y, angle
+        0.05, -0.05, -0.05, // left hip, knee, ankle (stance)
+        0.35, -1.0, 0.2, // right hip, knee, ankle (swing)
+    ];
+    s[..NQ].copy_from_slice(&q);
+    s[NQ] = 1.1;
+    let sk = Skeleton::new(&q);
+    let lowest = sk.heel[0][1].min(sk.toe[0][1]);
+    s[biped::Y] = terrain.height(0.0) - lowest + 0.002;
+    s
+}
+
+/// Zero torques, for tests and baselines.
+pub const ZERO_ACTION: Action = [0.0; ACTION_DIM];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::terrain::TerrainSpec;
+
+    #[test]
+    fn reward_matches_the_paper_formula_by_hand() {
+        let terrain = Terrain::generate("t", 1, TerrainSpec::default());
+        let mut s = [0.0; STATE_DIM];
+        s[biped::Y] = 0.9;
+        s[NQ] = 1.0;
+        let u = [10.0, -20.0, 0.0, 5.0, 0.0, 1.0];
+        let py = 0.9 + biped::HEAD_HEIGHT; // upright trunk on the flat run-up
+        let expected = -1e-4 * (100.0 + 400.0 + 25.0 + 1.0) - (1.0f64 - 1.2).powi(2) - 10.0 * (py - 1.5f64).powi(2);
+        let r = reward(&RewardConfig::default(), &s, &u, &terrain);
+        assert!((r - expected).abs() < 1e-12, "{r} vs {expected}");
+    }
+
+    #[test]
+    fn features_have_the_documented_layout() {
+        let terrain = Terrain::generate("t", 1, TerrainSpec::default());
+        let s = initial_state(&terrain);
+        let f = features(&s, [true, false], &terrain);
+        assert_eq!(f.len(), FEATURE_NAMES.len());
+        assert_eq!(f[0], s[biped::Y]);
+        assert_eq!(&f[1..8], &s[2..9]);
+        assert_eq!(&f[8..17], &s[9..18]);
+        assert_eq!((f[17], f[18]), (1.0, 0.0));
+        // The stance sole rests on the ground; its offset from the hip is the leg.
+        assert!(f[29].abs() < 0.01, "sole clearance {}", f[29]);
+        assert!((f[24] + f[0]).abs() < 0.02, "left sole {} below a hip {} high", f[24], f[0]);
+        // Horizontal position does not enter: shifting x on flat ground changes nothing.
+        let mut shifted = s;
+        shifted[biped::X] += 0.3;
+        assert_eq!(features(&shifted, [true, false], &terrain), f);
+    }
+}
