@@ -2,8 +2,11 @@
 //! its state layout, and its forward kinematics.
 //!
 //! Conventions: x forward (the walking direction), y up, angles counter-clockwise
-//! positive. The trunk's frame has its origin at the hip joint with the trunk pointing
-//! up (+y); each leg link's frame has its origin at its proximal joint with the link
+//! positive. The trunk's frame has its origin at the trunk's centre of mass, 0.24 m
+//! above the hip joint, with the trunk pointing up (+y). (Rapier treats a free
+//! multibody root's velocity as the velocity of its centre of mass, so the root's
+//! frame must sit there for the generalized velocities to be the time derivatives of
+//! the coordinates.) Each leg link's frame has its origin at its proximal joint with the link
 //! hanging down (−y) when its joint angle is zero. A joint angle is the child link's
 //! angle minus the parent's, so a positive hip angle swings the thigh forward and a
 //! negative knee angle is flexion. The foot's frame sits at the ankle with the sole
@@ -11,7 +14,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Generalized positions: trunk x, y (of the hip joint), trunk angle, and 6 joint angles.
+/// Generalized positions: trunk x, y (of its centre of mass), trunk angle, and 6 joint angles.
 pub const NQ: usize = 9;
 /// The full state: [`NQ`] positions followed by their [`NQ`] velocities.
 pub const STATE_DIM: usize = 2 * NQ;
@@ -25,7 +28,7 @@ pub type Action = [f64; ACTION_DIM];
 
 /// Index of the trunk's horizontal position in the state.
 pub const X: usize = 0;
-/// Index of the trunk's (hip joint's) height in the state.
+/// Index of the trunk's height (of its centre of mass) in the state.
 pub const Y: usize = 1;
 /// Index of the trunk's world angle in the state.
 pub const ANGLE: usize = 2;
@@ -133,6 +136,8 @@ pub struct LinkSpec {
 }
 
 pub const TRUNK_LENGTH: f64 = 0.48;
+/// The hip joint in the trunk's frame: the trunk's centre of mass is 0.24 m above it.
+pub const HIP: [f64; 2] = [0.0, -0.24];
 pub const THIGH_LENGTH: f64 = 0.45;
 pub const SHIN_LENGTH: f64 = 0.45;
 /// Foot geometry in the foot frame (origin at the ankle): heel 4 cm behind, toe 12 cm
@@ -143,8 +148,8 @@ pub const TOE: [f64; 2] = [0.12, -0.04];
 const TRUNK: LinkSpec = LinkSpec {
     mass: 70.0,
     inertia: 1.475,
-    com: [0.0, 0.24],
-    shape_center: [0.0, 0.24],
+    com: [0.0, 0.0],
+    shape_center: [0.0, 0.0],
     half_extents: [0.1, 0.24],
 };
 const THIGH: LinkSpec = LinkSpec {
@@ -185,7 +190,7 @@ pub fn torque_limit(i: usize) -> f64 {
 }
 
 /// The point whose height above the ground is the reward's `p_y`: on the trunk's axis,
-/// this far above the hip. SIMBICON's model has no head; the point sits where a head
+/// this far above the hip joint. SIMBICON's model has no head; the point sits where a head
 /// would, chosen so the demonstrator's jog holds it near the paper's 1.5 m.
 pub const HEAD_HEIGHT: f64 = 0.62;
 
@@ -213,11 +218,13 @@ pub fn link_poses(q: &[f64]) -> [Pose; NUM_LINKS] {
         angle: q[ANGLE],
     };
     let mut poses = [trunk; NUM_LINKS];
+    let [hx, hy] = trunk.apply(HIP);
     for leg in Leg::BOTH {
         let j = |joint| q[3 + leg.joint(joint)];
         let thigh = Pose {
+            x: hx,
+            y: hy,
             angle: trunk.angle + j(Joint::Hip),
-            ..trunk
         };
         let [kx, ky] = thigh.apply([0.0, -THIGH_LENGTH]);
         let shin = Pose {
@@ -271,8 +278,8 @@ impl Skeleton {
         let m = total_mass();
         Self {
             links,
-            hip: [q[X], q[Y]],
-            head: links[0].apply([0.0, HEAD_HEIGHT]),
+            hip: links[0].apply(HIP),
+            head: links[0].apply([HIP[0], HIP[1] + HEAD_HEIGHT]),
             knee: per_leg(&|l| [shin(l).x, shin(l).y]),
             ankle: per_leg(&|l| [foot(l).x, foot(l).y]),
             heel: per_leg(&|l| foot(l).apply(HEEL)),
@@ -293,9 +300,13 @@ mod tests {
         let q = [0.0; NQ];
         let s = Skeleton::new(&q);
         // Straight legs: the sole is thigh + shin + 4 cm below the hip.
-        assert!((s.sole[0][1] + 0.94).abs() < 1e-12);
+        assert!((s.sole[0][1] - s.hip[1] + 0.94).abs() < 1e-12);
+        assert!((s.hip[1] + 0.24).abs() < 1e-12);
         assert!((s.toe[1][0] - 0.12).abs() < 1e-12);
-        assert!((s.head[1] - HEAD_HEIGHT).abs() < 1e-12);
+        assert!((s.head[1] - s.hip[1] - HEAD_HEIGHT).abs() < 1e-12);
+        // The whole-body centre of mass of the straight pose, by hand.
+        let legs = 2.0 * (5.0 * -0.225 + 4.0 * -0.675 + 1.0 * -0.92);
+        assert!((s.com[1] - (s.hip[1] + (70.0 * 0.24 + legs) / 90.0)).abs() < 1e-12);
     }
 
     #[test]

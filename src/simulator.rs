@@ -154,7 +154,7 @@ impl Simulator {
         let mut multibody_joints = MultibodyJointSet::new();
 
         let mut q = [0.0; NQ];
-        q[biped::Y] = terrain.height(0.0) + 0.94 + 0.02;
+        q[biped::Y] = terrain.height(0.0) + 0.94 + 0.24 + 0.02;
         let poses = link_poses(&q);
 
         let body_groups = InteractionGroups::new(BODY_GROUP, GROUND_GROUP, InteractionTestMode::And);
@@ -181,7 +181,7 @@ impl Simulator {
 
         // Parent link and the joint's anchor in the parent frame, for each non-root link.
         let anchors = [
-            (Link::Trunk, [0.0, 0.0]),
+            (Link::Trunk, biped::HIP),
             (Link::LeftThigh, [0.0, -biped::THIGH_LENGTH]),
             (Link::LeftShin, [0.0, -biped::SHIN_LENGTH]),
         ];

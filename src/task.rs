@@ -23,8 +23,8 @@ pub const FEATURE_NAMES: [&str; FEATURE_DIM] = [
     "right hip angle",
     "right knee angle",
     "right ankle angle",
-    "hip velocity x",
-    "hip velocity y",
+    "trunk velocity x",
+    "trunk velocity y",
     "trunk angular velocity",
     "left hip velocity",
     "left knee velocity",
@@ -99,10 +99,18 @@ impl Default for RewardConfig {
 
 /// The reward's `p_y`: height of the head point above the ground below the hip.
 pub fn head_height(state: &State, terrain: &Terrain) -> f64 {
-    Skeleton::new(&state[..NQ]).head[1] - terrain.height(state[biped::X])
+    let sk = Skeleton::new(&state[..NQ]);
+    sk.head[1] - terrain.height(sk.hip[0])
 }
 
-/// `r(x, u) = −1e-4 |u|² − (v_x − 1.2)² − 10 (p_y − 1.5)²`, for the commanded torques.
+/// Height of the hip joint above the ground below it.
+pub fn hip_height(state: &State, terrain: &Terrain) -> f64 {
+    let [x, y] = Skeleton::new(&state[..NQ]).hip;
+    y - terrain.height(x)
+}
+
+/// `r(x, u) = −1e-4 |u|² − (v_x − 1.2)² − 10 (p_y − 1.5)²`, for the commanded torques,
+/// with `v_x` the trunk's forward velocity.
 pub fn reward(config: &RewardConfig, state: &State, action: &Action, terrain: &Terrain) -> f64 {
     let torque_sq: f64 = action.iter().map(|u| u * u).sum();
     let vx = state[NQ + biped::X];
@@ -158,7 +166,7 @@ impl SuccessCriterion {
             Some(Failure::BodyContact)
         } else if state[biped::ANGLE].abs() > self.max_trunk_angle {
             Some(Failure::TrunkTilt)
-        } else if state[biped::Y] - terrain.height(state[biped::X]) < self.min_hip_height {
+        } else if hip_height(state, terrain) < self.min_hip_height {
             Some(Failure::HipTooLow)
         } else {
             None
@@ -187,7 +195,7 @@ pub fn initial_state(terrain: &Terrain) -> State {
     s[NQ] = 1.1;
     let sk = Skeleton::new(&q);
     let lowest = sk.heel[0][1].min(sk.toe[0][1]);
-    s[biped::Y] = terrain.height(0.0) - lowest + 0.002;
+    s[biped::Y] = terrain.height(sk.hip[0]) - lowest + 0.002;
     s
 }
 
@@ -203,10 +211,10 @@ mod tests {
     fn reward_matches_the_paper_formula_by_hand() {
         let terrain = Terrain::generate("t", 1, TerrainSpec::default());
         let mut s = [0.0; STATE_DIM];
-        s[biped::Y] = 0.9;
+        s[biped::Y] = 1.1;
         s[NQ] = 1.0;
         let u = [10.0, -20.0, 0.0, 5.0, 0.0, 1.0];
-        let py = 0.9 + biped::HEAD_HEIGHT; // upright trunk on the flat run-up
+        let py = 1.1 - 0.24 + biped::HEAD_HEIGHT; // upright trunk on the flat run-up
         let expected = -1e-4 * (100.0 + 400.0 + 25.0 + 1.0) - (1.0f64 - 1.2).powi(2) - 10.0 * (py - 1.5f64).powi(2);
         let r = reward(&RewardConfig::default(), &s, &u, &terrain);
         assert!((r - expected).abs() < 1e-12, "{r} vs {expected}");
@@ -218,7 +226,7 @@ mod tests {
         let s = initial_state(&terrain);
         let f = features(&s, [true, false], &terrain);
         assert_eq!(f.len(), FEATURE_NAMES.len());
-        assert_eq!(f[0], s[biped::Y]);
+        assert!((f[0] - (s[biped::Y] - 0.24)).abs() < 1e-12);
         assert_eq!(&f[1..8], &s[2..9]);
         assert_eq!(&f[8..17], &s[9..18]);
         assert_eq!((f[17], f[18]), (1.0, 0.0));
@@ -228,6 +236,7 @@ mod tests {
         // Horizontal position does not enter: shifting x on flat ground changes nothing.
         let mut shifted = s;
         shifted[biped::X] += 0.3;
-        assert_eq!(features(&shifted, [true, false], &terrain), f);
+        let g = features(&shifted, [true, false], &terrain);
+        assert!(g.iter().zip(&f).all(|(a, b)| (a - b).abs() < 1e-12), "{g:?} vs {f:?}");
     }
 }

@@ -1,0 +1,146 @@
+//! Tunes the SIMBICON gait by a (1+λ) evolution strategy on generated terrains that
+//! are neither the training nor the test terrains, and writes the best gait found.
+//! The committed `experiments/simbicon.toml` came from this command.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use gps_biped::evaluation::evaluate;
+use gps_biped::rollout::RolloutConfig;
+use gps_biped::simbicon::{Gait, Simbicon};
+use gps_biped::simulator::SimConfig;
+use gps_biped::terrain::{Terrain, TerrainSpec};
+use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
+use rand_distr::StandardNormal;
+
+#[derive(Parser, Debug)]
+#[command(about = "Tune the SIMBICON gait on generated terrains")]
+struct Args {
+    /// Starting gait.
+    #[arg(long)]
+    gait: Option<PathBuf>,
+    /// Where to write the best gait.
+    #[arg(long, default_value = "runs/simbicon-tuned.toml")]
+    out: PathBuf,
+    /// Generations of the evolution strategy.
+    #[arg(long, default_value_t = 40)]
+    generations: usize,
+    /// Candidates per generation.
+    #[arg(long, default_value_t = 8)]
+    lambda: usize,
+    /// Number of generated terrains (seeds 5000, 5001, …).
+    #[arg(long, default_value_t = 12)]
+    terrains: u64,
+    /// Trials per terrain.
+    #[arg(long, default_value_t = 2)]
+    trials: usize,
+    /// Relative step size.
+    #[arg(long, default_value_t = 0.08)]
+    sigma: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// The tuned numbers, as (pointer into the gait, scale of a unit step).
+fn params(g: &mut Gait) -> Vec<(&mut f64, f64)> {
+    let [s0, s1] = &mut g.states;
+    let gains = &mut g.gains;
+    vec![
+        (s0.duration.as_mut().expect("state 0 has a duration"), 0.03),
+        (&mut s0.cv, 0.05),
+        (&mut s0.cd, 0.1),
+        (&mut s1.cd, 0.2),
+        (&mut s1.cv, 0.05),
+        (&mut s0.torso, 0.02),
+        (&mut s1.torso, 0.02),
+        (&mut s0.swing_hip, 0.05),
+        (&mut s1.swing_hip, 0.05),
+        (&mut s0.swing_knee, 0.1),
+        (&mut s1.swing_knee, 0.05),
+        (&mut s0.swing_ankle, 0.05),
+        (&mut s1.swing_ankle, 0.05),
+        (&mut s0.stance_knee, 0.03),
+        (&mut s1.stance_knee, 0.03),
+        (&mut s0.stance_ankle, 0.05),
+        (&mut s1.stance_ankle, 0.05),
+        (&mut gains.torso.kp, 30.0),
+        (&mut gains.torso.kd, 3.0),
+        (&mut gains.swing_hip.kp, 30.0),
+        (&mut gains.swing_hip.kd, 3.0),
+        (&mut gains.knee.kp, 30.0),
+        (&mut gains.knee.kd, 3.0),
+        (&mut gains.stance_ankle.kp, 30.0),
+        (&mut gains.stance_ankle.kd, 3.0),
+        (&mut gains.swing_ankle.kp, 5.0),
+        (&mut gains.swing_ankle.kd, 0.2),
+    ]
+}
+
+fn score(gait: &Gait, terrains: &[Arc<Terrain>], trials: usize) -> Result<(f64, f64, f64)> {
+    if gait.validate().is_err() {
+        return Ok((f64::NEG_INFINITY, 0.0, 0.0));
+    }
+    let sim = SimConfig::default();
+    let rollout = RolloutConfig {
+        stop_at_failure: true,
+        ..RolloutConfig::default()
+    };
+    let (report, trajs) = evaluate(terrains, || Simbicon::new(*gait), trials, &sim, &rollout, 17)?;
+    let survived: f64 = trajs.iter().map(|t| t.len() as f64 / rollout.steps as f64).sum::<f64>() / trajs.len() as f64;
+    let speed: f64 = trajs.iter().map(|t| t.outcome.mean_speed).sum::<f64>() / trajs.len() as f64;
+    Ok((
+        survived + report.success_rate - 2.0 * (speed - 1.2).abs(),
+        report.success_rate,
+        speed,
+    ))
+}
+
+fn run(args: Args) -> Result<()> {
+    let mut best = Gait::load(&args.gait.clone().unwrap_or_else(Gait::default_path))?;
+    let terrains: Vec<Arc<Terrain>> = (0..args.terrains)
+        .map(|k| Arc::new(Terrain::generate(format!("tune-{k}"), 5000 + k, TerrainSpec::default())))
+        .collect();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(args.seed);
+    let (mut best_score, sr, sp) = score(&best, &terrains, args.trials)?;
+    eprintln!("start: score {best_score:.3} success {sr:.2} speed {sp:.3}");
+    for generation in 0..args.generations {
+        let mut improved = false;
+        for _ in 0..args.lambda {
+            let mut cand = best;
+            for (p, scale) in params(&mut cand) {
+                let z: f64 = rng.sample(StandardNormal);
+                *p += args.sigma * scale * z / 0.08;
+                if scale >= 1.0 {
+                    *p = p.max(0.0);
+                }
+            }
+            let (s, sr, sp) = score(&cand, &terrains, args.trials)?;
+            if s > best_score {
+                best_score = s;
+                best = cand;
+                improved = true;
+                eprintln!("gen {generation}: score {s:.3} success {sr:.2} speed {sp:.3}");
+            }
+        }
+        if improved {
+            let text = toml::to_string_pretty(&best)?;
+            gps_biped::io::write_atomic(&args.out, text.as_bytes())
+                .with_context(|| format!("cannot write {}", args.out.display()))?;
+        }
+    }
+    println!("{}", serde_json::json!({"score": best_score, "out": args.out}));
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
