@@ -318,6 +318,9 @@ mod tests {
         q[3 + Leg::Left.joint(Joint::Hip)] = 0.0;
         q[3 + Leg::Left.joint(Joint::Knee)] = -0.5;
         let s = Skeleton::new(&q);
-        assert!(s.ankle[0][0] < 0.0, "flexed knee puts the ankle behind the knee");
+        assert!(
+            s.ankle[0][0] < 0.0,
+            "flexed knee puts the ankle behind the knee"
+        );
     }
 }

@@ -20,7 +20,8 @@ pub fn trial_seed(base: u64, name: &str, trial: usize) -> u64 {
     for b in name.bytes() {
         h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
     }
-    h ^ base.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (trial as u64).wrapping_mul(0xbf58_476d_1ce4_e5b9)
+    h ^ base.wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        ^ (trial as u64).wrapping_mul(0xbf58_476d_1ce4_e5b9)
 }
 
 /// Results on one terrain.
@@ -50,14 +51,27 @@ pub struct Report {
 impl Report {
     fn new(per_terrain: Vec<TerrainReport>, trajectories: &[Trajectory]) -> Self {
         let trials = trajectories.len();
-        let successes: Vec<&Trajectory> = trajectories.iter().filter(|t| t.outcome.success).collect();
-        let mean = |xs: &mut dyn Iterator<Item = f64>, n: usize| if n == 0 { 0.0 } else { xs.sum::<f64>() / n as f64 };
+        let successes: Vec<&Trajectory> =
+            trajectories.iter().filter(|t| t.outcome.success).collect();
+        let mean = |xs: &mut dyn Iterator<Item = f64>, n: usize| {
+            if n == 0 {
+                0.0
+            } else {
+                xs.sum::<f64>() / n as f64
+            }
+        };
         Self {
             per_terrain,
             success_rate: successes.len() as f64 / trials.max(1) as f64,
             trials,
-            mean_speed: mean(&mut successes.iter().map(|t| t.outcome.mean_speed), successes.len()),
-            mean_return: mean(&mut trajectories.iter().map(Trajectory::total_reward), trials),
+            mean_speed: mean(
+                &mut successes.iter().map(|t| t.outcome.mean_speed),
+                successes.len(),
+            ),
+            mean_return: mean(
+                &mut trajectories.iter().map(Trajectory::total_reward),
+                trials,
+            ),
         }
     }
 
@@ -68,7 +82,11 @@ impl Report {
             "terrain", "success", "speed m/s", "return", "failures (kind@step)"
         );
         for t in &self.per_terrain {
-            let failures: Vec<String> = t.failures.iter().map(|(f, s)| format!("{f:?}@{s}")).collect();
+            let failures: Vec<String> = t
+                .failures
+                .iter()
+                .map(|(f, s)| format!("{f:?}@{s}"))
+                .collect();
             out += &format!(
                 "{:<12} {:>5}/{:<3} {:>10.3} {:>11.1}  {}\n",
                 t.name,
@@ -92,6 +110,8 @@ impl Report {
 
 /// Runs `trials` noisy trials of a controller from `make` on every terrain, in
 /// parallel, and returns the report with every trajectory (terrain-major order).
+/// `make` gets the terrain: a demonstrator or a trajectory distribution may be
+/// terrain-specific, a learned policy ignores it.
 pub fn evaluate<C, F>(
     terrains: &[Arc<Terrain>],
     make: F,
@@ -102,7 +122,7 @@ pub fn evaluate<C, F>(
 ) -> Result<(Report, Vec<Trajectory>)>
 where
     C: Controller,
-    F: Fn() -> C + Sync,
+    F: Fn(&Arc<Terrain>) -> C + Sync,
 {
     let jobs: Vec<(usize, usize)> = (0..terrains.len())
         .flat_map(|t| (0..trials).map(move |k| (t, k)))
@@ -111,8 +131,14 @@ where
         .par_iter()
         .map(|&(t, k)| {
             let terrain = &terrains[t];
-            let mut controller = make();
-            run_trial(terrain, sim, &mut controller, rollout, trial_seed(base_seed, &terrain.name, k))
+            let mut controller = make(terrain);
+            run_trial(
+                terrain,
+                sim,
+                &mut controller,
+                rollout,
+                trial_seed(base_seed, &terrain.name, k),
+            )
         })
         .collect::<Result<_>>()?;
     let per_terrain = terrains
@@ -130,7 +156,8 @@ where
                 } else {
                     ok.iter().map(|x| x.outcome.mean_speed).sum::<f64>() / ok.len() as f64
                 },
-                mean_return: mine.iter().map(Trajectory::total_reward).sum::<f64>() / trials.max(1) as f64,
+                mean_return: mine.iter().map(Trajectory::total_reward).sum::<f64>()
+                    / trials.max(1) as f64,
                 failures: mine.iter().filter_map(|x| x.outcome.failure).collect(),
             }
         })

@@ -38,7 +38,9 @@ pub fn render(path: &Path, terrains: &[&Terrain], trajectories: &[&Trajectory]) 
                 .vertices()
                 .iter()
                 .filter(|v| v[0] >= x0 && v[0] <= x1)
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v[1]), hi.max(v[1])));
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                    (lo.min(v[1]), hi.max(v[1]))
+                });
             (lo, hi)
         })
         .collect();
@@ -47,9 +49,26 @@ pub fn render(path: &Path, terrains: &[&Terrain], trajectories: &[&Trajectory]) 
     let strip = (span * SCALE) as u32;
     let size = (width, strip * terrains.len() as u32);
     match path.extension().and_then(|e| e.to_str()) {
-        Some("png") => draw(BitMapBackend::new(path, size).into_drawing_area(), terrains, trajectories, &spans, span, (x0, x1)),
-        Some("svg") => draw(SVGBackend::new(path, size).into_drawing_area(), terrains, trajectories, &spans, span, (x0, x1)),
-        _ => bail!("cannot render to {}: use a .png or .svg file name", path.display()),
+        Some("png") => draw(
+            BitMapBackend::new(path, size).into_drawing_area(),
+            terrains,
+            trajectories,
+            &spans,
+            span,
+            (x0, x1),
+        ),
+        Some("svg") => draw(
+            SVGBackend::new(path, size).into_drawing_area(),
+            terrains,
+            trajectories,
+            &spans,
+            span,
+            (x0, x1),
+        ),
+        _ => bail!(
+            "cannot render to {}: use a .png or .svg file name",
+            path.display()
+        ),
     }
 }
 
@@ -83,14 +102,20 @@ where
             .map_err(err)?;
         chart
             .draw_series(std::iter::once(PathElement::new(
-                terrain.vertices().iter().map(|v| (v[0], v[1])).collect::<Vec<_>>(),
+                terrain
+                    .vertices()
+                    .iter()
+                    .map(|v| (v[0], v[1]))
+                    .collect::<Vec<_>>(),
                 GROUND_EDGE.stroke_width(2),
             )))
             .map_err(err)?;
         for traj in trajectories.iter().filter(|t| t.terrain == terrain.name) {
             for (k, s) in traj.states.iter().enumerate() {
                 if k % FIGURE_EVERY == 0 {
-                    chart.draw_series(stick_figure(&Skeleton::new(&s[..NQ]))).map_err(err)?;
+                    chart
+                        .draw_series(stick_figure(&Skeleton::new(&s[..NQ])))
+                        .map_err(err)?;
                 }
             }
             let path: Vec<(f64, f64)> = traj
@@ -120,7 +145,10 @@ where
 
 fn stick_figure(sk: &Skeleton) -> Vec<PathElement<(f64, f64)>> {
     let pt = |p: [f64; 2]| (p[0], p[1]);
-    let mut lines = vec![PathElement::new(vec![pt(sk.hip), pt(sk.head)], TRUNK.stroke_width(2))];
+    let mut lines = vec![PathElement::new(
+        vec![pt(sk.hip), pt(sk.head)],
+        TRUNK.stroke_width(2),
+    )];
     for (leg, color) in [(0, LEFT), (1, RIGHT)] {
         lines.push(PathElement::new(
             vec![

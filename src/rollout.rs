@@ -101,7 +101,11 @@ impl Trajectory {
 }
 
 /// Runs `controller` on `sim` from its current state for `config.steps` steps.
-pub fn rollout(sim: &mut Simulator, controller: &mut dyn Controller, config: &RolloutConfig) -> Result<Trajectory> {
+pub fn rollout(
+    sim: &mut Simulator,
+    controller: &mut dyn Controller,
+    config: &RolloutConfig,
+) -> Result<Trajectory> {
     let terrain = sim.terrain().clone();
     let dt = sim.config().control_dt;
     let mut traj = Trajectory {
@@ -149,7 +153,12 @@ pub fn rollout(sim: &mut Simulator, controller: &mut dyn Controller, config: &Ro
             let failure = config
                 .success
                 .fall(&state, info.body_contact, &terrain)
-                .or_else(|| config.success.stalled(&traj.states, dt).then_some(Failure::NoProgress));
+                .or_else(|| {
+                    config
+                        .success
+                        .stalled(&traj.states, dt)
+                        .then_some(Failure::NoProgress)
+                });
             if let Some(f) = failure {
                 traj.outcome.failure = Some((f, step + 1));
                 if config.stop_at_failure {

@@ -4,6 +4,11 @@
 //!
 //! The gait parameters live in `experiments/simbicon.toml`; see
 //! `../shared/reference/simbicon.md` for the published gait this one was tuned from.
+//!
+//! One addition for rough terrain: the demonstrator sees the ground (the learned
+//! policies do not). The ground's slope angle a little ahead of the hip shifts the
+//! torso, swing-hip, swing-knee and stance-ankle targets by per-gait gains
+//! ([`SlopeGains`]), so the walker leans into climbs and lifts its feet over them.
 
 use std::path::Path;
 
@@ -11,7 +16,10 @@ use anyhow::{Context, Result, ensure};
 use serde::{Deserialize, Serialize};
 
 use crate::biped::{self, ACTION_DIM, Action, Joint, Leg, NQ, Skeleton};
+use std::sync::Arc;
+
 use crate::rollout::{Controller, Observation};
+use crate::terrain::Terrain;
 
 /// Proportional and derivative gains of one PD servo.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -61,11 +69,26 @@ pub struct StateTargets {
     pub stance_ankle: f64,
 }
 
+/// How much the ground's slope angle α (rad, positive uphill) shifts the targets:
+/// each target moves by `gain · α`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SlopeGains {
+    /// How far ahead of the hip the slope is measured, m (averaged from the hip there).
+    pub look_ahead: f64,
+    pub torso: f64,
+    pub swing_hip: f64,
+    pub swing_knee: f64,
+    pub stance_ankle: f64,
+}
+
 /// A SIMBICON gait: what `experiments/simbicon.toml` holds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Gait {
     pub gains: Gains,
+    #[serde(default)]
+    pub slope: SlopeGains,
     /// States 0 (after the stance foot lands) and 1 (until the swing foot lands).
     pub states: [StateTargets; 2],
     /// Shortest time in state 1 before a touchdown may end it, s.
@@ -75,15 +98,20 @@ pub struct Gait {
 impl Gait {
     /// Reads a gait file, rejecting unknown keys and bad values with the file's name.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read gait file {}", path.display()))?;
-        let gait: Gait = toml::from_str(&text).with_context(|| format!("gait file {} is invalid", path.display()))?;
-        gait.validate().with_context(|| format!("gait file {} is invalid", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read gait file {}", path.display()))?;
+        let gait: Gait = toml::from_str(&text)
+            .with_context(|| format!("gait file {} is invalid", path.display()))?;
+        gait.validate()
+            .with_context(|| format!("gait file {} is invalid", path.display()))?;
         Ok(gait)
     }
 
     /// The committed gait, `experiments/simbicon.toml`.
     pub fn default_path() -> std::path::PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments").join("simbicon.toml")
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("experiments")
+            .join("simbicon.toml")
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -110,23 +138,39 @@ impl Gait {
             "states[1] ends at the swing foot's touchdown: it takes no duration"
         );
         ensure!(self.min_swing_time >= 0.0, "min_swing_time must be ≥ 0");
+        let sl = &self.slope;
+        ensure!(
+            [
+                sl.look_ahead,
+                sl.torso,
+                sl.swing_hip,
+                sl.swing_knee,
+                sl.stance_ankle
+            ]
+            .iter()
+            .all(|g| g.is_finite())
+                && sl.look_ahead >= 0.0,
+            "slope gains must be finite and look_ahead ≥ 0"
+        );
         Ok(())
     }
 }
 
-/// The SIMBICON controller: a [`Gait`] plus the machine's current state.
+/// The SIMBICON controller: a [`Gait`] on a terrain, plus the machine's current state.
 #[derive(Debug, Clone)]
 pub struct Simbicon {
     gait: Gait,
+    terrain: Arc<Terrain>,
     /// 0..4: 0 and 1 with the left leg in stance, 2 and 3 with the right.
     fsm: usize,
     entered: f64,
 }
 
 impl Simbicon {
-    pub fn new(gait: Gait) -> Self {
+    pub fn new(gait: Gait, terrain: Arc<Terrain>) -> Self {
         Self {
             gait,
+            terrain,
             fsm: 0,
             entered: 0.0,
         }
@@ -163,40 +207,60 @@ impl Controller for Simbicon {
 
     fn act(&mut self, obs: &Observation) -> Action {
         self.advance(obs);
-        let targets = self.gait.states[self.fsm % 2];
+        let s = obs.state;
+        let skeleton = Skeleton::new(&s[..NQ]);
+        let mut targets = self.gait.states[self.fsm % 2];
+        let slope = &self.gait.slope;
+        let x = skeleton.hip[0];
+        let alpha = if slope.look_ahead > 0.0 {
+            ((self.terrain.height(x + slope.look_ahead) - self.terrain.height(x))
+                / slope.look_ahead)
+                .atan()
+        } else {
+            self.terrain.slope(x).atan()
+        };
+        targets.torso += slope.torso * alpha;
+        targets.swing_hip += slope.swing_hip * alpha;
+        targets.swing_knee += slope.swing_knee * alpha;
+        targets.stance_ankle += slope.stance_ankle * alpha;
         let gains = self.gait.gains;
         let (stance, swing) = (self.stance(), self.stance().other());
-        let s = obs.state;
         let angle = |leg: Leg, j: Joint| s[3 + leg.joint(j)];
         let rate = |leg: Leg, j: Joint| s[NQ + 3 + leg.joint(j)];
         let mut u = [0.0; ACTION_DIM];
 
-        u[swing.joint(Joint::Knee)] = gains
-            .knee
-            .torque(targets.swing_knee, angle(swing, Joint::Knee), rate(swing, Joint::Knee));
-        u[swing.joint(Joint::Ankle)] =
-            gains
-                .swing_ankle
-                .torque(targets.swing_ankle, angle(swing, Joint::Ankle), rate(swing, Joint::Ankle));
-        u[stance.joint(Joint::Knee)] =
-            gains
-                .knee
-                .torque(targets.stance_knee, angle(stance, Joint::Knee), rate(stance, Joint::Knee));
-        u[stance.joint(Joint::Ankle)] =
-            gains
-                .stance_ankle
-                .torque(targets.stance_ankle, angle(stance, Joint::Ankle), rate(stance, Joint::Ankle));
+        u[swing.joint(Joint::Knee)] = gains.knee.torque(
+            targets.swing_knee,
+            angle(swing, Joint::Knee),
+            rate(swing, Joint::Knee),
+        );
+        u[swing.joint(Joint::Ankle)] = gains.swing_ankle.torque(
+            targets.swing_ankle,
+            angle(swing, Joint::Ankle),
+            rate(swing, Joint::Ankle),
+        );
+        u[stance.joint(Joint::Knee)] = gains.knee.torque(
+            targets.stance_knee,
+            angle(stance, Joint::Knee),
+            rate(stance, Joint::Knee),
+        );
+        u[stance.joint(Joint::Ankle)] = gains.stance_ankle.torque(
+            targets.stance_ankle,
+            angle(stance, Joint::Ankle),
+            rate(stance, Joint::Ankle),
+        );
 
         // Balance feedback: place the swing foot further ahead when the hip is ahead of
         // the stance ankle or moving fast.
-        let skeleton = Skeleton::new(&s[..NQ]);
         let d = skeleton.hip[0] - skeleton.ankle[stance as usize][0];
         let v = s[NQ + biped::X];
         let swing_target = targets.swing_hip + targets.cd * d + targets.cv * v;
         let (trunk, trunk_rate) = (s[biped::ANGLE], s[NQ + biped::ANGLE]);
         let swing_world = trunk + angle(swing, Joint::Hip);
         let swing_world_rate = trunk_rate + rate(swing, Joint::Hip);
-        let swing_hip = gains.swing_hip.torque(swing_target, swing_world, swing_world_rate);
+        let swing_hip = gains
+            .swing_hip
+            .torque(swing_target, swing_world, swing_world_rate);
         let torso = gains.torso.torque(targets.torso, trunk, trunk_rate);
         u[swing.joint(Joint::Hip)] = swing_hip;
         // The hips' reactions are the only torques on the trunk: the stance hip makes
@@ -237,7 +301,12 @@ mod tests {
         // Upright body at rest, targets chosen so that only the torso term is non-zero
         // at the hips: the two hip torques must sum to minus the torso torque.
         let gait = Gait::load(&Gait::default_path()).unwrap();
-        let mut c = Simbicon::new(gait);
+        let terrain = Arc::new(Terrain::generate(
+            "flat start",
+            0,
+            crate::terrain::TerrainSpec::default(),
+        ));
+        let mut c = Simbicon::new(gait, terrain);
         let mut s = [0.0; biped::STATE_DIM];
         s[biped::ANGLE] = 0.1;
         let f = [0.0; crate::task::FEATURE_DIM];
@@ -251,6 +320,9 @@ mod tests {
         let u = c.act(&obs);
         let torso = gait.gains.torso.torque(gait.states[0].torso, 0.1, 0.0);
         let sum = u[Leg::Left.joint(Joint::Hip)] + u[Leg::Right.joint(Joint::Hip)];
-        assert!((sum + torso).abs() < 1e-9, "hip torques {sum} vs torso {torso}");
+        assert!(
+            (sum + torso).abs() < 1e-9,
+            "hip torques {sum} vs torso {torso}"
+        );
     }
 }

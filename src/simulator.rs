@@ -29,8 +29,10 @@ use crate::terrain::Terrain;
 pub struct SimConfig {
     /// Seconds between two controller decisions.
     pub control_dt: f64,
-    /// Physics steps per control step.
+    /// Physics steps per control step (collision detection runs once per physics step).
     pub substeps: usize,
+    /// Rapier's solver substeps within each physics step.
+    pub solver_iterations: usize,
     /// Standard deviation of the Gaussian noise added to each commanded torque, N·m.
     pub motor_noise: f64,
     /// Coulomb friction coefficient between the feet and the ground.
@@ -47,7 +49,8 @@ impl Default for SimConfig {
     fn default() -> Self {
         Self {
             control_dt: 0.01,
-            substeps: 5,
+            substeps: 2,
+            solver_iterations: 4,
             motor_noise: 10.0,
             friction: 1.0,
             joint_damping: 0.5,
@@ -68,6 +71,11 @@ impl SimConfig {
             (1..=100).contains(&self.substeps),
             "sim.substeps must be 1..=100, got {}",
             self.substeps
+        );
+        ensure!(
+            (1..=100).contains(&self.solver_iterations),
+            "sim.solver_iterations must be 1..=100, got {}",
+            self.solver_iterations
         );
         ensure!(
             self.motor_noise.is_finite() && self.motor_noise >= 0.0,
@@ -157,13 +165,18 @@ impl Simulator {
         q[biped::Y] = terrain.height(0.0) + 0.94 + 0.24 + 0.02;
         let poses = link_poses(&q);
 
-        let body_groups = InteractionGroups::new(BODY_GROUP, GROUND_GROUP, InteractionTestMode::And);
+        let body_groups =
+            InteractionGroups::new(BODY_GROUP, GROUND_GROUP, InteractionTestMode::And);
         let links = std::array::from_fn(|i| {
             let spec = Link::ALL[i].spec();
             let pose = poses[i];
             let body = RigidBodyBuilder::dynamic()
                 .pose(Pose::new(Vector::new(pose.x, pose.y), pose.angle))
-                .additional_mass_properties(MassProperties::new(vector(spec.com), spec.mass, spec.inertia))
+                .additional_mass_properties(MassProperties::new(
+                    vector(spec.com),
+                    spec.mass,
+                    spec.inertia,
+                ))
                 .can_sleep(false);
             bodies.insert(body)
         });
@@ -209,7 +222,11 @@ impl Simulator {
             let collider = ColliderBuilder::polyline(vertices, None)
                 .friction(config.friction)
                 .restitution(0.0)
-                .collision_groups(InteractionGroups::new(GROUND_GROUP, BODY_GROUP, InteractionTestMode::And));
+                .collision_groups(InteractionGroups::new(
+                    GROUND_GROUP,
+                    BODY_GROUP,
+                    InteractionTestMode::And,
+                ));
             colliders.insert(collider)
         });
 
@@ -218,14 +235,20 @@ impl Simulator {
             .expect("the trunk is the multibody's root")
             .multibody;
         let dof = std::array::from_fn(|i| {
-            let link = multibody_joints.rigid_body_link(links[i]).expect("every link is in the multibody");
-            multibody_joints[multibody].link(link.id).expect("link exists").assembly_id()
+            let link = multibody_joints
+                .rigid_body_link(links[i])
+                .expect("every link is in the multibody");
+            multibody_joints[multibody]
+                .link(link.id)
+                .expect("link exists")
+                .assembly_id()
         });
         let mut params = IntegrationParameters {
             dt: config.control_dt / config.substeps as f64,
             ..IntegrationParameters::default()
         };
         params.length_unit = 1.0;
+        params.num_solver_iterations = config.solver_iterations;
 
         let mut sim = Self {
             terrain,
@@ -314,7 +337,11 @@ impl Simulator {
         s[1] = root[1];
         s[2] = root[2];
         for i in 1..NUM_LINKS {
-            let link = self.world.multibody_joints.rigid_body_link(self.links[i]).expect("link");
+            let link = self
+                .world
+                .multibody_joints
+                .rigid_body_link(self.links[i])
+                .expect("link");
             s[2 + i] = mb.link(link.id).expect("link").joint().coords()[2];
         }
         for (i, &d) in self.dof.iter().enumerate() {

@@ -215,7 +215,9 @@ mod tests {
         s[NQ] = 1.0;
         let u = [10.0, -20.0, 0.0, 5.0, 0.0, 1.0];
         let py = 1.1 - 0.24 + biped::HEAD_HEIGHT; // upright trunk on the flat run-up
-        let expected = -1e-4 * (100.0 + 400.0 + 25.0 + 1.0) - (1.0f64 - 1.2).powi(2) - 10.0 * (py - 1.5f64).powi(2);
+        let expected = -1e-4 * (100.0 + 400.0 + 25.0 + 1.0)
+            - (1.0f64 - 1.2).powi(2)
+            - 10.0 * (py - 1.5f64).powi(2);
         let r = reward(&RewardConfig::default(), &s, &u, &terrain);
         assert!((r - expected).abs() < 1e-12, "{r} vs {expected}");
     }
@@ -232,11 +234,19 @@ mod tests {
         assert_eq!((f[17], f[18]), (1.0, 0.0));
         // The stance sole rests on the ground; its offset from the hip is the leg.
         assert!(f[29].abs() < 0.01, "sole clearance {}", f[29]);
-        assert!((f[24] + f[0]).abs() < 0.02, "left sole {} below a hip {} high", f[24], f[0]);
+        assert!(
+            (f[24] + f[0]).abs() < 0.02,
+            "left sole {} below a hip {} high",
+            f[24],
+            f[0]
+        );
         // Horizontal position does not enter: shifting x on flat ground changes nothing.
         let mut shifted = s;
         shifted[biped::X] += 0.3;
         let g = features(&shifted, [true, false], &terrain);
-        assert!(g.iter().zip(&f).all(|(a, b)| (a - b).abs() < 1e-12), "{g:?} vs {f:?}");
+        assert!(
+            g.iter().zip(&f).all(|(a, b)| (a - b).abs() < 1e-12),
+            "{g:?} vs {f:?}"
+        );
     }
 }

@@ -73,16 +73,23 @@ impl Terrain {
         let mut x = spec.run_up;
         while x < spec.length {
             // Lengths on a 1 cm grid keep the files readable.
-            let length = (rng.random_range(SEGMENT_LENGTH.0..=SEGMENT_LENGTH.1) * 100.0).round() / 100.0;
+            let length =
+                (rng.random_range(SEGMENT_LENGTH.0..=SEGMENT_LENGTH.1) * 100.0).round() / 100.0;
             let slope_deg = SLOPES_DEG[rng.random_range(0..SLOPES_DEG.len())];
             segments.push(Segment { length, slope_deg });
             x += length;
         }
-        Self::from_parts(name.into(), seed, spec.run_up, segments).expect("generated terrain is valid")
+        Self::from_parts(name.into(), seed, spec.run_up, segments)
+            .expect("generated terrain is valid")
     }
 
     /// Builds a terrain from its stored fields, checking the paper's rules.
-    pub fn from_parts(name: String, seed: u64, run_up: f64, segments: Vec<Segment>) -> Result<Self> {
+    pub fn from_parts(
+        name: String,
+        seed: u64,
+        run_up: f64,
+        segments: Vec<Segment>,
+    ) -> Result<Self> {
         let mut terrain = Self {
             name,
             seed,
@@ -102,10 +109,16 @@ impl Terrain {
             self.name,
             self.run_up
         );
-        ensure!(!self.segments.is_empty(), "terrain '{}': no segments", self.name);
+        ensure!(
+            !self.segments.is_empty(),
+            "terrain '{}': no segments",
+            self.name
+        );
         for (i, s) in self.segments.iter().enumerate() {
             ensure!(
-                s.length.is_finite() && s.length >= SEGMENT_LENGTH.0 - 1e-9 && s.length <= SEGMENT_LENGTH.1 + 1e-9,
+                s.length.is_finite()
+                    && s.length >= SEGMENT_LENGTH.0 - 1e-9
+                    && s.length <= SEGMENT_LENGTH.1 + 1e-9,
                 "terrain '{}': segment {i} is {} m long; segments must be {}–{} m",
                 self.name,
                 s.length,
@@ -136,9 +149,10 @@ impl Terrain {
 
     /// Reads a terrain file (JSON), with a message that names the file on any error.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read terrain file {}", path.display()))?;
-        let raw: Terrain =
-            serde_json::from_str(&text).with_context(|| format!("terrain file {} is not a valid terrain", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read terrain file {}", path.display()))?;
+        let raw: Terrain = serde_json::from_str(&text)
+            .with_context(|| format!("terrain file {} is not a valid terrain", path.display()))?;
         Self::from_parts(raw.name, raw.seed, raw.run_up, raw.segments)
             .with_context(|| format!("terrain file {} breaks the terrain rules", path.display()))
     }
@@ -205,7 +219,9 @@ pub const SET_SIZE: usize = 10;
 
 /// The directory of the committed terrains, `experiments/terrains/`.
 pub fn terrain_dir() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments").join("terrains")
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("experiments")
+        .join("terrains")
 }
 
 /// The names of the fixed terrains of a set: `train-00` … `train-09`, `test-00` … `test-09`.
@@ -222,8 +238,12 @@ pub fn set_names(set: TerrainSet) -> Vec<String> {
 
 /// The seed each fixed terrain was generated from (what `terrains` writes).
 pub fn fixed_seed(name: &str) -> Result<u64> {
-    let (prefix, index) = name.rsplit_once('-').with_context(|| format!("unknown terrain name '{name}'"))?;
-    let index: u64 = index.parse().with_context(|| format!("unknown terrain name '{name}'"))?;
+    let (prefix, index) = name
+        .rsplit_once('-')
+        .with_context(|| format!("unknown terrain name '{name}'"))?;
+    let index: u64 = index
+        .parse()
+        .with_context(|| format!("unknown terrain name '{name}'"))?;
     let base = match prefix {
         "train" => 1000,
         "test" => 2000,
@@ -266,9 +286,15 @@ mod tests {
             assert!(t.end_x() >= TerrainSpec::default().length);
             for w in t.vertices()[1..].windows(2) {
                 let dx = w[1][0] - w[0][0];
-                assert!((0.5 - 1e-9..=1.0 + 1e-9).contains(&dx), "segment length {dx}");
+                assert!(
+                    (0.5 - 1e-9..=1.0 + 1e-9).contains(&dx),
+                    "segment length {dx}"
+                );
                 let slope = ((w[1][1] - w[0][1]) / dx).atan().to_degrees();
-                let nearest = SLOPES_DEG.iter().map(|s| (s - slope).abs()).fold(f64::INFINITY, f64::min);
+                let nearest = SLOPES_DEG
+                    .iter()
+                    .map(|s| (s - slope).abs())
+                    .fold(f64::INFINITY, f64::min);
                 assert!(nearest < 1e-9, "slope {slope}");
             }
         }

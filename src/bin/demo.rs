@@ -49,7 +49,11 @@ struct Args {
 
 fn run(args: Args) -> Result<()> {
     let gait = Gait::load(&args.gait.clone().unwrap_or_else(Gait::default_path))?;
-    let mut terrains: Vec<Terrain> = args.terrain.iter().map(|t| terrain::resolve(t)).collect::<Result<_>>()?;
+    let mut terrains: Vec<Terrain> = args
+        .terrain
+        .iter()
+        .map(|t| terrain::resolve(t))
+        .collect::<Result<_>>()?;
     terrains.extend(
         args.terrain_seed
             .iter()
@@ -69,7 +73,14 @@ fn run(args: Args) -> Result<()> {
         ..RolloutConfig::default()
     };
     anyhow::ensure!(args.trials > 0, "--trials must be at least 1");
-    let (report, trajectories) = evaluate(&terrains, || Simbicon::new(gait), args.trials, &sim, &rollout, args.seed)?;
+    let (report, trajectories) = evaluate(
+        &terrains,
+        |t| Simbicon::new(gait, t.clone()),
+        args.trials,
+        &sim,
+        &rollout,
+        args.seed,
+    )?;
     print!("{}", report.table());
     if let Some(path) = &args.render {
         let firsts: Vec<_> = trajectories.iter().step_by(args.trials).collect();

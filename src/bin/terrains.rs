@@ -20,9 +20,16 @@ fn run(args: Args) -> Result<()> {
     for name in terrain::set_names(TerrainSet::All) {
         let path = dir.join(format!("{name}.json"));
         if path.exists() && !args.force {
-            bail!("{} exists; the fixed terrains never change (pass --force to regenerate)", path.display());
+            bail!(
+                "{} exists; the fixed terrains never change (pass --force to regenerate)",
+                path.display()
+            );
         }
-        let t = Terrain::generate(name.clone(), terrain::fixed_seed(&name)?, TerrainSpec::default());
+        let t = Terrain::generate(
+            name.clone(),
+            terrain::fixed_seed(&name)?,
+            TerrainSpec::default(),
+        );
         t.save(&path)?;
         println!("wrote {}", path.display());
     }

@@ -46,8 +46,12 @@ struct Args {
 
 /// The tuned numbers, as (pointer into the gait, scale of a unit step).
 fn params(g: &mut Gait) -> Vec<(&mut f64, f64)> {
-    let [s0, s1] = &mut g.states;
-    let gains = &mut g.gains;
+    let Gait {
+        states: [s0, s1],
+        gains,
+        slope,
+        ..
+    } = g;
     vec![
         (s0.duration.as_mut().expect("state 0 has a duration"), 0.03),
         (&mut s0.cv, 0.05),
@@ -76,6 +80,11 @@ fn params(g: &mut Gait) -> Vec<(&mut f64, f64)> {
         (&mut gains.stance_ankle.kd, 3.0),
         (&mut gains.swing_ankle.kp, 5.0),
         (&mut gains.swing_ankle.kd, 0.2),
+        (&mut slope.look_ahead, 0.05),
+        (&mut slope.torso, 0.1),
+        (&mut slope.swing_hip, 0.1),
+        (&mut slope.swing_knee, 0.2),
+        (&mut slope.stance_ankle, 0.1),
     ]
 }
 
@@ -88,8 +97,19 @@ fn score(gait: &Gait, terrains: &[Arc<Terrain>], trials: usize) -> Result<(f64, 
         stop_at_failure: true,
         ..RolloutConfig::default()
     };
-    let (report, trajs) = evaluate(terrains, || Simbicon::new(*gait), trials, &sim, &rollout, 17)?;
-    let survived: f64 = trajs.iter().map(|t| t.len() as f64 / rollout.steps as f64).sum::<f64>() / trajs.len() as f64;
+    let (report, trajs) = evaluate(
+        terrains,
+        |t| Simbicon::new(*gait, t.clone()),
+        trials,
+        &sim,
+        &rollout,
+        17,
+    )?;
+    let survived: f64 = trajs
+        .iter()
+        .map(|t| t.len() as f64 / rollout.steps as f64)
+        .sum::<f64>()
+        / trajs.len() as f64;
     let speed: f64 = trajs.iter().map(|t| t.outcome.mean_speed).sum::<f64>() / trajs.len() as f64;
     Ok((
         survived + report.success_rate - 2.0 * (speed - 1.2).abs(),
@@ -101,7 +121,13 @@ fn score(gait: &Gait, terrains: &[Arc<Terrain>], trials: usize) -> Result<(f64, 
 fn run(args: Args) -> Result<()> {
     let mut best = Gait::load(&args.gait.clone().unwrap_or_else(Gait::default_path))?;
     let terrains: Vec<Arc<Terrain>> = (0..args.terrains)
-        .map(|k| Arc::new(Terrain::generate(format!("tune-{k}"), 5000 + k, TerrainSpec::default())))
+        .map(|k| {
+            Arc::new(Terrain::generate(
+                format!("tune-{k}"),
+                5000 + k,
+                TerrainSpec::default(),
+            ))
+        })
         .collect();
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(args.seed);
     let (mut best_score, sr, sp) = score(&best, &terrains, args.trials)?;
@@ -131,7 +157,10 @@ fn run(args: Args) -> Result<()> {
                 .with_context(|| format!("cannot write {}", args.out.display()))?;
         }
     }
-    println!("{}", serde_json::json!({"score": best_score, "out": args.out}));
+    println!(
+        "{}",
+        serde_json::json!({"score": best_score, "out": args.out})
+    );
     Ok(())
 }
 

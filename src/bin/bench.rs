@@ -1,0 +1,107 @@
+//! Benchmarks that print their figures; the last line of standard output is JSON.
+//!
+//! `bench sim`: simulation speed on one thread, the biped walking under SIMBICON on a
+//! fixed terrain (the whole 700-step trial is simulated even after a fall).
+
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use gps_biped::rollout::{RolloutConfig, run_trial};
+use gps_biped::simbicon::{Gait, Simbicon};
+use gps_biped::simulator::SimConfig;
+use gps_biped::terrain;
+
+#[derive(Parser, Debug)]
+#[command(about = "Benchmarks of the simulator and the learning code")]
+struct Args {
+    #[command(subcommand)]
+    what: What,
+}
+
+#[derive(Subcommand, Debug)]
+enum What {
+    /// Control steps per second of the simulator on one thread, SIMBICON walking.
+    Sim {
+        /// Terrain to walk on.
+        #[arg(long, default_value = "train-00")]
+        terrain: String,
+        /// Trials to time (each 700 steps); the median trial sets the figure.
+        #[arg(long, default_value_t = 10)]
+        trials: usize,
+        /// Physics steps per control step (default: the simulator's).
+        #[arg(long)]
+        substeps: Option<usize>,
+        /// Rapier solver substeps per physics step (default: the simulator's).
+        #[arg(long)]
+        solver_iterations: Option<usize>,
+    },
+}
+
+fn sim(
+    terrain: &str,
+    trials: usize,
+    substeps: Option<usize>,
+    solver_iterations: Option<usize>,
+) -> Result<()> {
+    anyhow::ensure!(trials > 0, "--trials must be at least 1");
+    let terrain = Arc::new(terrain::resolve(terrain)?);
+    let gait = Gait::load(&Gait::default_path())?;
+    let mut config = SimConfig::default();
+    config.substeps = substeps.unwrap_or(config.substeps);
+    config.solver_iterations = solver_iterations.unwrap_or(config.solver_iterations);
+    let rollout = RolloutConfig::default();
+    let mut seconds = Vec::with_capacity(trials);
+    let mut successes = 0;
+    for k in 0..trials {
+        let mut controller = Simbicon::new(gait, terrain.clone());
+        let start = Instant::now();
+        let traj = run_trial(&terrain, &config, &mut controller, &rollout, k as u64)?;
+        seconds.push(start.elapsed().as_secs_f64());
+        successes += usize::from(traj.outcome.success);
+    }
+    seconds.sort_by(f64::total_cmp);
+    let median = seconds[seconds.len() / 2];
+    let steps_per_second = rollout.steps as f64 / median;
+    let realtime = steps_per_second * config.control_dt;
+    println!(
+        "{} control steps ({} physics steps each) in {:.4} s: {:.0} control steps/s, {:.1} simulated s per wall s ({} of {} trials walked)",
+        rollout.steps, config.substeps, median, steps_per_second, realtime, successes, trials
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "sim",
+            "terrain": terrain.name,
+            "threads": 1,
+            "control_steps_per_second": steps_per_second,
+            "physics_steps_per_second": steps_per_second * config.substeps as f64,
+            "simulated_seconds_per_second": realtime,
+            "seconds_per_trial": median,
+            "trials": trials,
+            "substeps": config.substeps,
+            "solver_iterations": config.solver_iterations,
+        })
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let result = match Args::parse().what {
+        What::Sim {
+            terrain,
+            trials,
+            substeps,
+            solver_iterations,
+        } => sim(&terrain, trials, substeps, solver_iterations),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
