@@ -23,9 +23,18 @@ const LEFT: RGBColor = RGBColor(30, 70, 160);
 const RIGHT: RGBColor = RGBColor(20, 130, 70);
 const TRUNK: RGBColor = RGBColor(40, 40, 40);
 
+/// Checks that `path` names a picture format [`render`] can write, before any work.
+pub fn check_path(path: &Path) -> Result<()> {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("png" | "svg") => Ok(()),
+        _ => bail!("cannot render to {}: use a .png or .svg file name", path.display()),
+    }
+}
+
 /// Draws each terrain with its rollouts (any number per terrain, matched by name)
 /// to `path` (`.png` or `.svg`).
 pub fn render(path: &Path, terrains: &[&Terrain], trajectories: &[&Trajectory]) -> Result<()> {
+    check_path(path)?;
     if terrains.is_empty() {
         bail!("nothing to render");
     }

@@ -48,6 +48,9 @@ struct Args {
 }
 
 fn run(args: Args) -> Result<()> {
+    if let Some(path) = &args.render {
+        gps_biped::render::check_path(path)?;
+    }
     let gait = Gait::load(&args.gait.clone().unwrap_or_else(Gait::default_path))?;
     let mut terrains: Vec<Terrain> = args
         .terrain
