@@ -192,7 +192,7 @@ pub fn torque_limit(i: usize) -> f64 {
 /// The point whose height above the ground is the reward's `p_y`: on the trunk's axis,
 /// this far above the hip joint. SIMBICON's model has no head; the point sits where a head
 /// would, chosen so the demonstrator's jog holds it near the paper's 1.5 m.
-pub const HEAD_HEIGHT: f64 = 0.62;
+pub const HEAD_HEIGHT: f64 = 0.60;
 
 /// A rigid-body pose in the plane.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -46,10 +46,17 @@ pub struct Report {
     /// Mean forward speed over all successful trials, m/s.
     pub mean_speed: f64,
     pub mean_return: f64,
+    /// Mean of the reward's `p_y` (head height above the ground) over the steps of the
+    /// successful trials, m.
+    pub mean_head_height: f64,
 }
 
 impl Report {
-    fn new(per_terrain: Vec<TerrainReport>, trajectories: &[Trajectory]) -> Self {
+    fn new(
+        per_terrain: Vec<TerrainReport>,
+        trajectories: &[Trajectory],
+        terrains: &[Arc<Terrain>],
+    ) -> Self {
         let trials = trajectories.len();
         let successes: Vec<&Trajectory> =
             trajectories.iter().filter(|t| t.outcome.success).collect();
@@ -72,6 +79,21 @@ impl Report {
                 &mut trajectories.iter().map(Trajectory::total_reward),
                 trials,
             ),
+            mean_head_height: {
+                let heights: Vec<f64> = successes
+                    .iter()
+                    .flat_map(|t| {
+                        let terrain = terrains
+                            .iter()
+                            .find(|x| x.name == t.terrain)
+                            .expect("every trajectory's terrain is evaluated");
+                        t.states
+                            .iter()
+                            .map(|s| crate::task::head_height(s, terrain))
+                    })
+                    .collect();
+                mean(&mut heights.iter().copied(), heights.len())
+            },
         }
     }
 
@@ -162,5 +184,26 @@ where
             }
         })
         .collect();
-    Ok((Report::new(per_terrain, &trajectories), trajectories))
+    Ok((
+        Report::new(per_terrain, &trajectories, terrains),
+        trajectories,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trial_seeds_are_fixed_and_distinct() {
+        let mut seeds: Vec<u64> = ["train-00", "train-01", "test-00"]
+            .iter()
+            .flat_map(|n| (0..5).map(move |k| trial_seed(0, n, k)))
+            .collect();
+        assert_eq!(trial_seed(0, "train-00", 3), seeds[3]);
+        seeds.sort();
+        seeds.dedup();
+        assert_eq!(seeds.len(), 15);
+        assert_ne!(trial_seed(1, "train-00", 0), trial_seed(0, "train-00", 0));
+    }
 }

@@ -8,6 +8,7 @@
 
 pub mod biped;
 pub mod evaluation;
+pub mod fpu;
 pub mod io;
 pub mod render;
 pub mod rollout;

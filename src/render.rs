@@ -27,7 +27,10 @@ const TRUNK: RGBColor = RGBColor(40, 40, 40);
 pub fn check_path(path: &Path) -> Result<()> {
     match path.extension().and_then(|e| e.to_str()) {
         Some("png" | "svg") => Ok(()),
-        _ => bail!("cannot render to {}: use a .png or .svg file name", path.display()),
+        _ => bail!(
+            "cannot render to {}: use a .png or .svg file name",
+            path.display()
+        ),
     }
 }
 

@@ -190,3 +190,68 @@ pub fn run_trial(
     traj.noise_seed = noise_seed;
     Ok(traj)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::task::ZERO_ACTION;
+    use crate::terrain::TerrainSpec;
+
+    struct Limp;
+
+    impl Controller for Limp {
+        fn act(&mut self, _: &Observation) -> Action {
+            ZERO_ACTION
+        }
+    }
+
+    fn terrain() -> Arc<Terrain> {
+        Arc::new(Terrain::generate("rollout", 5, TerrainSpec::default()))
+    }
+
+    #[test]
+    fn a_limp_walker_falls_and_the_trajectory_is_consistent() {
+        let config = RolloutConfig {
+            steps: 200,
+            ..RolloutConfig::default()
+        };
+        let t = run_trial(&terrain(), &SimConfig::default(), &mut Limp, &config, 1).unwrap();
+        assert_eq!(t.states.len(), 201);
+        assert_eq!(
+            (t.features.len(), t.actions.len(), t.rewards.len()),
+            (200, 200, 200)
+        );
+        let (failure, step) = t
+            .outcome
+            .failure
+            .expect("without torques the walker collapses");
+        assert!(!t.outcome.success);
+        assert!(step < 150, "{failure:?} at {step}");
+        for k in 0..t.len() {
+            let r = task::reward(&config.reward, &t.states[k], &t.actions[k], &terrain());
+            assert_eq!(r, t.rewards[k]);
+            assert_eq!(
+                t.features[k],
+                task::features(&t.states[k], t.foot_contacts[k], &terrain())
+            );
+        }
+    }
+
+    #[test]
+    fn stopping_at_failure_keeps_the_same_outcome() {
+        let full = RolloutConfig {
+            steps: 200,
+            ..RolloutConfig::default()
+        };
+        let short = RolloutConfig {
+            stop_at_failure: true,
+            ..full
+        };
+        let a = run_trial(&terrain(), &SimConfig::default(), &mut Limp, &full, 1).unwrap();
+        let b = run_trial(&terrain(), &SimConfig::default(), &mut Limp, &short, 1).unwrap();
+        assert_eq!(a.outcome.failure, b.outcome.failure);
+        let step = b.outcome.failure.unwrap().1;
+        assert_eq!(b.len(), step);
+        assert_eq!(&a.states[..=step], &b.states[..]);
+    }
+}

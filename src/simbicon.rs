@@ -9,6 +9,8 @@
 //! policies do not). The ground's slope angle a little ahead of the hip shifts the
 //! torso, swing-hip, swing-knee and stance-ankle targets by per-gait gains
 //! ([`SlopeGains`]), so the walker leans into climbs and lifts its feet over them.
+//! And one for the paper's speed target: the torso leans back when the walker is too
+//! fast and forward when too slow ([`SpeedGains`]).
 
 use std::path::Path;
 
@@ -82,6 +84,16 @@ pub struct SlopeGains {
     pub stance_ankle: f64,
 }
 
+/// Speed regulation through the torso: its target leans back by `torso` rad per m/s
+/// of forward speed above `target` (and forward below it).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeedGains {
+    /// The speed to hold, m/s.
+    pub target: f64,
+    pub torso: f64,
+}
+
 /// A SIMBICON gait: what `experiments/simbicon.toml` holds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -89,6 +101,8 @@ pub struct Gait {
     pub gains: Gains,
     #[serde(default)]
     pub slope: SlopeGains,
+    #[serde(default)]
+    pub speed: SpeedGains,
     /// States 0 (after the stance foot lands) and 1 (until the swing foot lands).
     pub states: [StateTargets; 2],
     /// Shortest time in state 1 before a touchdown may end it, s.
@@ -151,6 +165,10 @@ impl Gait {
             .all(|g| g.is_finite())
                 && sl.look_ahead >= 0.0,
             "slope gains must be finite and look_ahead ≥ 0"
+        );
+        ensure!(
+            self.speed.target.is_finite() && self.speed.torso.is_finite(),
+            "speed gains must be finite"
         );
         Ok(())
     }
@@ -223,6 +241,7 @@ impl Controller for Simbicon {
         targets.swing_hip += slope.swing_hip * alpha;
         targets.swing_knee += slope.swing_knee * alpha;
         targets.stance_ankle += slope.stance_ankle * alpha;
+        targets.torso += self.gait.speed.torso * (s[NQ + biped::X] - self.gait.speed.target);
         let gains = self.gait.gains;
         let (stance, swing) = (self.stance(), self.stance().other());
         let angle = |leg: Leg, j: Joint| s[3 + leg.joint(j)];
@@ -309,6 +328,8 @@ mod tests {
         let mut c = Simbicon::new(gait, terrain);
         let mut s = [0.0; biped::STATE_DIM];
         s[biped::ANGLE] = 0.1;
+        // At the target speed on the flat run-up, no slope or speed feedback acts.
+        s[NQ + biped::X] = gait.speed.target;
         let f = [0.0; crate::task::FEATURE_DIM];
         let obs = Observation {
             step: 0,
@@ -324,5 +345,36 @@ mod tests {
             (sum + torso).abs() < 1e-9,
             "hip torques {sum} vs torso {torso}"
         );
+    }
+}
+
+#[cfg(test)]
+mod walking {
+    use super::*;
+    use crate::rollout::{RolloutConfig, run_trial};
+    use crate::simulator::SimConfig;
+
+    #[test]
+    fn the_committed_gait_walks_a_training_terrain_at_the_target_speed() {
+        let terrain = Arc::new(crate::terrain::resolve("train-00").unwrap());
+        let gait = Gait::load(&Gait::default_path()).unwrap();
+        let mut c = Simbicon::new(gait, terrain.clone());
+        let t = run_trial(
+            &terrain,
+            &SimConfig::default(),
+            &mut c,
+            &RolloutConfig::default(),
+            0,
+        )
+        .unwrap();
+        assert!(t.outcome.success, "{:?}", t.outcome);
+        assert!(
+            (1.0..1.4).contains(&t.outcome.mean_speed),
+            "{:?}",
+            t.outcome
+        );
+        // The machine alternated legs: both feet carried the walker.
+        let steps_on = |leg: usize| t.foot_contacts.iter().filter(|c| c[leg]).count();
+        assert!(steps_on(0) > 150 && steps_on(1) > 150);
     }
 }

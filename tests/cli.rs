@@ -3,7 +3,10 @@
 use std::process::Command;
 
 fn demo(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_demo")).args(args).output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_demo"))
+        .args(args)
+        .output()
+        .unwrap()
 }
 
 fn last_json(out: &std::process::Output) -> serde_json::Value {
@@ -27,7 +30,11 @@ fn demo_prints_a_table_then_a_json_summary_and_renders() {
         "--render",
         png.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("train-00"), "{stdout}");
     let json = last_json(&out);
@@ -64,13 +71,23 @@ fn unknown_terrain_and_bad_terrain_file_fail_clearly() {
     let out = demo(&["--terrain", bad.to_str().unwrap()]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("breaks the terrain rules") && err.contains("2 m long"), "{err}");
+    assert!(
+        err.contains("breaks the terrain rules") && err.contains("2 m long"),
+        "{err}"
+    );
 
     let out = demo(&["--terrain", dir.join("missing.json").to_str().unwrap()]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read terrain file"));
 
-    let out = demo(&["--terrain", "train-00", "--render", dir.join("x.gif").to_str().unwrap(), "--steps", "10"]);
+    let out = demo(&[
+        "--terrain",
+        "train-00",
+        "--render",
+        dir.join("x.gif").to_str().unwrap(),
+        "--steps",
+        "10",
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains(".png or .svg"));
     std::fs::remove_dir_all(&dir).ok();
@@ -85,6 +102,10 @@ fn committed_terrains_obey_the_rules() {
         // Loading checks the segment and slope rules.
         assert_eq!(t.seed, terrain::fixed_seed(&t.name).unwrap());
         assert!(t.end_x() > 10.0, "{} is long enough for a trial", t.name);
-        assert!(t.segments.iter().any(|s| s.slope_deg != 0.0), "{} is rough", t.name);
+        assert!(
+            t.segments.iter().any(|s| s.slope_deg != 0.0),
+            "{} is rough",
+            t.name
+        );
     }
 }

@@ -37,6 +37,9 @@ enum What {
         /// Rapier solver substeps per physics step (default: the simulator's).
         #[arg(long)]
         solver_iterations: Option<usize>,
+        /// Flush denormal floats to zero (FTZ/DAZ) while timing.
+        #[arg(long)]
+        flush_denormals: bool,
     },
 }
 
@@ -45,8 +48,10 @@ fn sim(
     trials: usize,
     substeps: Option<usize>,
     solver_iterations: Option<usize>,
+    flush_denormals: bool,
 ) -> Result<()> {
     anyhow::ensure!(trials > 0, "--trials must be at least 1");
+    let flushed = flush_denormals && gps_biped::fpu::flush_denormals();
     let terrain = Arc::new(terrain::resolve(terrain)?);
     let gait = Gait::load(&Gait::default_path())?;
     let mut config = SimConfig::default();
@@ -83,6 +88,7 @@ fn sim(
             "trials": trials,
             "substeps": config.substeps,
             "solver_iterations": config.solver_iterations,
+            "flush_denormals": flushed,
         })
     );
     Ok(())
@@ -95,7 +101,14 @@ fn main() -> ExitCode {
             trials,
             substeps,
             solver_iterations,
-        } => sim(&terrain, trials, substeps, solver_iterations),
+            flush_denormals,
+        } => sim(
+            &terrain,
+            trials,
+            substeps,
+            solver_iterations,
+            flush_denormals,
+        ),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

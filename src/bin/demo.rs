@@ -97,6 +97,7 @@ fn run(args: Args) -> Result<()> {
         "trials": report.trials,
         "mean_speed": report.mean_speed,
         "mean_return": report.mean_return,
+        "mean_head_height": report.mean_head_height,
         "feature_dim": FEATURE_DIM,
         "control_dt": sim.control_dt,
         "steps": rollout.steps,

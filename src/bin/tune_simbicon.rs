@@ -44,47 +44,57 @@ struct Args {
     seed: u64,
 }
 
-/// The tuned numbers, as (pointer into the gait, scale of a unit step).
-fn params(g: &mut Gait) -> Vec<(&mut f64, f64)> {
+/// The tuned numbers: a pointer into the gait, the scale of a unit step, and bounds.
+/// The ankle gains are capped: the control step holds torques for 10 ms, and a stiffer
+/// servo on a 1 kg foot that lifts off the ground chatters between its torque limits.
+fn params(g: &mut Gait) -> Vec<(&mut f64, f64, f64, f64)> {
     let Gait {
         states: [s0, s1],
         gains,
         slope,
+        speed,
         ..
     } = g;
+    let free = f64::INFINITY;
     vec![
-        (s0.duration.as_mut().expect("state 0 has a duration"), 0.03),
-        (&mut s0.cv, 0.05),
-        (&mut s0.cd, 0.1),
-        (&mut s1.cd, 0.2),
-        (&mut s1.cv, 0.05),
-        (&mut s0.torso, 0.02),
-        (&mut s1.torso, 0.02),
-        (&mut s0.swing_hip, 0.05),
-        (&mut s1.swing_hip, 0.05),
-        (&mut s0.swing_knee, 0.1),
-        (&mut s1.swing_knee, 0.05),
-        (&mut s0.swing_ankle, 0.05),
-        (&mut s1.swing_ankle, 0.05),
-        (&mut s0.stance_knee, 0.03),
-        (&mut s1.stance_knee, 0.03),
-        (&mut s0.stance_ankle, 0.05),
-        (&mut s1.stance_ankle, 0.05),
-        (&mut gains.torso.kp, 30.0),
-        (&mut gains.torso.kd, 3.0),
-        (&mut gains.swing_hip.kp, 30.0),
-        (&mut gains.swing_hip.kd, 3.0),
-        (&mut gains.knee.kp, 30.0),
-        (&mut gains.knee.kd, 3.0),
-        (&mut gains.stance_ankle.kp, 30.0),
-        (&mut gains.stance_ankle.kd, 3.0),
-        (&mut gains.swing_ankle.kp, 5.0),
-        (&mut gains.swing_ankle.kd, 0.2),
-        (&mut slope.look_ahead, 0.05),
-        (&mut slope.torso, 0.1),
-        (&mut slope.swing_hip, 0.1),
-        (&mut slope.swing_knee, 0.2),
-        (&mut slope.stance_ankle, 0.1),
+        (
+            s0.duration.as_mut().expect("state 0 has a duration"),
+            0.03,
+            0.1,
+            0.5,
+        ),
+        (&mut s0.cv, 0.05, -free, free),
+        (&mut s0.cd, 0.1, -free, free),
+        (&mut s1.cd, 0.2, -free, free),
+        (&mut s1.cv, 0.05, -free, free),
+        (&mut s0.torso, 0.02, -free, free),
+        (&mut s1.torso, 0.02, -free, free),
+        (&mut s0.swing_hip, 0.05, -free, free),
+        (&mut s1.swing_hip, 0.05, -free, free),
+        (&mut s0.swing_knee, 0.1, -free, free),
+        (&mut s1.swing_knee, 0.05, -free, free),
+        (&mut s0.swing_ankle, 0.05, -free, free),
+        (&mut s1.swing_ankle, 0.05, -free, free),
+        (&mut s0.stance_knee, 0.03, -free, free),
+        (&mut s1.stance_knee, 0.03, -free, free),
+        (&mut s0.stance_ankle, 0.05, -free, free),
+        (&mut s1.stance_ankle, 0.05, -free, free),
+        (&mut gains.torso.kp, 30.0, 0.0, free),
+        (&mut gains.torso.kd, 3.0, 0.0, free),
+        (&mut gains.swing_hip.kp, 30.0, 0.0, free),
+        (&mut gains.swing_hip.kd, 3.0, 0.0, free),
+        (&mut gains.knee.kp, 30.0, 0.0, free),
+        (&mut gains.knee.kd, 3.0, 0.0, free),
+        (&mut gains.stance_ankle.kp, 15.0, 0.0, 150.0),
+        (&mut gains.stance_ankle.kd, 0.3, 0.0, 3.0),
+        (&mut gains.swing_ankle.kp, 5.0, 0.0, 40.0),
+        (&mut gains.swing_ankle.kd, 0.2, 0.0, 1.5),
+        (&mut slope.look_ahead, 0.05, 0.0, 1.0),
+        (&mut slope.torso, 0.1, -free, free),
+        (&mut slope.swing_hip, 0.1, -free, free),
+        (&mut slope.swing_knee, 0.2, -free, free),
+        (&mut slope.stance_ankle, 0.1, -free, free),
+        (&mut speed.torso, 0.05, -free, free),
     ]
 }
 
@@ -111,8 +121,15 @@ fn score(gait: &Gait, terrains: &[Arc<Terrain>], trials: usize) -> Result<(f64, 
         .sum::<f64>()
         / trajs.len() as f64;
     let speed: f64 = trajs.iter().map(|t| t.outcome.mean_speed).sum::<f64>() / trajs.len() as f64;
+    // Mostly survival and success; then the paper's speed; a little of the reward per
+    // step, which prefers gaits that do not waste torque.
+    let reward_per_step = trajs
+        .iter()
+        .map(|t| t.total_reward() / t.len().max(1) as f64)
+        .sum::<f64>()
+        / trajs.len() as f64;
     Ok((
-        survived + report.success_rate - 2.0 * (speed - 1.2).abs(),
+        survived + report.success_rate - 2.0 * (speed - 1.2).abs() + 0.01 * reward_per_step,
         report.success_rate,
         speed,
     ))
@@ -136,12 +153,9 @@ fn run(args: Args) -> Result<()> {
         let mut improved = false;
         for _ in 0..args.lambda {
             let mut cand = best;
-            for (p, scale) in params(&mut cand) {
+            for (p, scale, lo, hi) in params(&mut cand) {
                 let z: f64 = rng.sample(StandardNormal);
-                *p += args.sigma * scale * z / 0.08;
-                if scale >= 1.0 {
-                    *p = p.max(0.0);
-                }
+                *p = (*p + args.sigma * scale * z / 0.08).clamp(lo, hi);
             }
             let (s, sr, sp) = score(&cand, &terrains, args.trials)?;
             if s > best_score {
