@@ -106,6 +106,17 @@ pub fn rollout(
     controller: &mut dyn Controller,
     config: &RolloutConfig,
 ) -> Result<Trajectory> {
+    rollout_observed(sim, controller, config, |_| {})
+}
+
+/// [`rollout`], calling `before_step` with the simulator before every step (DDP uses
+/// it to keep a snapshot of each step's starting point).
+pub fn rollout_observed(
+    sim: &mut Simulator,
+    controller: &mut dyn Controller,
+    config: &RolloutConfig,
+    mut before_step: impl FnMut(&Simulator),
+) -> Result<Trajectory> {
     let terrain = sim.terrain().clone();
     let dt = sim.config().control_dt;
     let mut traj = Trajectory {
@@ -138,6 +149,7 @@ pub fn rollout(
             foot_contact: contact,
         };
         let action = controller.act(&obs);
+        before_step(sim);
         let reward = task::reward(&config.reward, &state, &action, &terrain);
         let info = sim
             .step(&action)

@@ -1,0 +1,268 @@
+//! The maximum-entropy result of DDP: the time-varying linear-Gaussian controller
+//! `p(u_t | x_t) = N(û_t + K_t (x_t − x̂_t), Σ_t)`, `Σ_t = T · (−Q_uu)⁻¹` for a temperature T.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, ensure};
+use nalgebra::{DMatrix, DVector};
+use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use super::{Gains, Matrix, Rollout};
+use crate::biped::{ACTION_DIM, Action};
+use crate::rollout::{Controller, Observation};
+
+/// A linear-Gaussian trajectory distribution, stored row-major so it serializes plainly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinearGaussian {
+    pub state_dim: usize,
+    pub action_dim: usize,
+    /// Nominal states x̂_t, one per step.
+    pub states: Vec<Vec<f64>>,
+    /// Nominal actions û_t.
+    pub actions: Vec<Vec<f64>>,
+    /// Feedback gains K_t, `action_dim × state_dim`, row-major.
+    pub gains: Vec<Vec<f64>>,
+    /// Lower Cholesky factors of Σ_t, `action_dim × action_dim`, row-major.
+    pub cov_chol: Vec<Vec<f64>>,
+}
+
+fn row_major(m: &Matrix) -> Vec<f64> {
+    (0..m.nrows())
+        .flat_map(|i| (0..m.ncols()).map(move |j| m[(i, j)]))
+        .collect()
+}
+
+impl LinearGaussian {
+    /// Builds the distribution around a DDP solution's nominal trajectory.
+    pub fn from_solution<A>(rollout: &Rollout<A>, gains: &Gains, temperature: f64) -> Result<Self> {
+        ensure!(
+            temperature > 0.0 && temperature.is_finite(),
+            "temperature must be positive"
+        );
+        let horizon = rollout.actions.len();
+        let n = rollout.states[0].len();
+        let m = rollout.actions[0].len();
+        let mut cov_chol = Vec::with_capacity(horizon);
+        for (t, quu) in gains.q_uu.iter().enumerate() {
+            let chol = (-quu)
+                .cholesky()
+                .with_context(|| format!("Q_uu is not negative definite at step {t}"))?;
+            let cov = chol.inverse() * temperature;
+            let l = cov
+                .cholesky()
+                .with_context(|| format!("covariance is not positive definite at step {t}"))?
+                .l();
+            cov_chol.push(row_major(&l));
+        }
+        let dist = Self {
+            state_dim: n,
+            action_dim: m,
+            states: rollout.states[..horizon]
+                .iter()
+                .map(|x| x.as_slice().to_vec())
+                .collect(),
+            actions: rollout
+                .actions
+                .iter()
+                .map(|u| u.as_slice().to_vec())
+                .collect(),
+            gains: gains.gains.iter().map(row_major).collect(),
+            cov_chol,
+        };
+        dist.validate()?;
+        Ok(dist)
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.actions.len()
+    }
+
+    fn validate(&self) -> Result<()> {
+        let (n, m, h) = (self.state_dim, self.action_dim, self.horizon());
+        ensure!(
+            self.states.len() == h && self.gains.len() == h && self.cov_chol.len() == h,
+            "inconsistent horizon"
+        );
+        for t in 0..h {
+            ensure!(
+                self.states[t].len() == n
+                    && self.actions[t].len() == m
+                    && self.gains[t].len() == m * n
+                    && self.cov_chol[t].len() == m * m,
+                "inconsistent dimensions at step {t}"
+            );
+        }
+        let all = self
+            .states
+            .iter()
+            .chain(&self.actions)
+            .chain(&self.gains)
+            .chain(&self.cov_chol);
+        ensure!(
+            all.flatten().all(|v| v.is_finite()),
+            "the distribution contains a non-finite number"
+        );
+        for (t, l) in self.cov_chol.iter().enumerate() {
+            ensure!(
+                (0..m).all(|i| l[i * m + i] > 0.0),
+                "covariance factor at step {t} is singular"
+            );
+        }
+        Ok(())
+    }
+
+    fn gain(&self, t: usize) -> DMatrix<f64> {
+        DMatrix::from_row_slice(self.action_dim, self.state_dim, &self.gains[t])
+    }
+
+    fn chol(&self, t: usize) -> DMatrix<f64> {
+        DMatrix::from_row_slice(self.action_dim, self.action_dim, &self.cov_chol[t])
+    }
+
+    /// The mean action at step t for state x.
+    pub fn mean(&self, t: usize, x: &[f64]) -> DVector<f64> {
+        let dx = DVector::from_column_slice(x) - DVector::from_column_slice(&self.states[t]);
+        DVector::from_column_slice(&self.actions[t]) + self.gain(t) * dx
+    }
+
+    /// `log p(u | x)` at step t.
+    pub fn log_prob(&self, t: usize, x: &[f64], u: &[f64]) -> f64 {
+        let l = self.chol(t);
+        let diff = DVector::from_column_slice(u) - self.mean(t, x);
+        let z = l
+            .solve_lower_triangular(&diff)
+            .expect("validated factors have a positive diagonal");
+        let log_det: f64 = (0..self.action_dim).map(|i| l[(i, i)].ln()).sum();
+        -0.5 * z.norm_squared()
+            - log_det
+            - 0.5 * self.action_dim as f64 * (2.0 * std::f64::consts::PI).ln()
+    }
+
+    /// A draw of the action at step t for state x.
+    pub fn sample(&self, t: usize, x: &[f64], rng: &mut impl rand::Rng) -> DVector<f64> {
+        let z = DVector::from_fn(self.action_dim, |_, _| StandardNormal.sample(rng));
+        self.mean(t, x) + self.chol(t) * z
+    }
+
+    /// Reads a saved distribution, checking it.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let dist: Self = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a trajectory distribution", path.display()))?;
+        dist.validate()
+            .with_context(|| format!("{} is corrupt", path.display()))?;
+        Ok(dist)
+    }
+
+    /// Saves the distribution (atomically).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        crate::io::write_atomic(path, serde_json::to_string(self)?.as_bytes())
+    }
+}
+
+/// The distribution as a biped controller: samples `u_t ~ p(u_t | x_t)` (or plays the
+/// mean with `stochastic = false`), with its own seeded generator.
+pub struct LinearGaussianController<'a> {
+    pub dist: &'a LinearGaussian,
+    pub stochastic: bool,
+    rng: Xoshiro256PlusPlus,
+    seed: u64,
+}
+
+impl<'a> LinearGaussianController<'a> {
+    pub fn new(dist: &'a LinearGaussian, stochastic: bool, seed: u64) -> Self {
+        Self {
+            dist,
+            stochastic,
+            rng: Xoshiro256PlusPlus::seed_from_u64(seed),
+            seed,
+        }
+    }
+}
+
+impl Controller for LinearGaussianController<'_> {
+    fn reset(&mut self) {
+        self.rng = Xoshiro256PlusPlus::seed_from_u64(self.seed);
+    }
+
+    fn act(&mut self, obs: &Observation) -> Action {
+        let t = obs.step.min(self.dist.horizon() - 1);
+        let u = if self.stochastic {
+            self.dist.sample(t, obs.state, &mut self.rng)
+        } else {
+            self.dist.mean(t, obs.state)
+        };
+        std::array::from_fn(|i| if i < ACTION_DIM { u[i] } else { 0.0 })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dist() -> LinearGaussian {
+        LinearGaussian {
+            state_dim: 2,
+            action_dim: 2,
+            states: vec![vec![1.0, -1.0]],
+            actions: vec![vec![0.5, 2.0]],
+            gains: vec![vec![0.3, -0.2, 0.1, 0.4]],
+            cov_chol: vec![vec![2.0, 0.0, 0.6, 0.5]],
+        }
+    }
+
+    #[test]
+    fn log_prob_matches_a_direct_gaussian_density() {
+        let d = dist();
+        let (x, u) = ([1.5, 0.0], [0.2, 3.0]);
+        // By hand: mean = û + K (x − x̂), Σ = L Lᵀ, density of a 2-d Gaussian.
+        let dx = [0.5, 1.0];
+        let mean = [
+            0.5 + 0.3 * dx[0] - 0.2 * dx[1],
+            2.0 + 0.1 * dx[0] + 0.4 * dx[1],
+        ];
+        let (l11, l21, l22) = (2.0, 0.6, 0.5);
+        let (s11, s12, s22) = (l11 * l11, l11 * l21, l21 * l21 + l22 * l22);
+        let det = s11 * s22 - s12 * s12;
+        let (e1, e2) = (u[0] - mean[0], u[1] - mean[1]);
+        let quad = (s22 * e1 * e1 - 2.0 * s12 * e1 * e2 + s11 * e2 * e2) / det;
+        let expected = -0.5 * quad - 0.5 * (det * (2.0 * std::f64::consts::PI).powi(2)).ln();
+        assert!((d.log_prob(0, &x, &u) - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn samples_have_the_distributions_mean_and_covariance() {
+        let d = dist();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let n = 200_000;
+        let x = [1.0, -1.0];
+        let draws: Vec<DVector<f64>> = (0..n).map(|_| d.sample(0, &x, &mut rng)).collect();
+        let mean = draws.iter().fold(DVector::zeros(2), |a, b| a + b) / n as f64;
+        assert!((mean[0] - 0.5).abs() < 0.02 && (mean[1] - 2.0).abs() < 0.01);
+        let c12 = draws
+            .iter()
+            .map(|u| (u[0] - 0.5) * (u[1] - 2.0))
+            .sum::<f64>()
+            / n as f64;
+        assert!((c12 - 1.2).abs() < 0.03, "covariance {c12}");
+    }
+
+    #[test]
+    fn corrupt_files_are_rejected() {
+        let mut d = dist();
+        d.cov_chol[0][0] = f64::NAN;
+        assert!(d.validate().is_err());
+        let dir = std::env::temp_dir().join(format!("lg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("d.json");
+        dist().save(&p).unwrap();
+        assert_eq!(LinearGaussian::load(&p).unwrap(), dist());
+        std::fs::write(&p, "{}").unwrap();
+        assert!(LinearGaussian::load(&p).is_err());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,360 @@
+//! Differential dynamic programming (iterative LQG), maximizing a sum of rewards over a
+//! fixed horizon, and the linear-Gaussian trajectory distribution it yields.
+//!
+//! The solver is generic over a [`Problem`] (dynamics plus reward): it runs on toy
+//! systems in the tests and on the biped in [`biped`]. Each iteration linearizes the
+//! dynamics and expands the reward to second order around the nominal trajectory,
+//! runs the backward pass (Q-function expansions, gains `k_t`, `K_t`) with a
+//! Levenberg–Marquardt term keeping `Q_uu` negative definite, and a forward pass with a
+//! backtracking line search on the step `α` of `u = û + α k + K (x − x̂)`.
+
+pub mod biped;
+mod gaussian;
+
+use std::time::Instant;
+
+use anyhow::{Result, bail, ensure};
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+pub use gaussian::{LinearGaussian, LinearGaussianController};
+
+pub type Vector = DVector<f64>;
+pub type Matrix = DMatrix<f64>;
+
+/// Linear dynamics around a nominal step: `x_{t+1} ≈ x̂_{t+1} + f_x δx + f_u δu`.
+#[derive(Debug, Clone)]
+pub struct Linearization {
+    pub fx: Matrix,
+    pub fu: Matrix,
+}
+
+/// Second-order expansion of one step's reward around `(x̂_t, û_t)`.
+#[derive(Debug, Clone)]
+pub struct QuadraticReward {
+    pub rx: Vector,
+    pub ru: Vector,
+    pub rxx: Matrix,
+    pub ruu: Matrix,
+    pub rux: Matrix,
+}
+
+/// A trajectory of the deterministic dynamics: `states` has one more entry than
+/// `actions` and `rewards`. `aux` is whatever the problem needs to linearize it
+/// (the biped keeps simulator snapshots).
+#[derive(Clone)]
+pub struct Rollout<A> {
+    pub states: Vec<Vector>,
+    pub actions: Vec<Vector>,
+    pub rewards: Vec<f64>,
+    pub aux: A,
+}
+
+impl<A> Rollout<A> {
+    pub fn total_reward(&self) -> f64 {
+        self.rewards.iter().sum()
+    }
+}
+
+/// A feedback law for forward passes: `u_t = û_t + α k_t + K_t (x − x̂_t)`.
+pub struct Feedback<'a> {
+    pub states: &'a [Vector],
+    pub actions: &'a [Vector],
+    pub k: &'a [Vector],
+    pub gains: &'a [Matrix],
+    pub alpha: f64,
+}
+
+impl Feedback<'_> {
+    pub fn action(&self, t: usize, x: &Vector) -> Vector {
+        &self.actions[t] + self.alpha * &self.k[t] + &self.gains[t] * (x - &self.states[t])
+    }
+}
+
+/// What DDP optimizes: dynamics and a per-step reward over a fixed horizon from a
+/// fixed start.
+pub trait Problem: Sync {
+    type Aux: Send + Sync;
+    fn horizon(&self) -> usize;
+    /// Runs the dynamics under a feedback law. An error (a blow-up) makes the
+    /// solver back off.
+    fn rollout(&self, policy: &Feedback) -> Result<Rollout<Self::Aux>>;
+    /// The dynamics' Jacobians at every step of a rollout.
+    fn linearize(&self, rollout: &Rollout<Self::Aux>) -> Result<Vec<Linearization>>;
+    /// The reward's expansion at every step of a rollout.
+    fn quadratize(&self, rollout: &Rollout<Self::Aux>) -> Vec<QuadraticReward>;
+}
+
+/// Solver settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DdpConfig {
+    pub iterations: usize,
+    /// Initial Levenberg–Marquardt regularization of `Q_uu`.
+    pub mu_init: f64,
+    /// Below this the regularization is switched off (set to 0).
+    pub mu_min: f64,
+    /// Above this the solver gives up improving and stops.
+    pub mu_max: f64,
+    /// Factor by which the regularization rises after a failure and falls after a success.
+    pub mu_factor: f64,
+    /// Smallest line-search step tried before raising the regularization.
+    pub min_alpha: f64,
+    /// Stop when an accepted step improves the return by less than this fraction.
+    pub tolerance: f64,
+}
+
+impl Default for DdpConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 20,
+            mu_init: 1e-4,
+            mu_min: 1e-6,
+            mu_max: 1e10,
+            mu_factor: 4.0,
+            min_alpha: 1.0 / 64.0,
+            tolerance: 1e-4,
+        }
+    }
+}
+
+impl DdpConfig {
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            self.mu_init >= 0.0 && self.mu_init.is_finite(),
+            "ddp.mu_init must be ≥ 0"
+        );
+        ensure!(
+            self.mu_min > 0.0 && self.mu_max > self.mu_min,
+            "ddp.mu_min must be > 0 and below mu_max"
+        );
+        ensure!(self.mu_factor > 1.0, "ddp.mu_factor must be > 1");
+        ensure!(
+            self.min_alpha > 0.0 && self.min_alpha <= 1.0,
+            "ddp.min_alpha must be in (0, 1]"
+        );
+        ensure!(self.tolerance >= 0.0, "ddp.tolerance must be ≥ 0");
+        Ok(())
+    }
+}
+
+/// One iteration's report.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Iteration {
+    pub iteration: usize,
+    /// Return of the nominal trajectory after this iteration.
+    pub expected_return: f64,
+    pub improvement: f64,
+    /// Accepted line-search step, 0 if none was accepted.
+    pub alpha: f64,
+    pub mu: f64,
+    pub seconds: f64,
+}
+
+/// The backward pass's output around one nominal trajectory.
+#[derive(Debug, Clone)]
+pub struct Gains {
+    pub k: Vec<Vector>,
+    pub gains: Vec<Matrix>,
+    /// The (regularized) `Q_uu` of every step, negative definite.
+    pub q_uu: Vec<Matrix>,
+    /// Predicted improvement for a step α: `α d1 + α² d2`.
+    pub d1: f64,
+    pub d2: f64,
+}
+
+/// What [`solve`] returns: the final nominal trajectory and the gains around it.
+pub struct Solution<A> {
+    pub rollout: Rollout<A>,
+    pub gains: Gains,
+    pub history: Vec<Iteration>,
+}
+
+/// Central finite differences of `f` at `x`: column j is `(f(x + ε e_j) − f(x − ε e_j)) / 2ε`.
+pub fn central_differences(
+    mut f: impl FnMut(&Vector) -> Result<Vector>,
+    x: &Vector,
+    eps: f64,
+) -> Result<Matrix> {
+    let mut columns = Vec::with_capacity(x.len());
+    for j in 0..x.len() {
+        let mut xp = x.clone();
+        xp[j] += eps;
+        let mut xm = x.clone();
+        xm[j] -= eps;
+        columns.push((f(&xp)? - f(&xm)?) / (2.0 * eps));
+    }
+    Ok(Matrix::from_columns(&columns))
+}
+
+/// The backward pass. Fails if some `Q_uu − μI` is not negative definite or a
+/// number is not finite.
+pub fn backward_pass(lin: &[Linearization], quad: &[QuadraticReward], mu: f64) -> Result<Gains> {
+    let horizon = lin.len();
+    ensure!(quad.len() == horizon, "one reward expansion per step");
+    let n = lin.first().map_or(0, |l| l.fx.nrows());
+    let m = lin.first().map_or(0, |l| l.fu.ncols());
+    let mut vx = Vector::zeros(n);
+    let mut vxx = Matrix::zeros(n, n);
+    let mut k = vec![Vector::zeros(m); horizon];
+    let mut gains = vec![Matrix::zeros(m, n); horizon];
+    let mut q_uu_all = vec![Matrix::zeros(m, m); horizon];
+    let (mut d1, mut d2) = (0.0, 0.0);
+    for t in (0..horizon).rev() {
+        let (l, q) = (&lin[t], &quad[t]);
+        let fxt_vxx = l.fx.transpose() * &vxx;
+        let fut_vxx = l.fu.transpose() * &vxx;
+        let qx = &q.rx + l.fx.transpose() * &vx;
+        let qu = &q.ru + l.fu.transpose() * &vx;
+        let qxx = &q.rxx + &fxt_vxx * &l.fx;
+        let quu = &q.ruu + &fut_vxx * &l.fu;
+        let qux = &q.rux + &fut_vxx * &l.fx;
+        let mut quu_reg = quu.clone();
+        for i in 0..m {
+            quu_reg[(i, i)] -= mu;
+        }
+        let quu_reg = 0.5 * (&quu_reg + quu_reg.transpose());
+        let Some(chol) = (-&quu_reg).cholesky() else {
+            bail!("Q_uu is not negative definite at step {t} (μ = {mu:.3e})");
+        };
+        // k = −Q_uu⁻¹ Q_u = (−Q_uu)⁻¹ Q_u, and likewise K.
+        let kt = chol.solve(&qu);
+        let big_k = chol.solve(&qux);
+        ensure!(
+            kt.iter().chain(big_k.iter()).all(|v| v.is_finite()),
+            "non-finite gains at step {t}"
+        );
+        let kt_quu = big_k.transpose() * &quu;
+        vx = &qx + &kt_quu * &kt + big_k.transpose() * &qu + qux.transpose() * &kt;
+        vxx = &qxx + &kt_quu * &big_k + big_k.transpose() * &qux + qux.transpose() * &big_k;
+        vxx = 0.5 * (&vxx + vxx.transpose());
+        d1 += kt.dot(&qu);
+        d2 += 0.5 * kt.dot(&(&quu * &kt));
+        k[t] = kt;
+        gains[t] = big_k;
+        q_uu_all[t] = quu_reg;
+    }
+    ensure!(
+        vx.iter().chain(vxx.iter()).all(|v| v.is_finite()),
+        "non-finite value function"
+    );
+    Ok(Gains {
+        k,
+        gains,
+        q_uu: q_uu_all,
+        d1,
+        d2,
+    })
+}
+
+/// Raises μ until the backward pass succeeds, or fails past `mu_max`.
+fn regularized_backward_pass(
+    lin: &[Linearization],
+    quad: &[QuadraticReward],
+    mu: &mut f64,
+    config: &DdpConfig,
+) -> Result<Gains> {
+    loop {
+        match backward_pass(lin, quad, *mu) {
+            Ok(g) => return Ok(g),
+            Err(e) => {
+                *mu = (*mu * config.mu_factor).max(config.mu_min);
+                if *mu > config.mu_max {
+                    return Err(e.context("regularization exceeded mu_max"));
+                }
+            }
+        }
+    }
+}
+
+/// Runs DDP from `initial` (a rollout of the problem's dynamics, e.g. the
+/// demonstration) and returns the improved trajectory with the gains around it.
+/// `report` sees every iteration.
+pub fn solve<P: Problem>(
+    problem: &P,
+    initial: Rollout<P::Aux>,
+    config: &DdpConfig,
+    mut report: impl FnMut(&Iteration),
+) -> Result<Solution<P::Aux>> {
+    config.validate()?;
+    let mut nominal = initial;
+    ensure!(
+        nominal.rewards.iter().all(|r| r.is_finite()),
+        "the initial trajectory's rewards are not finite"
+    );
+    let mut mu = config.mu_init;
+    let mut history = Vec::new();
+    for iteration in 0..config.iterations {
+        let start = Instant::now();
+        let lin = problem.linearize(&nominal)?;
+        let quad = problem.quadratize(&nominal);
+        let mut accepted = None;
+        while accepted.is_none() && mu <= config.mu_max {
+            let gains = regularized_backward_pass(&lin, &quad, &mut mu, config)?;
+            let mut alpha = 1.0;
+            while alpha >= config.min_alpha {
+                let feedback = Feedback {
+                    states: &nominal.states,
+                    actions: &nominal.actions,
+                    k: &gains.k,
+                    gains: &gains.gains,
+                    alpha,
+                };
+                if let Ok(candidate) = problem.rollout(&feedback) {
+                    let improvement = candidate.total_reward() - nominal.total_reward();
+                    if improvement.is_finite() && improvement > 0.0 {
+                        accepted = Some((candidate, alpha, improvement));
+                        break;
+                    }
+                }
+                alpha *= 0.5;
+            }
+            if accepted.is_none() {
+                // No step helped: trust the model less.
+                mu = (mu * config.mu_factor).max(config.mu_min);
+            }
+        }
+        let Some((candidate, alpha, improvement)) = accepted else {
+            history.push(Iteration {
+                iteration,
+                expected_return: nominal.total_reward(),
+                improvement: 0.0,
+                alpha: 0.0,
+                mu,
+                seconds: start.elapsed().as_secs_f64(),
+            });
+            report(history.last().expect("just pushed"));
+            break;
+        };
+        nominal = candidate;
+        mu /= config.mu_factor;
+        if mu < config.mu_min {
+            mu = 0.0;
+        }
+        history.push(Iteration {
+            iteration,
+            expected_return: nominal.total_reward(),
+            improvement,
+            alpha,
+            mu,
+            seconds: start.elapsed().as_secs_f64(),
+        });
+        report(history.last().expect("just pushed"));
+        if improvement < config.tolerance * nominal.total_reward().abs() {
+            break;
+        }
+    }
+    // The distribution is centred on the final trajectory: gains around it, α = 0.
+    let lin = problem.linearize(&nominal)?;
+    let quad = problem.quadratize(&nominal);
+    let mut mu_final = mu;
+    let gains = regularized_backward_pass(&lin, &quad, &mut mu_final, config)?;
+    Ok(Solution {
+        rollout: nominal,
+        gains,
+        history,
+    })
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,306 @@
+//! DDP against problems with known answers.
+
+use anyhow::Result;
+
+use super::*;
+
+/// `x' = A x + B u + c`, reward `−½ xᵀQx + qᵀx − ½ uᵀRu`.
+struct LinearQuadratic {
+    a: Matrix,
+    b: Matrix,
+    c: Vector,
+    q: Matrix,
+    q_lin: Vector,
+    r: Matrix,
+    x0: Vector,
+    horizon: usize,
+}
+
+impl LinearQuadratic {
+    fn new() -> Self {
+        Self {
+            a: Matrix::from_row_slice(3, 3, &[1.0, 0.1, 0.0, -0.2, 0.95, 0.1, 0.05, 0.0, 1.02]),
+            b: Matrix::from_row_slice(3, 2, &[0.0, 0.1, 0.2, 0.0, 0.05, 0.1]),
+            c: Vector::from_vec(vec![0.01, -0.02, 0.03]),
+            q: Matrix::from_row_slice(3, 3, &[2.0, 0.3, 0.0, 0.3, 1.0, 0.1, 0.0, 0.1, 0.5]),
+            q_lin: Vector::from_vec(vec![0.2, -0.1, 0.3]),
+            r: Matrix::from_row_slice(2, 2, &[0.5, 0.1, 0.1, 0.3]),
+            x0: Vector::from_vec(vec![1.0, -0.5, 0.8]),
+            horizon: 12,
+        }
+    }
+
+    fn reward(&self, x: &Vector, u: &Vector) -> f64 {
+        -0.5 * x.dot(&(&self.q * x)) + self.q_lin.dot(x) - 0.5 * u.dot(&(&self.r * u))
+    }
+
+    /// The whole-horizon problem from step `t0` with state `x` as one dense linear
+    /// system: the optimal actions, and their derivative with respect to `x`.
+    fn dense(&self, t0: usize, x: &Vector) -> (Vector, Matrix) {
+        let (n, m, h) = (3, 2, self.horizon - t0);
+        // Stacked states X = M u + W x + w for X = (x_0 … x_{h−1}).
+        let mut big_m = Matrix::zeros(h * n, h * m);
+        let mut big_w = Matrix::zeros(h * n, n);
+        let mut w = Vector::zeros(h * n);
+        let mut phi = Matrix::identity(n, n);
+        let mut drift = Vector::zeros(n);
+        for t in 0..h {
+            big_w.view_mut((t * n, 0), (n, n)).copy_from(&phi);
+            w.rows_mut(t * n, n).copy_from(&drift);
+            for s in 0..t {
+                // Effect of u_s on x_t: A^{t−1−s} B.
+                let mut e = self.b.clone();
+                for _ in 0..(t - 1 - s) {
+                    e = &self.a * e;
+                }
+                big_m.view_mut((t * n, s * m), (n, m)).copy_from(&e);
+            }
+            phi = &self.a * phi;
+            drift = &self.a * drift + &self.c;
+        }
+        let mut qbar = Matrix::zeros(h * n, h * n);
+        let mut rbar = Matrix::zeros(h * m, h * m);
+        let mut qlin = Vector::zeros(h * n);
+        for t in 0..h {
+            qbar.view_mut((t * n, t * n), (n, n)).copy_from(&self.q);
+            rbar.view_mut((t * m, t * m), (m, m)).copy_from(&self.r);
+            qlin.rows_mut(t * n, n).copy_from(&self.q_lin);
+        }
+        // ∇J = Mᵀ(q − Q (M u + W x + w)) − R u = 0.
+        let hess = big_m.transpose() * &qbar * &big_m + rbar;
+        let rhs = big_m.transpose() * (qlin - &qbar * (&big_w * x + w));
+        let lu = hess.lu();
+        let u = lu.solve(&rhs).unwrap();
+        let du_dx = -lu.solve(&(big_m.transpose() * &qbar * big_w)).unwrap();
+        (u, du_dx)
+    }
+}
+
+impl Problem for LinearQuadratic {
+    type Aux = ();
+
+    fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    fn rollout(&self, policy: &Feedback) -> Result<Rollout<()>> {
+        let mut x = self.x0.clone();
+        let mut out = Rollout {
+            states: vec![x.clone()],
+            actions: vec![],
+            rewards: vec![],
+            aux: (),
+        };
+        for t in 0..self.horizon {
+            let u = policy.action(t, &x);
+            out.rewards.push(self.reward(&x, &u));
+            x = &self.a * &x + &self.b * &u + &self.c;
+            out.actions.push(u);
+            out.states.push(x.clone());
+        }
+        Ok(out)
+    }
+
+    fn linearize(&self, r: &Rollout<()>) -> Result<Vec<Linearization>> {
+        Ok((0..r.actions.len())
+            .map(|_| Linearization {
+                fx: self.a.clone(),
+                fu: self.b.clone(),
+            })
+            .collect())
+    }
+
+    fn quadratize(&self, r: &Rollout<()>) -> Vec<QuadraticReward> {
+        (0..r.actions.len())
+            .map(|t| QuadraticReward {
+                rx: -&self.q * &r.states[t] + &self.q_lin,
+                ru: -&self.r * &r.actions[t],
+                rxx: -self.q.clone(),
+                ruu: -self.r.clone(),
+                rux: Matrix::zeros(2, 3),
+            })
+            .collect()
+    }
+}
+
+fn zero_rollout<P: Problem>(p: &P, n: usize, m: usize) -> Rollout<P::Aux> {
+    let h = p.horizon();
+    let zeros_x = vec![Vector::zeros(n); h];
+    let zeros_u = vec![Vector::zeros(m); h];
+    let zeros_k = vec![Matrix::zeros(m, n); h];
+    p.rollout(&Feedback {
+        states: &zeros_x,
+        actions: &zeros_u,
+        k: &zeros_u,
+        gains: &zeros_k,
+        alpha: 0.0,
+    })
+    .unwrap()
+}
+
+#[test]
+fn one_iteration_solves_a_linear_quadratic_problem_exactly() {
+    let p = LinearQuadratic::new();
+    let config = DdpConfig {
+        iterations: 1,
+        mu_init: 0.0,
+        ..DdpConfig::default()
+    };
+    let sol = solve(&p, zero_rollout(&p, 3, 2), &config, |_| {}).unwrap();
+    assert_eq!(sol.history.len(), 1);
+    assert_eq!(sol.history[0].alpha, 1.0);
+    let (u_star, _) = p.dense(0, &p.x0);
+    for t in 0..p.horizon {
+        for i in 0..2 {
+            let err = (sol.rollout.actions[t][i] - u_star[2 * t + i]).abs();
+            assert!(err < 1e-8, "u[{t}][{i}] off by {err}");
+        }
+    }
+    // The gains around the optimum are the optimal feedback of every tail problem.
+    for t in 0..p.horizon {
+        let (_, du_dx) = p.dense(t, &sol.rollout.states[t]);
+        let err = (&sol.gains.gains[t] - du_dx.rows(0, 2)).amax();
+        assert!(err < 1e-8, "K[{t}] off by {err}");
+        assert!(
+            sol.gains.k[t].amax() < 1e-8,
+            "no further step at the optimum"
+        );
+    }
+}
+
+/// A damped pendulum, Euler-discretized, swung up from hanging (θ = 0) to upright (π).
+struct Pendulum {
+    horizon: usize,
+}
+
+const DT: f64 = 0.05;
+
+impl Pendulum {
+    fn step(x: &Vector, u: &Vector) -> Vector {
+        let (th, w) = (x[0], x[1]);
+        let acc = -9.81 * th.sin() - 0.1 * w + u[0];
+        Vector::from_vec(vec![th + DT * w, w + DT * acc])
+    }
+
+    fn reward(x: &Vector, u: &Vector) -> f64 {
+        -(x[0] - std::f64::consts::PI).powi(2) - 0.1 * x[1] * x[1] - 0.01 * u[0] * u[0]
+    }
+
+    fn jacobians(x: &Vector) -> (Matrix, Matrix) {
+        let fx = Matrix::from_row_slice(2, 2, &[1.0, DT, -DT * 9.81 * x[0].cos(), 1.0 - 0.1 * DT]);
+        let fu = Matrix::from_row_slice(2, 1, &[0.0, DT]);
+        (fx, fu)
+    }
+}
+
+impl Problem for Pendulum {
+    type Aux = ();
+
+    fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    fn rollout(&self, policy: &Feedback) -> Result<Rollout<()>> {
+        let mut x = Vector::zeros(2);
+        let mut out = Rollout {
+            states: vec![x.clone()],
+            actions: vec![],
+            rewards: vec![],
+            aux: (),
+        };
+        for t in 0..self.horizon {
+            let u = policy.action(t, &x);
+            out.rewards.push(Self::reward(&x, &u));
+            x = Self::step(&x, &u);
+            out.actions.push(u);
+            out.states.push(x.clone());
+        }
+        Ok(out)
+    }
+
+    fn linearize(&self, r: &Rollout<()>) -> Result<Vec<Linearization>> {
+        (0..r.actions.len())
+            .map(|t| {
+                let (x, u) = (&r.states[t], &r.actions[t]);
+                Ok(Linearization {
+                    fx: central_differences(|x| Ok(Self::step(x, u)), x, 1e-6)?,
+                    fu: central_differences(|u| Ok(Self::step(x, u)), u, 1e-6)?,
+                })
+            })
+            .collect()
+    }
+
+    fn quadratize(&self, r: &Rollout<()>) -> Vec<QuadraticReward> {
+        (0..r.actions.len())
+            .map(|t| {
+                let (x, u) = (&r.states[t], &r.actions[t]);
+                QuadraticReward {
+                    rx: Vector::from_vec(vec![-2.0 * (x[0] - std::f64::consts::PI), -0.2 * x[1]]),
+                    ru: Vector::from_vec(vec![-0.02 * u[0]]),
+                    rxx: Matrix::from_diagonal(&Vector::from_vec(vec![-2.0, -0.2])),
+                    ruu: Matrix::from_element(1, 1, -0.02),
+                    rux: Matrix::zeros(1, 2),
+                }
+            })
+            .collect()
+    }
+}
+
+#[test]
+fn finite_difference_jacobians_match_the_analytic_ones() {
+    let x = Vector::from_vec(vec![0.7, -1.3]);
+    let u = Vector::from_vec(vec![2.0]);
+    let (fx, fu) = Pendulum::jacobians(&x);
+    let fx_fd = central_differences(|x| Ok(Pendulum::step(x, &u)), &x, 1e-6).unwrap();
+    let fu_fd = central_differences(|u| Ok(Pendulum::step(&x, u)), &u, 1e-6).unwrap();
+    assert!((fx - fx_fd).amax() < 1e-9);
+    assert!((fu - fu_fd).amax() < 1e-9);
+}
+
+#[test]
+fn the_pendulum_swings_up_with_a_monotonically_rising_return() {
+    let p = Pendulum { horizon: 80 };
+    let initial = zero_rollout(&p, 2, 1);
+    let start = initial.total_reward();
+    let config = DdpConfig {
+        iterations: 50,
+        ..DdpConfig::default()
+    };
+    let mut returns = vec![start];
+    let sol = solve(&p, initial, &config, |it| returns.push(it.expected_return)).unwrap();
+    assert!(returns.windows(2).all(|w| w[1] >= w[0]), "{returns:?}");
+    let last = sol.rollout.states.last().unwrap();
+    assert!(
+        (last[0] - std::f64::consts::PI).abs() < 0.1,
+        "ends upright: {last}"
+    );
+    assert!(
+        sol.rollout.total_reward() > 0.3 * start,
+        "{} vs {start}",
+        sol.rollout.total_reward()
+    );
+}
+
+#[test]
+fn a_positive_definite_q_uu_raises_the_regularization_or_fails_cleanly() {
+    // A reward that rewards large actions has no maximum: Q_uu is positive.
+    let lin = vec![Linearization {
+        fx: Matrix::identity(1, 1),
+        fu: Matrix::identity(1, 1),
+    }];
+    let quad = vec![QuadraticReward {
+        rx: Vector::zeros(1),
+        ru: Vector::from_element(1, 1.0),
+        rxx: Matrix::zeros(1, 1),
+        ruu: Matrix::from_element(1, 1, 2.0),
+        rux: Matrix::zeros(1, 1),
+    }];
+    assert!(backward_pass(&lin, &quad, 0.0).is_err());
+    let g = backward_pass(&lin, &quad, 3.0).unwrap();
+    assert!(g.q_uu[0][(0, 0)] < 0.0 && g.k[0][0].is_finite());
+    let quad_nan = vec![QuadraticReward {
+        ru: Vector::from_element(1, f64::NAN),
+        ..quad[0].clone()
+    }];
+    assert!(backward_pass(&lin, &quad_nan, 3.0).is_err());
+}
