@@ -69,8 +69,8 @@ fn run(args: Args) -> Result<()> {
         steps: args.steps,
         ..RolloutConfig::default()
     };
-    let problem = BipedProblem::new(terrain.clone(), sim, rollout_config.reward, args.steps);
-    let demo = problem.rollout_controller(&mut Simbicon::new(gait, terrain.clone()))?;
+    let mut problem = BipedProblem::new(terrain.clone(), sim, rollout_config.reward, args.steps);
+    let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
     let demo_return = demo.total_reward();
     println!("demonstration: return {demo_return:.1}");
 
@@ -91,7 +91,11 @@ fn run(args: Args) -> Result<()> {
     let seconds = start.elapsed().as_secs_f64();
     let iterations = solution.history.len();
     let ddp_return = solution.rollout.total_reward();
-    let dist = LinearGaussian::from_solution(&solution.rollout, &solution.gains, args.temperature)?;
+    let dist = problem.torque_distribution(LinearGaussian::from_solution(
+        &solution.rollout,
+        &solution.gains,
+        args.temperature,
+    )?);
     if let Some(path) = &args.out {
         dist.save(path)
             .with_context(|| format!("cannot save {}", path.display()))?;

@@ -1,8 +1,15 @@
-//! DDP on the biped. The state is the simulator's 18 numbers and the action its 6
-//! torques; the dynamics are the noise-free simulator step, differentiated by central
-//! finite differences from restored snapshots (in parallel over time steps), and the
-//! reward is the task's, expanded to second order with a Gauss–Newton Hessian (exact
-//! for its squared speed and torque terms).
+//! DDP on the biped. The state is the simulator's 18 numbers; the dynamics are the
+//! noise-free simulator step, differentiated by central finite differences from
+//! restored snapshots (in parallel over time steps), and the reward is the task's,
+//! expanded to second order with a Gauss–Newton Hessian (exact for its squared speed
+//! and torque terms).
+//!
+//! Open loop, a walker is unstable, and a linearization through switching contacts is
+//! a poor guide over 700 steps. So DDP's action is a torque *offset* `v_t` on top of the
+//! demonstrator's own feedback linearized along the demonstration,
+//! `u = v_t + K^s_t (x − x̄_t)` ([`BaseFeedback`]): the closed loop it differentiates is
+//! stable, and at `v_t = ū_t` it replays the demonstration exactly. The distribution is
+//! converted back to torques at the end ([`BipedProblem::torque_distribution`]).
 
 use std::sync::Arc;
 
@@ -14,9 +21,46 @@ use super::{
 };
 use crate::biped::{ACTION_DIM, Action, NQ, STATE_DIM, State};
 use crate::rollout::{Controller, Observation, RolloutConfig, rollout_observed};
+use crate::simbicon::Simbicon;
 use crate::simulator::{SimConfig, Simulator, Snapshot};
 use crate::task::{self, RewardConfig};
 use crate::terrain::Terrain;
+
+/// The demonstrator's feedback linearized along its own trajectory:
+/// `u ≈ ū_t + K^s_t (x − x̄_t)`.
+#[derive(Debug, Clone)]
+pub struct BaseFeedback {
+    pub states: Vec<Vector>,
+    pub gains: Vec<Matrix>,
+}
+
+impl BaseFeedback {
+    fn torque(&self, t: usize, v: &Vector, x: &Vector) -> Vector {
+        v + &self.gains[t] * (x - &self.states[t])
+    }
+}
+
+/// Records the controller's state before every decision, so its feedback can be
+/// differentiated afterwards with the state machine frozen.
+struct Recording {
+    inner: Simbicon,
+    before: Vec<Simbicon>,
+    observations: Vec<(State, [bool; 2], f64)>,
+}
+
+impl Controller for Recording {
+    fn reset(&mut self) {
+        self.inner.reset();
+        self.before.clear();
+        self.observations.clear();
+    }
+
+    fn act(&mut self, obs: &Observation) -> Action {
+        self.before.push(self.inner.clone());
+        self.observations.push((*obs.state, obs.foot_contact, obs.time));
+        self.inner.act(obs)
+    }
+}
 
 /// The biped on one terrain as a DDP problem.
 pub struct BipedProblem {
@@ -28,6 +72,8 @@ pub struct BipedProblem {
     /// Finite-difference steps for states and torques.
     pub eps_state: f64,
     pub eps_action: f64,
+    /// The demonstrator's linearized feedback, once [`Self::demonstration`] ran.
+    pub base: Option<BaseFeedback>,
 }
 
 fn state_of(x: &Vector) -> State {
@@ -38,16 +84,21 @@ fn action_of(u: &Vector) -> Action {
     std::array::from_fn(|i| u[i])
 }
 
-/// A DDP feedback law driving the biped through the shared rollout path.
-struct FeedbackController<'a>(&'a Feedback<'a>);
+/// A DDP feedback law (on top of the base feedback, if any) driving the biped through
+/// the shared rollout path.
+struct FeedbackController<'a> {
+    law: &'a Feedback<'a>,
+    base: Option<&'a BaseFeedback>,
+}
 
 impl Controller for FeedbackController<'_> {
     fn act(&mut self, obs: &Observation) -> Action {
-        action_of(
-            &self
-                .0
-                .action(obs.step, &Vector::from_column_slice(obs.state)),
-        )
+        let x = Vector::from_column_slice(obs.state);
+        let v = self.law.action(obs.step, &x);
+        match self.base {
+            Some(base) => action_of(&base.torque(obs.step, &v, &x)),
+            None => action_of(&v),
+        }
     }
 }
 
@@ -68,6 +119,7 @@ impl BipedProblem {
             horizon,
             eps_state: 1e-6,
             eps_action: 1e-4,
+            base: None,
         }
     }
 
@@ -77,8 +129,72 @@ impl BipedProblem {
         Ok(sim)
     }
 
+    /// Runs SIMBICON noise-free from the start state, linearizes its feedback along the
+    /// way (the problem's [`BaseFeedback`] from then on) and returns the rollout DDP
+    /// starts from, in offset actions (equal to the demonstration's torques).
+    pub fn demonstration(&mut self, simbicon: Simbicon) -> Result<Rollout<Vec<Snapshot>>> {
+        let mut recording = Recording {
+            inner: simbicon,
+            before: Vec::new(),
+            observations: Vec::new(),
+        };
+        self.base = None;
+        let demo = self.rollout_controller(&mut recording)?;
+        let gains = recording
+            .before
+            .iter()
+            .zip(&recording.observations)
+            .enumerate()
+            .map(|(step, (controller, (state, contact, time)))| {
+                let x = Vector::from_column_slice(state);
+                central_differences(
+                    |x| {
+                        let s = state_of(x);
+                        let features = task::features(&s, *contact, &self.terrain);
+                        let obs = Observation {
+                            step,
+                            time: *time,
+                            state: &s,
+                            features: &features,
+                            foot_contact: *contact,
+                        };
+                        Ok(Vector::from_column_slice(&controller.clone().act(&obs)))
+                    },
+                    &x,
+                    1e-6,
+                )
+            })
+            .collect::<Result<Vec<_>>>()?;
+        self.base = Some(BaseFeedback {
+            states: demo.states[..demo.actions.len()].to_vec(),
+            gains,
+        });
+        Ok(demo)
+    }
+
+    /// Converts a distribution over offsets `v` into one over torques:
+    /// `u = v + K^s (x − x̄)` shifts the mean and adds the base gains.
+    pub fn torque_distribution(&self, mut dist: super::LinearGaussian) -> super::LinearGaussian {
+        if let Some(base) = &self.base {
+            for t in 0..dist.horizon() {
+                let x_hat = Vector::from_column_slice(&dist.states[t]);
+                let shift = &base.gains[t] * (&x_hat - &base.states[t]);
+                for (u, s) in dist.actions[t].iter_mut().zip(shift.iter()) {
+                    *u += s;
+                }
+                let n = dist.state_dim;
+                for (i, row) in dist.gains[t].chunks_mut(n).enumerate() {
+                    for (j, g) in row.iter_mut().enumerate() {
+                        *g += base.gains[t][(i, j)];
+                    }
+                }
+            }
+        }
+        dist
+    }
+
     /// Runs any controller noise-free from the start state, keeping a snapshot before
-    /// every step: the demonstration DDP starts from.
+    /// every step.
     pub fn rollout_controller(
         &self,
         controller: &mut dyn Controller,
@@ -118,7 +234,18 @@ impl Problem for BipedProblem {
     }
 
     fn rollout(&self, policy: &Feedback) -> Result<Rollout<Vec<Snapshot>>> {
-        self.rollout_controller(&mut FeedbackController(policy))
+        let mut rollout = self.rollout_controller(&mut FeedbackController {
+            law: policy,
+            base: self.base.as_ref(),
+        })?;
+        if let Some(base) = &self.base {
+            // Record the offsets, the actions DDP optimizes.
+            for t in 0..rollout.actions.len() {
+                let dx = &rollout.states[t] - &base.states[t];
+                rollout.actions[t] -= &base.gains[t] * dx;
+            }
+        }
+        Ok(rollout)
     }
 
     fn linearize(&self, rollout: &Rollout<Vec<Snapshot>>) -> Result<Vec<Linearization>> {
@@ -130,10 +257,14 @@ impl Problem for BipedProblem {
                     let sim = sim.as_mut().map_err(|e| anyhow::anyhow!("{e:#}"))?;
                     let snapshot = &rollout.aux[t];
                     let (x, u) = (&rollout.states[t], &rollout.actions[t]);
-                    let mut step = |x: &Vector, u: &Vector| -> Result<Vector> {
+                    let mut step = |x: &Vector, v: &Vector| -> Result<Vector> {
+                        let u = match &self.base {
+                            Some(base) => base.torque(t, v, x),
+                            None => v.clone(),
+                        };
                         sim.restore(snapshot);
                         sim.set_state(&state_of(x));
-                        sim.step(&action_of(u))?;
+                        sim.step(&action_of(&u))?;
                         Ok(Vector::from_column_slice(&sim.state()))
                     };
                     let fx = central_differences(|x| step(x, u), x, self.eps_state)?;
@@ -149,7 +280,11 @@ impl Problem for BipedProblem {
         let w = &self.reward;
         (0..rollout.actions.len())
             .map(|t| {
-                let (x, u) = (&rollout.states[t], &rollout.actions[t]);
+                let (x, v) = (&rollout.states[t], &rollout.actions[t]);
+                let u = &match &self.base {
+                    Some(base) => base.torque(t, v, x),
+                    None => v.clone(),
+                };
                 let state = state_of(x);
                 let py = task::head_height(&state, &self.terrain);
                 // ∂p_y/∂x by central differences of the kinematics (positions only).
@@ -174,12 +309,27 @@ impl Problem for BipedProblem {
                     - 2.0 * w.height_weight * py_err * &grad_py;
                 let rxx = -2.0 * w.speed_weight * &e_vx * e_vx.transpose()
                     - 2.0 * w.height_weight * &grad_py * grad_py.transpose();
-                QuadraticReward {
-                    rx,
-                    ru: -2.0 * w.torque_weight * u,
-                    rxx,
-                    ruu: Matrix::identity(ACTION_DIM, ACTION_DIM) * (-2.0 * w.torque_weight),
-                    rux: Matrix::zeros(ACTION_DIM, STATE_DIM),
+                let ru = -2.0 * w.torque_weight * u;
+                let ruu = Matrix::identity(ACTION_DIM, ACTION_DIM) * (-2.0 * w.torque_weight);
+                match &self.base {
+                    // Chain rule through u = v + K^s (x − x̄).
+                    Some(base) => {
+                        let ks = &base.gains[t];
+                        QuadraticReward {
+                            rx: rx + ks.transpose() * &ru,
+                            rxx: rxx + ks.transpose() * &ruu * ks,
+                            rux: &ruu * ks,
+                            ru,
+                            ruu,
+                        }
+                    }
+                    None => QuadraticReward {
+                        rx,
+                        ru,
+                        rxx,
+                        ruu,
+                        rux: Matrix::zeros(ACTION_DIM, STATE_DIM),
+                    },
                 }
             })
             .collect()
