@@ -31,8 +31,10 @@ struct Args {
     /// Guiding samples to draw.
     #[arg(long, default_value_t = 80)]
     samples: usize,
-    /// Covariance multiplier of the distribution (Σ = T · (−Q_uu)⁻¹).
-    #[arg(long, default_value_t = 1.0)]
+    /// Covariance multiplier of the distribution (Σ = T · (−Q_uu)⁻¹). With the
+    /// paper's torque weight, (−Q_uu)⁻¹ is of order 1/(2·10⁻⁴) N²m²: T = 10⁻³ gives
+    /// torque noise of a few N·m.
+    #[arg(long, default_value_t = 1e-3)]
     temperature: f64,
     /// Control steps (the paper's 700).
     #[arg(long, default_value_t = 700)]
@@ -55,6 +57,9 @@ struct Args {
     /// Largest regularization before giving up.
     #[arg(long, default_value_t = DdpConfig::default().mu_max)]
     mu_max: f64,
+    /// Least regularization of the backward pass that makes the distribution.
+    #[arg(long, default_value_t = DdpConfig::default().distribution_mu)]
+    distribution_mu: f64,
 }
 
 fn run(args: Args) -> Result<()> {
@@ -79,16 +84,23 @@ fn run(args: Args) -> Result<()> {
         mu_init: args.mu_init,
         mu_min: args.mu_min,
         mu_max: args.mu_max,
+        distribution_mu: args.distribution_mu,
         ..DdpConfig::default()
     };
     let start = Instant::now();
     let solution = solve(&problem, demo, &config, |it| {
         println!(
-            "iteration {:>3}: return {:>10.2}  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
-            it.iteration, it.expected_return, it.improvement, it.alpha, it.mu, it.seconds
+            "iteration {:>3}: return {:>10.2}  noisy {:>10.2}  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
+            it.iteration, it.expected_return, it.score, it.improvement, it.alpha, it.mu, it.seconds
         );
     })?;
     let seconds = start.elapsed().as_secs_f64();
+    let ddp_gain = solution
+        .gains
+        .gains
+        .iter()
+        .map(|k| k.amax())
+        .fold(0.0, f64::max);
     let iterations = solution.history.len();
     let ddp_return = solution.rollout.total_reward();
     let dist = problem.torque_distribution(LinearGaussian::from_solution(
@@ -143,6 +155,9 @@ fn run(args: Args) -> Result<()> {
         "sample_mean_return": mean_return,
         "seconds_per_iteration": seconds / iterations.max(1) as f64,
         "temperature": args.temperature,
+        "max_ddp_gain": ddp_gain,
+        "max_gain": dist.gains.iter().flatten().fold(0.0f64, |a, b| a.max(b.abs())),
+        "max_std": dist.cov_chol.iter().flatten().fold(0.0f64, |a, b| a.max(b.abs())),
     });
     println!("{summary}");
     Ok(())

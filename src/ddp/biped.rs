@@ -57,7 +57,8 @@ impl Controller for Recording {
 
     fn act(&mut self, obs: &Observation) -> Action {
         self.before.push(self.inner.clone());
-        self.observations.push((*obs.state, obs.foot_contact, obs.time));
+        self.observations
+            .push((*obs.state, obs.foot_contact, obs.time));
         self.inner.act(obs)
     }
 }
@@ -74,6 +75,10 @@ pub struct BipedProblem {
     pub eps_action: f64,
     /// The demonstrator's linearized feedback, once [`Self::demonstration`] ran.
     pub base: Option<BaseFeedback>,
+    /// Noisy trials that score each line-search candidate (0: the noise-free return).
+    pub robust_trials: usize,
+    /// The motor noise of those trials, N·m.
+    pub motor_noise: f64,
 }
 
 fn state_of(x: &Vector) -> State {
@@ -117,9 +122,11 @@ impl BipedProblem {
             },
             reward,
             horizon,
-            eps_state: 1e-6,
-            eps_action: 1e-4,
+            eps_state: 1e-2,
+            eps_action: 5.0,
             base: None,
+            robust_trials: 8,
+            motor_noise: sim.motor_noise,
         }
     }
 
@@ -274,6 +281,41 @@ impl Problem for BipedProblem {
             )
             .collect::<Result<Vec<_>>>()
             .context("finite differences through the simulator")
+    }
+
+    /// The feedback law's mean return over [`Self::robust_trials`] trials under motor
+    /// noise (fixed seeds, so scores compare), or the noise-free return.
+    fn score(&self, policy: &Feedback, rollout: &Rollout<Vec<Snapshot>>) -> Result<f64> {
+        if self.robust_trials == 0 {
+            return Ok(rollout.total_reward());
+        }
+        let sim = SimConfig {
+            motor_noise: self.motor_noise,
+            ..self.sim
+        };
+        let config = RolloutConfig {
+            steps: self.horizon,
+            reward: self.reward,
+            ..RolloutConfig::default()
+        };
+        let returns = (0..self.robust_trials)
+            .into_par_iter()
+            .map(|k| {
+                let mut controller = FeedbackController {
+                    law: policy,
+                    base: self.base.as_ref(),
+                };
+                let traj = crate::rollout::run_trial(
+                    &self.terrain,
+                    &sim,
+                    &mut controller,
+                    &config,
+                    0xdd9 + k as u64,
+                )?;
+                Ok(traj.total_reward())
+            })
+            .collect::<Result<Vec<f64>>>()?;
+        Ok(returns.iter().sum::<f64>() / returns.len() as f64)
     }
 
     fn quadratize(&self, rollout: &Rollout<Vec<Snapshot>>) -> Vec<QuadraticReward> {

@@ -83,6 +83,12 @@ pub trait Problem: Sync {
     fn linearize(&self, rollout: &Rollout<Self::Aux>) -> Result<Vec<Linearization>>;
     /// The reward's expansion at every step of a rollout.
     fn quadratize(&self, rollout: &Rollout<Self::Aux>) -> Vec<QuadraticReward>;
+    /// What the line search must improve for a feedback law and its rollout: by
+    /// default the rollout's return. A noisy problem may score the law's average
+    /// return under noise instead, so that no step makes it fragile.
+    fn score(&self, _policy: &Feedback, rollout: &Rollout<Self::Aux>) -> Result<f64> {
+        Ok(rollout.total_reward())
+    }
 }
 
 /// Solver settings.
@@ -102,6 +108,9 @@ pub struct DdpConfig {
     pub min_alpha: f64,
     /// Stop when an accepted step improves the return by less than this fraction.
     pub tolerance: f64,
+    /// Least regularization of the final backward pass, whose gains and `Q_uu` make
+    /// the distribution: larger values give gentler feedback and a narrower covariance.
+    pub distribution_mu: f64,
 }
 
 impl Default for DdpConfig {
@@ -110,10 +119,11 @@ impl Default for DdpConfig {
             iterations: 20,
             mu_init: 1e-4,
             mu_min: 1e-6,
-            mu_max: 1e10,
+            mu_max: 1e3,
             mu_factor: 4.0,
             min_alpha: 1.0 / 64.0,
             tolerance: 1e-4,
+            distribution_mu: 0.0,
         }
     }
 }
@@ -134,6 +144,10 @@ impl DdpConfig {
             "ddp.min_alpha must be in (0, 1]"
         );
         ensure!(self.tolerance >= 0.0, "ddp.tolerance must be ≥ 0");
+        ensure!(
+            self.distribution_mu >= 0.0 && self.distribution_mu.is_finite(),
+            "ddp.distribution_mu must be ≥ 0"
+        );
         Ok(())
     }
 }
@@ -144,6 +158,9 @@ pub struct Iteration {
     pub iteration: usize,
     /// Return of the nominal trajectory after this iteration.
     pub expected_return: f64,
+    /// The line search's score after this iteration ([`Problem::score`]).
+    pub score: f64,
+    /// Gain in score this iteration.
     pub improvement: f64,
     /// Accepted line-search step, 0 if none was accepted.
     pub alpha: f64,
@@ -163,7 +180,9 @@ pub struct Gains {
     pub d2: f64,
 }
 
-/// What [`solve`] returns: the final nominal trajectory and the gains around it.
+/// What [`solve`] returns: the final nominal trajectory and the gains of the feedback
+/// law that produced it (so the distribution is the very law the line search
+/// accepted: `u = û + K (x − x̂)` with `û`, `x̂` the final nominal).
 pub struct Solution<A> {
     pub rollout: Rollout<A>,
     pub gains: Gains,
@@ -284,13 +303,31 @@ pub fn solve<P: Problem>(
     );
     let mut mu = config.mu_init;
     let mut history = Vec::new();
+    let mut last_gains: Option<Gains> = None;
+    let mut score = {
+        let (m, n) = (nominal.actions[0].len(), nominal.states[0].len());
+        let zeros_k = vec![Vector::zeros(m); nominal.actions.len()];
+        let zeros_gain = vec![Matrix::zeros(m, n); nominal.actions.len()];
+        problem.score(
+            &Feedback {
+                states: &nominal.states,
+                actions: &nominal.actions,
+                k: &zeros_k,
+                gains: &zeros_gain,
+                alpha: 0.0,
+            },
+            &nominal,
+        )?
+    };
     for iteration in 0..config.iterations {
         let start = Instant::now();
         let lin = problem.linearize(&nominal)?;
         let quad = problem.quadratize(&nominal);
         let mut accepted = None;
         while accepted.is_none() && mu <= config.mu_max {
-            let gains = regularized_backward_pass(&lin, &quad, &mut mu, config)?;
+            let Ok(gains) = regularized_backward_pass(&lin, &quad, &mut mu, config) else {
+                break;
+            };
             let mut alpha = 1.0;
             while alpha >= config.min_alpha {
                 let feedback = Feedback {
@@ -301,9 +338,11 @@ pub fn solve<P: Problem>(
                     alpha,
                 };
                 if let Ok(candidate) = problem.rollout(&feedback) {
-                    let improvement = candidate.total_reward() - nominal.total_reward();
-                    if improvement.is_finite() && improvement > 0.0 {
-                        accepted = Some((candidate, alpha, improvement));
+                    let candidate_score = problem.score(&feedback, &candidate)?;
+                    let improvement = candidate_score - score;
+                    let better = candidate.total_reward() > nominal.total_reward();
+                    if improvement.is_finite() && improvement > 0.0 && better {
+                        accepted = Some((candidate, alpha, candidate_score, gains.clone()));
                         break;
                     }
                 }
@@ -314,10 +353,11 @@ pub fn solve<P: Problem>(
                 mu = (mu * config.mu_factor).max(config.mu_min);
             }
         }
-        let Some((candidate, alpha, improvement)) = accepted else {
+        let Some((candidate, alpha, candidate_score, gains)) = accepted else {
             history.push(Iteration {
                 iteration,
                 expected_return: nominal.total_reward(),
+                score,
                 improvement: 0.0,
                 alpha: 0.0,
                 mu,
@@ -327,6 +367,9 @@ pub fn solve<P: Problem>(
             break;
         };
         nominal = candidate;
+        last_gains = Some(gains);
+        let improvement = candidate_score - score;
+        score = candidate_score;
         mu /= config.mu_factor;
         if mu < config.mu_min {
             mu = 0.0;
@@ -334,21 +377,28 @@ pub fn solve<P: Problem>(
         history.push(Iteration {
             iteration,
             expected_return: nominal.total_reward(),
+            score,
             improvement,
             alpha,
             mu,
             seconds: start.elapsed().as_secs_f64(),
         });
         report(history.last().expect("just pushed"));
-        if improvement < config.tolerance * nominal.total_reward().abs() {
+        if improvement < config.tolerance * score.abs() {
             break;
         }
     }
-    // The distribution is centred on the final trajectory: gains around it, α = 0.
-    let lin = problem.linearize(&nominal)?;
-    let quad = problem.quadratize(&nominal);
-    let mut mu_final = mu;
-    let gains = regularized_backward_pass(&lin, &quad, &mut mu_final, config)?;
+    let gains = match last_gains {
+        Some(g) if config.distribution_mu == 0.0 => g,
+        _ => {
+            // No step was taken (or gentler feedback was asked for): gains around
+            // the final trajectory.
+            let lin = problem.linearize(&nominal)?;
+            let quad = problem.quadratize(&nominal);
+            let mut mu_final = config.mu_init.max(config.distribution_mu);
+            regularized_backward_pass(&lin, &quad, &mut mu_final, config)?
+        }
+    };
     Ok(Solution {
         rollout: nominal,
         gains,

@@ -156,16 +156,25 @@ fn one_iteration_solves_a_linear_quadratic_problem_exactly() {
             assert!(err < 1e-8, "u[{t}][{i}] off by {err}");
         }
     }
-    // The gains around the optimum are the optimal feedback of every tail problem.
+    // The gains are the optimal feedback of every tail problem (for a linear-quadratic
+    // problem they do not depend on the nominal).
     for t in 0..p.horizon {
         let (_, du_dx) = p.dense(t, &sol.rollout.states[t]);
         let err = (&sol.gains.gains[t] - du_dx.rows(0, 2)).amax();
         assert!(err < 1e-8, "K[{t}] off by {err}");
-        assert!(
-            sol.gains.k[t].amax() < 1e-8,
-            "no further step at the optimum"
-        );
     }
+    // Around the optimum the backward pass asks for no further step.
+    let g = backward_pass(
+        &p.linearize(&sol.rollout).unwrap(),
+        &p.quadratize(&sol.rollout),
+        0.0,
+    )
+    .unwrap();
+    let largest = g.k.iter().map(|k| k.amax()).fold(0.0, f64::max);
+    assert!(
+        largest < 1e-8,
+        "no further step at the optimum: {largest:e}"
+    );
 }
 
 /// A damped pendulum, Euler-discretized, swung up from hanging (θ = 0) to upright (π).
