@@ -1,6 +1,6 @@
 //! Turns a SIMBICON demonstration on a terrain into a linear-Gaussian distribution of
-//! good trajectories with DDP, draws guiding samples from it under motor noise, and
-//! prints, as the last line, a JSON summary.
+//! good trajectories with DDP (cached per terrain and settings), draws guiding samples
+//! from it under motor noise, and prints, as the last line, a JSON summary.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -9,15 +9,13 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
-use gps_biped::ddp::biped::BipedProblem;
-use gps_biped::ddp::{DdpConfig, LinearGaussian, LinearGaussianController, solve};
-use gps_biped::evaluation::trial_seed;
+use gps_biped::ddp::biped::{DdpSettings, guiding_samples, mean_trajectory, optimize};
+use gps_biped::ddp::cache;
 use gps_biped::render::{check_path, render};
-use gps_biped::rollout::{RolloutConfig, Trajectory, run_trial};
-use gps_biped::simbicon::{Gait, Simbicon};
+use gps_biped::rollout::{RolloutConfig, Trajectory};
+use gps_biped::simbicon::Gait;
 use gps_biped::simulator::SimConfig;
 use gps_biped::terrain::{self, Terrain};
-use rayon::prelude::*;
 
 #[derive(Parser, Debug)]
 #[command(about = "DDP from a SIMBICON demonstration, and guiding samples from its distribution")]
@@ -26,7 +24,7 @@ struct Args {
     #[arg(long, default_value = "train-00")]
     terrain: String,
     /// Most DDP iterations.
-    #[arg(long, default_value_t = DdpConfig::default().iterations)]
+    #[arg(long, default_value_t = DdpSettings::default().solver.iterations)]
     iterations: usize,
     /// Guiding samples to draw.
     #[arg(long, default_value_t = 80)]
@@ -34,32 +32,29 @@ struct Args {
     /// Covariance multiplier of the distribution (Σ = T · (−Q_uu)⁻¹). With the
     /// paper's torque weight, (−Q_uu)⁻¹ is of order 1/(2·10⁻⁴) N²m²: T = 10⁻³ gives
     /// torque noise of a few N·m.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = DdpSettings::default().temperature)]
     temperature: f64,
     /// Control steps (the paper's 700).
     #[arg(long, default_value_t = 700)]
     steps: usize,
-    /// Write the distribution here (JSON).
+    /// Also write the distribution here (JSON).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Render the demonstration, DDP's mean trajectory and a few samples.
+    /// Render DDP's mean trajectory and the first three samples.
     #[arg(long)]
     render: Option<PathBuf>,
     /// Base seed of the samples.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Initial regularization of Q_uu.
-    #[arg(long, default_value_t = DdpConfig::default().mu_init)]
-    mu_init: f64,
-    /// Smallest non-zero regularization.
-    #[arg(long, default_value_t = DdpConfig::default().mu_min)]
-    mu_min: f64,
-    /// Largest regularization before giving up.
-    #[arg(long, default_value_t = DdpConfig::default().mu_max)]
-    mu_max: f64,
-    /// Least regularization of the backward pass that makes the distribution.
-    #[arg(long, default_value_t = DdpConfig::default().distribution_mu)]
-    distribution_mu: f64,
+    /// Noisy trials that score each line-search candidate.
+    #[arg(long, default_value_t = DdpSettings::default().robust_trials)]
+    robust_trials: usize,
+    /// Recompute even if the cache has this terrain's distribution.
+    #[arg(long)]
+    no_cache: bool,
+    /// Where cached distributions live.
+    #[arg(long)]
+    cache_dir: Option<PathBuf>,
 }
 
 fn run(args: Args) -> Result<()> {
@@ -70,57 +65,81 @@ fn run(args: Args) -> Result<()> {
     let terrain = Arc::new(terrain::resolve(&args.terrain)?);
     let gait = Gait::load(&Gait::default_path())?;
     let sim = SimConfig::default();
-    let rollout_config = RolloutConfig {
+    let rollout = RolloutConfig {
         steps: args.steps,
         ..RolloutConfig::default()
     };
-    let mut problem = BipedProblem::new(terrain.clone(), sim, rollout_config.reward, args.steps);
-    let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
-    let demo_return = demo.total_reward();
-    println!("demonstration: return {demo_return:.1}");
+    let mut settings = DdpSettings::default();
+    settings.solver.iterations = args.iterations;
+    settings.temperature = args.temperature;
+    settings.robust_trials = args.robust_trials;
+    settings.solver.validate()?;
 
-    let config = DdpConfig {
-        iterations: args.iterations,
-        mu_init: args.mu_init,
-        mu_min: args.mu_min,
-        mu_max: args.mu_max,
-        distribution_mu: args.distribution_mu,
-        ..DdpConfig::default()
-    };
     let start = Instant::now();
-    let solution = solve(&problem, demo, &config, |it| {
-        println!(
-            "iteration {:>3}: return {:>10.2}  noisy {:>10.2}  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
-            it.iteration, it.expected_return, it.score, it.improvement, it.alpha, it.mu, it.seconds
-        );
-    })?;
+    let mut history = Vec::new();
+    let mut demo_return = None;
+    let key = (
+        terrain.as_ref(),
+        &gait,
+        &sim,
+        &rollout.reward,
+        args.steps,
+        &settings,
+    );
+    let mut compute = || -> Result<_> {
+        let result = optimize(
+            &terrain,
+            gait,
+            sim,
+            rollout.reward,
+            args.steps,
+            &settings,
+            |it| {
+                println!(
+                    "iteration {:>3}: return {:>10.2}  noisy return {:>10.2}  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
+                    it.iteration,
+                    it.expected_return,
+                    it.score,
+                    it.improvement,
+                    it.alpha,
+                    it.mu,
+                    it.seconds
+                );
+            },
+        )?;
+        println!("demonstration: return {:.1}", result.demo_return);
+        demo_return = Some(result.demo_return);
+        history = result.history;
+        Ok(result.dist)
+    };
+    let (dist, cached) = if args.no_cache {
+        (compute()?, false)
+    } else {
+        let dir = args.cache_dir.clone().unwrap_or_else(cache::default_dir);
+        cache::get_or_compute(&dir, &terrain.name, &key, compute)?
+    };
     let seconds = start.elapsed().as_secs_f64();
-    let ddp_gain = solution
-        .gains
-        .gains
-        .iter()
-        .map(|k| k.amax())
-        .fold(0.0, f64::max);
-    let iterations = solution.history.len();
-    let ddp_return = solution.rollout.total_reward();
-    let dist = problem.torque_distribution(LinearGaussian::from_solution(
-        &solution.rollout,
-        &solution.gains,
-        args.temperature,
-    )?);
+    if cached {
+        println!("distribution for {} from the cache", terrain.name);
+    }
     if let Some(path) = &args.out {
         dist.save(path)
             .with_context(|| format!("cannot save {}", path.display()))?;
     }
-
-    let samples: Vec<Trajectory> = (0..args.samples)
-        .into_par_iter()
-        .map(|k| {
-            let seed = trial_seed(args.seed, &terrain.name, k);
-            let mut controller = LinearGaussianController::new(&dist, true, seed ^ 0x5eed);
-            run_trial(&terrain, &sim, &mut controller, &rollout_config, seed)
-        })
-        .collect::<Result<_>>()?;
+    let demo_return = match demo_return {
+        Some(r) => r,
+        None => {
+            let mut simbicon = gps_biped::simbicon::Simbicon::new(gait, terrain.clone());
+            let quiet = SimConfig {
+                motor_noise: 0.0,
+                ..sim
+            };
+            gps_biped::rollout::run_trial(&terrain, &quiet, &mut simbicon, &rollout, 0)?
+                .total_reward()
+        }
+    };
+    let mean = mean_trajectory(&dist, &terrain, &sim, &rollout)?;
+    let samples = guiding_samples(&dist, &terrain, &sim, &rollout, args.samples, args.seed)?;
     let successes = samples.iter().filter(|t| t.outcome.success).count();
     let mean_return =
         samples.iter().map(Trajectory::total_reward).sum::<f64>() / samples.len().max(1) as f64;
@@ -129,16 +148,6 @@ fn run(args: Args) -> Result<()> {
         samples.len()
     );
     if let Some(path) = &args.render {
-        let mean = run_trial(
-            &terrain,
-            &SimConfig {
-                motor_noise: 0.0,
-                ..sim
-            },
-            &mut LinearGaussianController::new(&dist, false, 0),
-            &rollout_config,
-            0,
-        )?;
         let mut shown: Vec<&Trajectory> = vec![&mean];
         shown.extend(samples.iter().take(3));
         let terrains: Vec<&Terrain> = vec![terrain.as_ref()];
@@ -148,16 +157,15 @@ fn run(args: Args) -> Result<()> {
     let summary = serde_json::json!({
         "terrain": terrain.name,
         "demo_return": demo_return,
-        "ddp_return": ddp_return,
-        "iterations": iterations,
+        "ddp_return": mean.total_reward(),
+        "iterations": history.len(),
+        "cached": cached,
         "samples": samples.len(),
         "sample_success_rate": successes as f64 / samples.len().max(1) as f64,
         "sample_mean_return": mean_return,
-        "seconds_per_iteration": seconds / iterations.max(1) as f64,
+        "seconds_per_iteration": if history.is_empty() { 0.0 } else { history.iter().map(|i| i.seconds).sum::<f64>() / history.len() as f64 },
+        "seconds": seconds,
         "temperature": args.temperature,
-        "max_ddp_gain": ddp_gain,
-        "max_gain": dist.gains.iter().flatten().fold(0.0f64, |a, b| a.max(b.abs())),
-        "max_std": dist.cov_chol.iter().flatten().fold(0.0f64, |a, b| a.max(b.abs())),
     });
     println!("{summary}");
     Ok(())

@@ -63,6 +63,14 @@ impl Controller for Recording {
     }
 }
 
+/// What a biped rollout keeps beyond states and actions: the simulator's snapshot
+/// before every step (for finite differences) and the torques actually commanded.
+#[derive(Clone)]
+pub struct Steps {
+    pub snapshots: Vec<Snapshot>,
+    pub torques: Vec<Vector>,
+}
+
 /// The biped on one terrain as a DDP problem.
 pub struct BipedProblem {
     pub terrain: Arc<Terrain>,
@@ -139,7 +147,7 @@ impl BipedProblem {
     /// Runs SIMBICON noise-free from the start state, linearizes its feedback along the
     /// way (the problem's [`BaseFeedback`] from then on) and returns the rollout DDP
     /// starts from, in offset actions (equal to the demonstration's torques).
-    pub fn demonstration(&mut self, simbicon: Simbicon) -> Result<Rollout<Vec<Snapshot>>> {
+    pub fn demonstration(&mut self, simbicon: Simbicon) -> Result<Rollout<Steps>> {
         let mut recording = Recording {
             inner: simbicon,
             before: Vec::new(),
@@ -180,15 +188,17 @@ impl BipedProblem {
     }
 
     /// Converts a distribution over offsets `v` into one over torques:
-    /// `u = v + K^s (x − x̄)` shifts the mean and adds the base gains.
-    pub fn torque_distribution(&self, mut dist: super::LinearGaussian) -> super::LinearGaussian {
+    /// `u = v + K^s (x − x̄)` adds the base gains, and the mean action at the nominal
+    /// state becomes the torque the nominal rollout commanded (`torques`, exactly, so
+    /// the mean replays the nominal bit for bit).
+    pub fn torque_distribution(
+        &self,
+        mut dist: super::LinearGaussian,
+        torques: &[Vector],
+    ) -> super::LinearGaussian {
         if let Some(base) = &self.base {
             for t in 0..dist.horizon() {
-                let x_hat = Vector::from_column_slice(&dist.states[t]);
-                let shift = &base.gains[t] * (&x_hat - &base.states[t]);
-                for (u, s) in dist.actions[t].iter_mut().zip(shift.iter()) {
-                    *u += s;
-                }
+                dist.actions[t] = torques[t].as_slice().to_vec();
                 let n = dist.state_dim;
                 for (i, row) in dist.gains[t].chunks_mut(n).enumerate() {
                     for (j, g) in row.iter_mut().enumerate() {
@@ -202,10 +212,7 @@ impl BipedProblem {
 
     /// Runs any controller noise-free from the start state, keeping a snapshot before
     /// every step.
-    pub fn rollout_controller(
-        &self,
-        controller: &mut dyn Controller,
-    ) -> Result<Rollout<Vec<Snapshot>>> {
+    pub fn rollout_controller(&self, controller: &mut dyn Controller) -> Result<Rollout<Steps>> {
         let mut sim = self.simulator()?;
         let config = RolloutConfig {
             steps: self.horizon,
@@ -228,19 +235,26 @@ impl BipedProblem {
                 .map(|u| Vector::from_column_slice(u))
                 .collect(),
             rewards: traj.rewards,
-            aux: snapshots,
+            aux: Steps {
+                snapshots,
+                torques: traj
+                    .actions
+                    .iter()
+                    .map(|u| Vector::from_column_slice(u))
+                    .collect(),
+            },
         })
     }
 }
 
 impl Problem for BipedProblem {
-    type Aux = Vec<Snapshot>;
+    type Aux = Steps;
 
     fn horizon(&self) -> usize {
         self.horizon
     }
 
-    fn rollout(&self, policy: &Feedback) -> Result<Rollout<Vec<Snapshot>>> {
+    fn rollout(&self, policy: &Feedback) -> Result<Rollout<Steps>> {
         let mut rollout = self.rollout_controller(&mut FeedbackController {
             law: policy,
             base: self.base.as_ref(),
@@ -255,14 +269,14 @@ impl Problem for BipedProblem {
         Ok(rollout)
     }
 
-    fn linearize(&self, rollout: &Rollout<Vec<Snapshot>>) -> Result<Vec<Linearization>> {
+    fn linearize(&self, rollout: &Rollout<Steps>) -> Result<Vec<Linearization>> {
         (0..rollout.actions.len())
             .into_par_iter()
             .map_init(
                 || self.simulator(),
                 |sim, t| {
                     let sim = sim.as_mut().map_err(|e| anyhow::anyhow!("{e:#}"))?;
-                    let snapshot = &rollout.aux[t];
+                    let snapshot = &rollout.aux.snapshots[t];
                     let (x, u) = (&rollout.states[t], &rollout.actions[t]);
                     let mut step = |x: &Vector, v: &Vector| -> Result<Vector> {
                         let u = match &self.base {
@@ -285,9 +299,12 @@ impl Problem for BipedProblem {
 
     /// The feedback law's mean return over [`Self::robust_trials`] trials under motor
     /// noise (fixed seeds, so scores compare), or the noise-free return.
-    fn score(&self, policy: &Feedback, rollout: &Rollout<Vec<Snapshot>>) -> Result<f64> {
+    fn score(&self, policy: &Feedback, rollout: &Rollout<Steps>) -> Result<super::Score> {
         if self.robust_trials == 0 {
-            return Ok(rollout.total_reward());
+            return Ok(super::Score {
+                value: rollout.total_reward(),
+                successes: 0,
+            });
         }
         let sim = SimConfig {
             motor_noise: self.motor_noise,
@@ -312,13 +329,16 @@ impl Problem for BipedProblem {
                     &config,
                     0xdd9 + k as u64,
                 )?;
-                Ok(traj.total_reward())
+                Ok((traj.total_reward(), traj.outcome.success))
             })
-            .collect::<Result<Vec<f64>>>()?;
-        Ok(returns.iter().sum::<f64>() / returns.len() as f64)
+            .collect::<Result<Vec<(f64, bool)>>>()?;
+        Ok(super::Score {
+            value: returns.iter().map(|r| r.0).sum::<f64>() / returns.len() as f64,
+            successes: returns.iter().filter(|r| r.1).count(),
+        })
     }
 
-    fn quadratize(&self, rollout: &Rollout<Vec<Snapshot>>) -> Vec<QuadraticReward> {
+    fn quadratize(&self, rollout: &Rollout<Steps>) -> Vec<QuadraticReward> {
         let w = &self.reward;
         (0..rollout.actions.len())
             .map(|t| {
@@ -375,5 +395,175 @@ impl Problem for BipedProblem {
                 }
             })
             .collect()
+    }
+}
+
+/// Bumped whenever the code that computes a distribution changes, so cached
+/// distributions from older code are never reused.
+pub const ALGORITHM_VERSION: u32 = 2;
+
+/// Everything that determines a terrain's distribution besides the terrain, the gait
+/// and the simulator: what the cache is keyed on, with them.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DdpSettings {
+    pub solver: super::DdpConfig,
+    /// Covariance multiplier: Σ = T · (−Q_uu)⁻¹.
+    pub temperature: f64,
+    /// Finite-difference steps. Steps this coarse average over contact switches,
+    /// which finer ones turn into huge, misleading derivatives.
+    pub eps_state: f64,
+    pub eps_action: f64,
+    /// Noisy trials scoring each line-search candidate.
+    pub robust_trials: usize,
+}
+
+impl Default for DdpSettings {
+    fn default() -> Self {
+        Self {
+            solver: super::DdpConfig::default(),
+            temperature: 1e-3,
+            eps_state: 1e-2,
+            eps_action: 5.0,
+            robust_trials: 8,
+        }
+    }
+}
+
+/// The result of DDP on one terrain.
+pub struct Optimized {
+    pub dist: super::LinearGaussian,
+    pub demo_return: f64,
+    pub history: Vec<super::Iteration>,
+}
+
+/// Runs DDP from the SIMBICON demonstration on `terrain` and returns the trajectory
+/// distribution over torques.
+pub fn optimize(
+    terrain: &Arc<Terrain>,
+    gait: crate::simbicon::Gait,
+    sim: SimConfig,
+    reward: RewardConfig,
+    horizon: usize,
+    settings: &DdpSettings,
+    report: impl FnMut(&super::Iteration),
+) -> Result<Optimized> {
+    let mut problem = BipedProblem::new(terrain.clone(), sim, reward, horizon);
+    problem.eps_state = settings.eps_state;
+    problem.eps_action = settings.eps_action;
+    problem.robust_trials = settings.robust_trials;
+    let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
+    let demo_return = demo.total_reward();
+    let solution = super::solve(&problem, demo, &settings.solver, report)?;
+    let dist = problem.torque_distribution(
+        super::LinearGaussian::from_solution(
+            &solution.rollout,
+            &solution.gains,
+            settings.temperature,
+        )?,
+        &solution.rollout.aux.torques,
+    );
+    Ok(Optimized {
+        dist,
+        demo_return,
+        history: solution.history,
+    })
+}
+
+/// Draws guiding samples from a distribution under motor noise, in parallel; sample
+/// `k` uses its own seeds for the motor noise and for the distribution's draws.
+pub fn guiding_samples(
+    dist: &super::LinearGaussian,
+    terrain: &Arc<Terrain>,
+    sim: &SimConfig,
+    rollout: &RolloutConfig,
+    count: usize,
+    base_seed: u64,
+) -> Result<Vec<crate::rollout::Trajectory>> {
+    (0..count)
+        .into_par_iter()
+        .map(|k| {
+            let seed = crate::evaluation::trial_seed(base_seed, &terrain.name, k);
+            let mut controller =
+                super::LinearGaussianController::new(dist, true, seed ^ 0x5eed_5eed);
+            crate::rollout::run_trial(terrain, sim, &mut controller, rollout, seed)
+        })
+        .collect()
+}
+
+/// The distribution's mean played without any noise: its expected trajectory.
+pub fn mean_trajectory(
+    dist: &super::LinearGaussian,
+    terrain: &Arc<Terrain>,
+    sim: &SimConfig,
+    rollout: &RolloutConfig,
+) -> Result<crate::rollout::Trajectory> {
+    let quiet = SimConfig {
+        motor_noise: 0.0,
+        ..*sim
+    };
+    let mut controller = super::LinearGaussianController::new(dist, false, 0);
+    crate::rollout::run_trial(terrain, &quiet, &mut controller, rollout, 0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ddp::LinearGaussian;
+
+    #[test]
+    fn torque_distribution_adds_the_base_feedback_exactly() {
+        let terrain = Arc::new(crate::terrain::resolve("train-00").unwrap());
+        let mut p = BipedProblem::new(terrain, SimConfig::default(), RewardConfig::default(), 2);
+        let base_x: Vec<Vector> = (0..2)
+            .map(|t| Vector::from_fn(STATE_DIM, |i, _| (i + t) as f64 * 0.1))
+            .collect();
+        let base_k: Vec<Matrix> = (0..2)
+            .map(|t| {
+                Matrix::from_fn(ACTION_DIM, STATE_DIM, |i, j| {
+                    ((i * 7 + j * 3 + t) % 5) as f64 - 2.0
+                })
+            })
+            .collect();
+        p.base = Some(BaseFeedback {
+            states: base_x.clone(),
+            gains: base_k.clone(),
+        });
+        let offsets = LinearGaussian {
+            state_dim: STATE_DIM,
+            action_dim: ACTION_DIM,
+            states: (0..2).map(|t| vec![0.3 * t as f64; STATE_DIM]).collect(),
+            actions: (0..2).map(|t| vec![1.0 + t as f64; ACTION_DIM]).collect(),
+            gains: (0..2)
+                .map(|t| {
+                    (0..ACTION_DIM * STATE_DIM)
+                        .map(|k| (k % 4) as f64 * 0.5 - t as f64)
+                        .collect()
+                })
+                .collect(),
+            cov_chol: (0..2)
+                .map(|_| {
+                    (0..36)
+                        .map(|k| if k % 7 == 0 { 1.0 } else { 0.0 })
+                        .collect()
+                })
+                .collect(),
+        };
+        // The nominal torques: the offset law plus the base feedback at the nominal state.
+        let nominal: Vec<Vector> = (0..2)
+            .map(|t| {
+                let x_hat = Vector::from_column_slice(&offsets.states[t]);
+                Vector::from_column_slice(&offsets.actions[t]) + &base_k[t] * (&x_hat - &base_x[t])
+            })
+            .collect();
+        let torques = p.torque_distribution(offsets.clone(), &nominal);
+        let x: Vec<f64> = (0..STATE_DIM).map(|i| (i as f64).sin()).collect();
+        for t in 0..2 {
+            let xv = Vector::from_column_slice(&x);
+            // u = v(x) + K^s (x − x̄), computed directly.
+            let direct = offsets.mean(t, &x) + &base_k[t] * (&xv - &base_x[t]);
+            assert!((torques.mean(t, &x) - direct).amax() < 1e-12);
+            assert_eq!(torques.mean(t, &offsets.states[t]), nominal[t]);
+        }
     }
 }

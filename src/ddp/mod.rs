@@ -9,6 +9,7 @@
 //! backtracking line search on the step `α` of `u = û + α k + K (x − x̂)`.
 
 pub mod biped;
+pub mod cache;
 mod gaussian;
 
 use std::time::Instant;
@@ -85,9 +86,27 @@ pub trait Problem: Sync {
     fn quadratize(&self, rollout: &Rollout<Self::Aux>) -> Vec<QuadraticReward>;
     /// What the line search must improve for a feedback law and its rollout: by
     /// default the rollout's return. A noisy problem may score the law's average
-    /// return under noise instead, so that no step makes it fragile.
-    fn score(&self, _policy: &Feedback, rollout: &Rollout<Self::Aux>) -> Result<f64> {
-        Ok(rollout.total_reward())
+    /// return under noise instead, and count the noisy trials that succeed, so that
+    /// no step makes it fragile.
+    fn score(&self, _policy: &Feedback, rollout: &Rollout<Self::Aux>) -> Result<Score> {
+        Ok(Score {
+            value: rollout.total_reward(),
+            successes: 0,
+        })
+    }
+}
+
+/// A line-search score: a candidate is better if it keeps at least as many
+/// successes and has a higher value.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Score {
+    pub value: f64,
+    pub successes: usize,
+}
+
+impl Score {
+    fn improves_on(&self, other: &Score) -> bool {
+        self.successes >= other.successes && self.value.is_finite() && self.value > other.value
     }
 }
 
@@ -160,6 +179,8 @@ pub struct Iteration {
     pub expected_return: f64,
     /// The line search's score after this iteration ([`Problem::score`]).
     pub score: f64,
+    /// Successful noisy trials behind that score.
+    pub successes: usize,
     /// Gain in score this iteration.
     pub improvement: f64,
     /// Accepted line-search step, 0 if none was accepted.
@@ -339,9 +360,8 @@ pub fn solve<P: Problem>(
                 };
                 if let Ok(candidate) = problem.rollout(&feedback) {
                     let candidate_score = problem.score(&feedback, &candidate)?;
-                    let improvement = candidate_score - score;
                     let better = candidate.total_reward() > nominal.total_reward();
-                    if improvement.is_finite() && improvement > 0.0 && better {
+                    if candidate_score.improves_on(&score) && better {
                         accepted = Some((candidate, alpha, candidate_score, gains.clone()));
                         break;
                     }
@@ -357,7 +377,8 @@ pub fn solve<P: Problem>(
             history.push(Iteration {
                 iteration,
                 expected_return: nominal.total_reward(),
-                score,
+                score: score.value,
+                successes: score.successes,
                 improvement: 0.0,
                 alpha: 0.0,
                 mu,
@@ -368,7 +389,7 @@ pub fn solve<P: Problem>(
         };
         nominal = candidate;
         last_gains = Some(gains);
-        let improvement = candidate_score - score;
+        let improvement = candidate_score.value - score.value;
         score = candidate_score;
         mu /= config.mu_factor;
         if mu < config.mu_min {
@@ -377,14 +398,15 @@ pub fn solve<P: Problem>(
         history.push(Iteration {
             iteration,
             expected_return: nominal.total_reward(),
-            score,
+            score: score.value,
+            successes: score.successes,
             improvement,
             alpha,
             mu,
             seconds: start.elapsed().as_secs_f64(),
         });
         report(history.last().expect("just pushed"));
-        if improvement < config.tolerance * score.abs() {
+        if improvement < config.tolerance * score.value.abs() {
             break;
         }
     }
