@@ -109,3 +109,69 @@ fn committed_terrains_obey_the_rules() {
         );
     }
 }
+
+#[test]
+fn ddp_improves_on_the_demonstration_and_reports_json() {
+    let dir = std::env::temp_dir().join(format!("ddp-cli-{}", std::process::id()));
+    let out = Command::new(env!("CARGO_BIN_EXE_ddp"))
+        .args([
+            "--terrain",
+            "train-03",
+            "--steps",
+            "80",
+            "--iterations",
+            "2",
+            "--samples",
+            "4",
+        ])
+        .args(["--cache-dir", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json = last_json(&out);
+    for key in [
+        "terrain",
+        "demo_return",
+        "ddp_return",
+        "iterations",
+        "samples",
+        "sample_success_rate",
+        "sample_mean_return",
+        "seconds_per_iteration",
+    ] {
+        assert!(!json[key].is_null(), "{key} missing: {json}");
+    }
+    let (demo, ddp) = (
+        json["demo_return"].as_f64().unwrap(),
+        json["ddp_return"].as_f64().unwrap(),
+    );
+    assert!(
+        ddp >= demo,
+        "DDP never makes the demonstration worse: {ddp} vs {demo}"
+    );
+    assert_eq!(json["cached"], false);
+    // The second run finds the distribution in the cache and reproduces the result.
+    let again = Command::new(env!("CARGO_BIN_EXE_ddp"))
+        .args([
+            "--terrain",
+            "train-03",
+            "--steps",
+            "80",
+            "--iterations",
+            "2",
+            "--samples",
+            "4",
+        ])
+        .args(["--cache-dir", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let json2 = last_json(&again);
+    assert_eq!(json2["cached"], true);
+    assert_eq!(json2["ddp_return"], json["ddp_return"]);
+    assert_eq!(json2["sample_mean_return"], json["sample_mean_return"]);
+    std::fs::remove_dir_all(&dir).ok();
+}
