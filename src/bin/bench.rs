@@ -41,6 +41,21 @@ enum What {
         #[arg(long)]
         flush_denormals: bool,
     },
+    /// One-step prediction error of linear dynamics models on held-out noisy rollouts
+    /// around the demonstration: finite differences (fine and coarse) and least squares.
+    Dynamics {
+        #[arg(long, default_value = "train-00")]
+        terrain: String,
+        /// Noisy rollouts to fit the least-squares model on.
+        #[arg(long, default_value_t = 40)]
+        train: usize,
+        /// Held-out noisy rollouts to measure on.
+        #[arg(long, default_value_t = 10)]
+        test: usize,
+        /// Half-width of the time window each least-squares fit pools.
+        #[arg(long, default_value_t = 2)]
+        window: usize,
+    },
     /// One DDP iteration on the biped's 700-step demonstration, by phase.
     Ddp {
         #[arg(long, default_value = "train-00")]
@@ -49,6 +64,127 @@ enum What {
         #[arg(long, default_value_t = 3)]
         repeats: usize,
     },
+}
+
+fn dynamics(terrain: &str, train: usize, test: usize, window: usize) -> Result<()> {
+    use gps_biped::ddp::biped::{BipedProblem, DdpSettings};
+    use gps_biped::ddp::{Feedback, Linearization, Matrix, Problem, Vector};
+    let terrain = Arc::new(terrain::resolve(terrain)?);
+    let gait = Gait::load(&Gait::default_path())?;
+    let rollout = RolloutConfig::default();
+    let mut problem = BipedProblem::new(
+        terrain.clone(),
+        SimConfig::default(),
+        rollout.reward,
+        rollout.steps,
+    );
+    let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
+    let (n, m, h) = (18, 6, demo.actions.len());
+    let zeros_k = vec![Vector::zeros(m); h];
+    let zeros_gain = vec![Matrix::zeros(m, n); h];
+    let law = Feedback {
+        states: &demo.states,
+        actions: &demo.actions,
+        k: &zeros_k,
+        gains: &zeros_gain,
+        alpha: 0.0,
+    };
+    // Deviations (δx_t, δv_t, δx_{t+1}) from the nominal, for the steps before a failure.
+    let deviations =
+        |trajs: &[gps_biped::rollout::Trajectory]| -> Vec<Vec<(Vector, Vector, Vector)>> {
+            trajs
+                .iter()
+                .map(|tr| {
+                    let end = tr
+                        .outcome
+                        .failure
+                        .map_or(h, |f| f.1.min(h))
+                        .saturating_sub(1);
+                    (0..end)
+                        .map(|t| {
+                            let x = Vector::from_column_slice(&tr.states[t]);
+                            let u = Vector::from_column_slice(&tr.actions[t]);
+                            let v = problem.offset(t, &x, &u);
+                            let x1 = Vector::from_column_slice(&tr.states[t + 1]);
+                            (
+                                x - &demo.states[t],
+                                v - &demo.actions[t],
+                                x1 - &demo.states[t + 1],
+                            )
+                        })
+                        .collect()
+                })
+                .collect()
+        };
+    let train_dev = deviations(&problem.noisy_rollouts(&law, train, 1000)?);
+    let test_dev = deviations(&problem.noisy_rollouts(&law, test, 5000)?);
+    let error = |predict: &dyn Fn(usize, &Vector, &Vector) -> Vector| -> f64 {
+        let (mut err, mut size) = (0.0, 0.0);
+        for tr in &test_dev {
+            for (t, (dx, dv, dx1)) in tr.iter().enumerate() {
+                err += (predict(t, dx, dv) - dx1).norm();
+                size += dx1.norm();
+            }
+        }
+        err / size
+    };
+    let mut rows = vec![(
+        "no change (δx' = δx)".to_string(),
+        error(&|_, dx, _| dx.clone()),
+    )];
+    let defaults = DdpSettings::default();
+    for (eps_x, eps_u) in [(1e-6, 1e-4), (defaults.eps_state, defaults.eps_action)] {
+        problem.eps_state = eps_x;
+        problem.eps_action = eps_u;
+        let lin: Vec<Linearization> = problem.linearize(&demo)?;
+        rows.push((
+            format!("finite differences, eps {eps_x:e} / {eps_u:e} N·m"),
+            error(&|t, dx, dv| &lin[t].fx * dx + &lin[t].fu * dv),
+        ));
+    }
+    // Least squares: δx_{s+1} ≈ A δx_s + B δv_s + c over |s − t| ≤ window, ridge-regularized.
+    let fits: Vec<Matrix> = (0..h)
+        .map(|t| {
+            let lo = t.saturating_sub(window);
+            let hi = (t + window).min(h - 1);
+            let mut gram = Matrix::identity(n + m + 1, n + m + 1) * 1e-6;
+            let mut cross = Matrix::zeros(n + m + 1, n);
+            for tr in &train_dev {
+                for (dx, dv, dx1) in tr.iter().take(hi + 1).skip(lo) {
+                    let z = Vector::from_iterator(
+                        n + m + 1,
+                        dx.iter().chain(dv.iter()).copied().chain([1.0]),
+                    );
+                    gram += &z * z.transpose();
+                    cross += &z * dx1.transpose();
+                }
+            }
+            gram.cholesky()
+                .map_or(Matrix::zeros(n + m + 1, n), |c| c.solve(&cross))
+        })
+        .collect();
+    rows.push((
+        format!("least squares, {train} rollouts, window ±{window}"),
+        error(&|t, dx, dv| {
+            let z =
+                Vector::from_iterator(n + m + 1, dx.iter().chain(dv.iter()).copied().chain([1.0]));
+            fits[t].transpose() * z
+        }),
+    ));
+    for (name, e) in &rows {
+        println!("{name:<50} one-step relative error {e:.4}");
+    }
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "dynamics",
+            "terrain": terrain.name,
+            "train_rollouts": train,
+            "test_rollouts": test,
+            "models": rows.iter().map(|(k, e)| serde_json::json!({"model": k, "relative_error": e})).collect::<Vec<_>>(),
+        })
+    );
+    Ok(())
 }
 
 fn ddp(terrain: &str, repeats: usize) -> Result<()> {
@@ -86,7 +222,7 @@ fn ddp(terrain: &str, repeats: usize) -> Result<()> {
         };
         let candidate = problem.rollout(&law)?;
         let t3 = Instant::now();
-        problem.score(&law, &candidate)?;
+        problem.score(&law, &candidate, 0)?;
         let t4 = Instant::now();
         phases.push([t1 - t0, t2 - t1, t3 - t2, t4 - t3].map(|d| d.as_secs_f64()));
     }
@@ -182,6 +318,12 @@ fn main() -> ExitCode {
             flush_denormals,
         ),
         What::Ddp { terrain, repeats } => ddp(&terrain, repeats),
+        What::Dynamics {
+            terrain,
+            train,
+            test,
+            window,
+        } => dynamics(&terrain, train, test, window),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -9,7 +9,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
-use gps_biped::ddp::biped::{DdpSettings, guiding_samples, mean_trajectory, optimize};
+use gps_biped::ddp::biped::{
+    DdpSettings, DynamicsModel, guiding_samples, mean_trajectory, optimize,
+};
 use gps_biped::ddp::cache;
 use gps_biped::render::{check_path, render};
 use gps_biped::rollout::{RolloutConfig, Trajectory};
@@ -49,12 +51,28 @@ struct Args {
     /// Noisy trials that score each line-search candidate.
     #[arg(long, default_value_t = DdpSettings::default().robust_trials)]
     robust_trials: usize,
+    /// How to linearize the dynamics: finite differences through the simulator, or
+    /// least squares on noisy rollouts.
+    #[arg(long, value_enum, default_value = "fd")]
+    dynamics: Dynamics,
+    /// Noisy rollouts per least-squares fit.
+    #[arg(long, default_value_t = 40)]
+    ls_rollouts: usize,
+    /// Steps on either side pooled by each least-squares fit.
+    #[arg(long, default_value_t = 2)]
+    ls_window: usize,
     /// Recompute even if the cache has this terrain's distribution.
     #[arg(long)]
     no_cache: bool,
     /// Where cached distributions live.
     #[arg(long)]
     cache_dir: Option<PathBuf>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum Dynamics {
+    Fd,
+    Ls,
 }
 
 fn run(args: Args) -> Result<()> {
@@ -73,6 +91,16 @@ fn run(args: Args) -> Result<()> {
     settings.solver.iterations = args.iterations;
     settings.temperature = args.temperature;
     settings.robust_trials = args.robust_trials;
+    settings.dynamics = match args.dynamics {
+        Dynamics::Fd => DynamicsModel::FiniteDifferences,
+        Dynamics::Ls => {
+            ensure!(args.ls_rollouts >= 2, "--ls-rollouts must be at least 2");
+            DynamicsModel::LeastSquares {
+                rollouts: args.ls_rollouts,
+                window: args.ls_window,
+            }
+        }
+    };
     settings.solver.validate()?;
 
     let start = Instant::now();
@@ -96,10 +124,11 @@ fn run(args: Args) -> Result<()> {
             &settings,
             |it| {
                 println!(
-                    "iteration {:>3}: return {:>10.2}  noisy return {:>10.2}  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
+                    "iteration {:>3}: return {:>10.2}  noisy return {:>10.2} ({} walked)  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
                     it.iteration,
                     it.expected_return,
                     it.score,
+                    it.successes,
                     it.improvement,
                     it.alpha,
                     it.mu,
@@ -166,6 +195,7 @@ fn run(args: Args) -> Result<()> {
         "seconds_per_iteration": if history.is_empty() { 0.0 } else { history.iter().map(|i| i.seconds).sum::<f64>() / history.len() as f64 },
         "seconds": seconds,
         "temperature": args.temperature,
+        "dynamics": settings.dynamics,
     });
     println!("{summary}");
     Ok(())

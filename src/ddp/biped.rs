@@ -71,6 +71,17 @@ pub struct Steps {
     pub torques: Vec<Vector>,
 }
 
+/// How the dynamics are linearized around a nominal trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum DynamicsModel {
+    /// Central differences through the simulator from each step's snapshot.
+    FiniteDifferences,
+    /// Time-varying linear dynamics fitted by ridge regression to noisy rollouts of
+    /// the nominal law, pooling `window` steps on either side.
+    LeastSquares { rollouts: usize, window: usize },
+}
+
 /// The biped on one terrain as a DDP problem.
 pub struct BipedProblem {
     pub terrain: Arc<Terrain>,
@@ -85,6 +96,7 @@ pub struct BipedProblem {
     pub base: Option<BaseFeedback>,
     /// Noisy trials that score each line-search candidate (0: the noise-free return).
     pub robust_trials: usize,
+    pub dynamics: DynamicsModel,
     /// The motor noise of those trials, N·m.
     pub motor_noise: f64,
 }
@@ -134,6 +146,7 @@ impl BipedProblem {
             eps_action: 5.0,
             base: None,
             robust_trials: 8,
+            dynamics: DynamicsModel::FiniteDifferences,
             motor_noise: sim.motor_noise,
         }
     }
@@ -197,10 +210,11 @@ impl BipedProblem {
         torques: &[Vector],
     ) -> super::LinearGaussian {
         if let Some(base) = &self.base {
-            for t in 0..dist.horizon() {
-                dist.actions[t] = torques[t].as_slice().to_vec();
-                let n = dist.state_dim;
-                for (i, row) in dist.gains[t].chunks_mut(n).enumerate() {
+            let n = dist.state_dim;
+            let steps = dist.actions.iter_mut().zip(dist.gains.iter_mut());
+            for (t, (action, gains)) in steps.enumerate() {
+                *action = torques[t].as_slice().to_vec();
+                for (i, row) in gains.chunks_mut(n).enumerate() {
                     for (j, g) in row.iter_mut().enumerate() {
                         *g += base.gains[t][(i, j)];
                     }
@@ -208,6 +222,49 @@ impl BipedProblem {
             }
         }
         dist
+    }
+
+    /// Trials of a feedback law (on top of the base feedback) under the problem's motor
+    /// noise, seeds `base_seed`, `base_seed + 1`, …, in parallel.
+    pub fn noisy_rollouts(
+        &self,
+        policy: &Feedback,
+        count: usize,
+        base_seed: u64,
+    ) -> Result<Vec<crate::rollout::Trajectory>> {
+        let sim = SimConfig {
+            motor_noise: self.motor_noise,
+            ..self.sim
+        };
+        let config = RolloutConfig {
+            steps: self.horizon,
+            reward: self.reward,
+            ..RolloutConfig::default()
+        };
+        (0..count)
+            .into_par_iter()
+            .map(|k| {
+                let mut controller = FeedbackController {
+                    law: policy,
+                    base: self.base.as_ref(),
+                };
+                crate::rollout::run_trial(
+                    &self.terrain,
+                    &sim,
+                    &mut controller,
+                    &config,
+                    base_seed + k as u64,
+                )
+            })
+            .collect()
+    }
+
+    /// The offset action a torque `u` at state `x` and step `t` corresponds to.
+    pub fn offset(&self, t: usize, x: &Vector, u: &Vector) -> Vector {
+        match &self.base {
+            Some(base) => u - &base.gains[t] * (x - &base.states[t]),
+            None => u.clone(),
+        }
     }
 
     /// Runs any controller noise-free from the start state, keeping a snapshot before
@@ -270,68 +327,33 @@ impl Problem for BipedProblem {
     }
 
     fn linearize(&self, rollout: &Rollout<Steps>) -> Result<Vec<Linearization>> {
-        (0..rollout.actions.len())
-            .into_par_iter()
-            .map_init(
-                || self.simulator(),
-                |sim, t| {
-                    let sim = sim.as_mut().map_err(|e| anyhow::anyhow!("{e:#}"))?;
-                    let snapshot = &rollout.aux.snapshots[t];
-                    let (x, u) = (&rollout.states[t], &rollout.actions[t]);
-                    let mut step = |x: &Vector, v: &Vector| -> Result<Vector> {
-                        let u = match &self.base {
-                            Some(base) => base.torque(t, v, x),
-                            None => v.clone(),
-                        };
-                        sim.restore(snapshot);
-                        sim.set_state(&state_of(x));
-                        sim.step(&action_of(&u))?;
-                        Ok(Vector::from_column_slice(&sim.state()))
-                    };
-                    let fx = central_differences(|x| step(x, u), x, self.eps_state)?;
-                    let fu = central_differences(|u| step(x, u), u, self.eps_action)?;
-                    Ok(Linearization { fx, fu })
-                },
-            )
-            .collect::<Result<Vec<_>>>()
-            .context("finite differences through the simulator")
+        match self.dynamics {
+            DynamicsModel::FiniteDifferences => self.finite_differences(rollout),
+            DynamicsModel::LeastSquares { rollouts, window } => {
+                self.least_squares(rollout, rollouts, window)
+            }
+        }
     }
 
     /// The feedback law's mean return over [`Self::robust_trials`] trials under motor
     /// noise (fixed seeds, so scores compare), or the noise-free return.
-    fn score(&self, policy: &Feedback, rollout: &Rollout<Steps>) -> Result<super::Score> {
+    fn score(
+        &self,
+        policy: &Feedback,
+        rollout: &Rollout<Steps>,
+        round: usize,
+    ) -> Result<super::Score> {
         if self.robust_trials == 0 {
             return Ok(super::Score {
                 value: rollout.total_reward(),
                 successes: 0,
             });
         }
-        let sim = SimConfig {
-            motor_noise: self.motor_noise,
-            ..self.sim
-        };
-        let config = RolloutConfig {
-            steps: self.horizon,
-            reward: self.reward,
-            ..RolloutConfig::default()
-        };
-        let returns = (0..self.robust_trials)
-            .into_par_iter()
-            .map(|k| {
-                let mut controller = FeedbackController {
-                    law: policy,
-                    base: self.base.as_ref(),
-                };
-                let traj = crate::rollout::run_trial(
-                    &self.terrain,
-                    &sim,
-                    &mut controller,
-                    &config,
-                    0xdd9 + k as u64,
-                )?;
-                Ok((traj.total_reward(), traj.outcome.success))
-            })
-            .collect::<Result<Vec<(f64, bool)>>>()?;
+        let returns: Vec<(f64, bool)> = self
+            .noisy_rollouts(policy, self.robust_trials, 0xdd9 + 1000 * round as u64)?
+            .iter()
+            .map(|t| (t.total_reward(), t.outcome.success))
+            .collect();
         Ok(super::Score {
             value: returns.iter().map(|r| r.0).sum::<f64>() / returns.len() as f64,
             successes: returns.iter().filter(|r| r.1).count(),
@@ -398,9 +420,105 @@ impl Problem for BipedProblem {
     }
 }
 
+impl BipedProblem {
+    fn finite_differences(&self, rollout: &Rollout<Steps>) -> Result<Vec<Linearization>> {
+        (0..rollout.actions.len())
+            .into_par_iter()
+            .map_init(
+                || self.simulator(),
+                |sim, t| {
+                    let sim = sim.as_mut().map_err(|e| anyhow::anyhow!("{e:#}"))?;
+                    let snapshot = &rollout.aux.snapshots[t];
+                    let (x, u) = (&rollout.states[t], &rollout.actions[t]);
+                    let mut step = |x: &Vector, v: &Vector| -> Result<Vector> {
+                        let u = match &self.base {
+                            Some(base) => base.torque(t, v, x),
+                            None => v.clone(),
+                        };
+                        sim.restore(snapshot);
+                        sim.set_state(&state_of(x));
+                        sim.step(&action_of(&u))?;
+                        Ok(Vector::from_column_slice(&sim.state()))
+                    };
+                    let fx = central_differences(|x| step(x, u), x, self.eps_state)?;
+                    let fu = central_differences(|u| step(x, u), u, self.eps_action)?;
+                    Ok(Linearization { fx, fu })
+                },
+            )
+            .collect::<Result<Vec<_>>>()
+            .context("finite differences through the simulator")
+    }
+
+    fn least_squares(
+        &self,
+        rollout: &Rollout<Steps>,
+        count: usize,
+        window: usize,
+    ) -> Result<Vec<Linearization>> {
+        let (n, m, h) = (STATE_DIM, ACTION_DIM, rollout.actions.len());
+        let zeros_k = vec![Vector::zeros(m); h];
+        let zeros_gain = vec![Matrix::zeros(m, n); h];
+        // The nominal's offsets on top of the base feedback replay it exactly without
+        // noise; with noise they explore around it.
+        let law = Feedback {
+            states: &rollout.states,
+            actions: &rollout.actions,
+            k: &zeros_k,
+            gains: &zeros_gain,
+            alpha: 0.0,
+        };
+        let trajs = self.noisy_rollouts(&law, count, 0x15_0000)?;
+        let dim = n + m + 1;
+        let mut gram = vec![Matrix::zeros(dim, dim); h];
+        let mut cross = vec![Matrix::zeros(dim, n); h];
+        for tr in &trajs {
+            let end = tr
+                .outcome
+                .failure
+                .map_or(h, |f| f.1.min(h))
+                .saturating_sub(1);
+            for s in 0..end {
+                let x = Vector::from_column_slice(&tr.states[s]);
+                let v = self.offset(s, &x, &Vector::from_column_slice(&tr.actions[s]));
+                let dx1 = Vector::from_column_slice(&tr.states[s + 1]) - &rollout.states[s + 1];
+                let z = Vector::from_iterator(
+                    dim,
+                    (&x - &rollout.states[s])
+                        .iter()
+                        .chain((&v - &rollout.actions[s]).iter())
+                        .copied()
+                        .chain([1.0]),
+                );
+                let zz = &z * z.transpose();
+                let zy = &z * dx1.transpose();
+                for t in s.saturating_sub(window)..=(s + window).min(h - 1) {
+                    gram[t] += &zz;
+                    cross[t] += &zy;
+                }
+            }
+        }
+        (0..h)
+            .map(|t| {
+                // A light ridge keeps directions the data never excited at zero.
+                let scale = gram[t].diagonal().amax().max(1e-12);
+                let regularized = &gram[t] + Matrix::identity(dim, dim) * (1e-6 * scale);
+                let w = regularized
+                    .cholesky()
+                    .with_context(|| format!("least-squares fit at step {t} is singular"))?
+                    .solve(&cross[t]);
+                let wt = w.transpose();
+                Ok(Linearization {
+                    fx: wt.columns(0, n).into_owned(),
+                    fu: wt.columns(n, m).into_owned(),
+                })
+            })
+            .collect()
+    }
+}
+
 /// Bumped whenever the code that computes a distribution changes, so cached
 /// distributions from older code are never reused.
-pub const ALGORITHM_VERSION: u32 = 2;
+pub const ALGORITHM_VERSION: u32 = 4;
 
 /// Everything that determines a terrain's distribution besides the terrain, the gait
 /// and the simulator: what the cache is keyed on, with them.
@@ -416,6 +534,7 @@ pub struct DdpSettings {
     pub eps_action: f64,
     /// Noisy trials scoring each line-search candidate.
     pub robust_trials: usize,
+    pub dynamics: DynamicsModel,
 }
 
 impl Default for DdpSettings {
@@ -426,6 +545,7 @@ impl Default for DdpSettings {
             eps_state: 1e-2,
             eps_action: 5.0,
             robust_trials: 8,
+            dynamics: DynamicsModel::FiniteDifferences,
         }
     }
 }
@@ -452,6 +572,7 @@ pub fn optimize(
     problem.eps_state = settings.eps_state;
     problem.eps_action = settings.eps_action;
     problem.robust_trials = settings.robust_trials;
+    problem.dynamics = settings.dynamics;
     let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
     let demo_return = demo.total_reward();
     let solution = super::solve(&problem, demo, &settings.solver, report)?;

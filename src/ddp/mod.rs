@@ -88,7 +88,14 @@ pub trait Problem: Sync {
     /// default the rollout's return. A noisy problem may score the law's average
     /// return under noise instead, and count the noisy trials that succeed, so that
     /// no step makes it fragile.
-    fn score(&self, _policy: &Feedback, rollout: &Rollout<Self::Aux>) -> Result<Score> {
+    /// `round` is the iteration: a noisy score draws fresh noise every round (the
+    /// current law is rescored with it too), so steps cannot overfit one noise draw.
+    fn score(
+        &self,
+        _policy: &Feedback,
+        rollout: &Rollout<Self::Aux>,
+        _round: usize,
+    ) -> Result<Score> {
         Ok(Score {
             value: rollout.total_reward(),
             successes: 0,
@@ -325,23 +332,23 @@ pub fn solve<P: Problem>(
     let mut mu = config.mu_init;
     let mut history = Vec::new();
     let mut last_gains: Option<Gains> = None;
-    let mut score = {
-        let (m, n) = (nominal.actions[0].len(), nominal.states[0].len());
-        let zeros_k = vec![Vector::zeros(m); nominal.actions.len()];
-        let zeros_gain = vec![Matrix::zeros(m, n); nominal.actions.len()];
-        problem.score(
+    let (m, n) = (nominal.actions[0].len(), nominal.states[0].len());
+    let zeros_k = vec![Vector::zeros(m); nominal.actions.len()];
+    // The feedback of the law that produced the nominal: none for the initial one.
+    let mut current_gains = vec![Matrix::zeros(m, n); nominal.actions.len()];
+    for iteration in 0..config.iterations {
+        let start = Instant::now();
+        let mut score = problem.score(
             &Feedback {
                 states: &nominal.states,
                 actions: &nominal.actions,
                 k: &zeros_k,
-                gains: &zeros_gain,
+                gains: &current_gains,
                 alpha: 0.0,
             },
             &nominal,
-        )?
-    };
-    for iteration in 0..config.iterations {
-        let start = Instant::now();
+            iteration,
+        )?;
         let lin = problem.linearize(&nominal)?;
         let quad = problem.quadratize(&nominal);
         let mut accepted = None;
@@ -359,7 +366,7 @@ pub fn solve<P: Problem>(
                     alpha,
                 };
                 if let Ok(candidate) = problem.rollout(&feedback) {
-                    let candidate_score = problem.score(&feedback, &candidate)?;
+                    let candidate_score = problem.score(&feedback, &candidate, iteration)?;
                     let better = candidate.total_reward() > nominal.total_reward();
                     if candidate_score.improves_on(&score) && better {
                         accepted = Some((candidate, alpha, candidate_score, gains.clone()));
@@ -388,6 +395,7 @@ pub fn solve<P: Problem>(
             break;
         };
         nominal = candidate;
+        current_gains = gains.gains.clone();
         last_gains = Some(gains);
         let improvement = candidate_score.value - score.value;
         score = candidate_score;
