@@ -420,13 +420,19 @@ pub fn solve<P: Problem>(
     }
     let gains = match last_gains {
         Some(g) if config.distribution_mu == 0.0 => g,
-        _ => {
-            // No step was taken (or gentler feedback was asked for): gains around
-            // the final trajectory.
+        last => {
+            // Gentler feedback was asked for, or no step was taken: a backward pass
+            // around the final trajectory. Without a step, the law the line search
+            // last scored is the initial one: keep its covariance, not its gains.
             let lin = problem.linearize(&nominal)?;
             let quad = problem.quadratize(&nominal);
             let mut mu_final = config.mu_init.max(config.distribution_mu);
-            regularized_backward_pass(&lin, &quad, &mut mu_final, config)?
+            let mut g = regularized_backward_pass(&lin, &quad, &mut mu_final, config)?;
+            if last.is_none() && config.distribution_mu == 0.0 {
+                g.gains.iter_mut().for_each(|k| k.fill(0.0));
+                g.k.iter_mut().for_each(|k| k.fill(0.0));
+            }
+            g
         }
     };
     Ok(Solution {
