@@ -7,6 +7,7 @@
 //! by the [`task`] → [`evaluation`].
 
 pub mod biped;
+pub mod cli;
 pub mod ddp;
 pub mod evaluation;
 pub mod fpu;

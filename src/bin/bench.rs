@@ -325,11 +325,5 @@ fn main() -> ExitCode {
             window,
         } => dynamics(&terrain, train, test, window),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    gps_biped::cli::finish(result)
 }
