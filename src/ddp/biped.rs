@@ -145,7 +145,7 @@ impl BipedProblem {
             eps_state: 1e-2,
             eps_action: 5.0,
             base: None,
-            robust_trials: 16,
+            robust_trials: 32,
             dynamics: DynamicsModel::FiniteDifferences,
             motor_noise: sim.motor_noise,
         }
@@ -518,7 +518,7 @@ impl BipedProblem {
 
 /// Bumped whenever the code that computes a distribution changes, so cached
 /// distributions from older code are never reused.
-pub const ALGORITHM_VERSION: u32 = 5;
+pub const ALGORITHM_VERSION: u32 = 6;
 
 /// Everything that determines a terrain's distribution besides the terrain, the gait
 /// and the simulator: what the cache is keyed on, with them.
@@ -544,7 +544,7 @@ impl Default for DdpSettings {
             temperature: 1e-3,
             eps_state: 1e-2,
             eps_action: 5.0,
-            robust_trials: 16,
+            robust_trials: 32,
             dynamics: DynamicsModel::FiniteDifferences,
         }
     }
