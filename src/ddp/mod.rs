@@ -332,6 +332,8 @@ pub fn solve<P: Problem>(
     let mut mu = config.mu_init;
     let mut history = Vec::new();
     let mut last_gains: Option<Gains> = None;
+    // The law before the last accepted step, kept so the step can be taken back.
+    let mut previous: Option<(Rollout<P::Aux>, Vec<Matrix>, Option<Gains>)> = None;
     let (m, n) = (nominal.actions[0].len(), nominal.states[0].len());
     let zeros_k = vec![Vector::zeros(m); nominal.actions.len()];
     // The feedback of the law that produced the nominal: none for the initial one.
@@ -349,6 +351,38 @@ pub fn solve<P: Problem>(
             &nominal,
             iteration,
         )?;
+        // Fresh noise may show that the last step made the law more fragile than the
+        // one before it: then take the step back and stop.
+        if let Some((prev_nominal, prev_gains, _)) = &previous {
+            let prev_score = problem.score(
+                &Feedback {
+                    states: &prev_nominal.states,
+                    actions: &prev_nominal.actions,
+                    k: &zeros_k,
+                    gains: prev_gains,
+                    alpha: 0.0,
+                },
+                prev_nominal,
+                iteration,
+            )?;
+            if prev_score.successes > score.successes {
+                let (prev_nominal, _, prev_last) = previous.take().expect("checked");
+                nominal = prev_nominal;
+                last_gains = prev_last;
+                history.push(Iteration {
+                    iteration,
+                    expected_return: nominal.total_reward(),
+                    score: prev_score.value,
+                    successes: prev_score.successes,
+                    improvement: prev_score.value - score.value,
+                    alpha: 0.0,
+                    mu,
+                    seconds: start.elapsed().as_secs_f64(),
+                });
+                report(history.last().expect("just pushed"));
+                break;
+            }
+        }
         let lin = problem.linearize(&nominal)?;
         let quad = problem.quadratize(&nominal);
         let mut accepted = None;
@@ -394,9 +428,11 @@ pub fn solve<P: Problem>(
             report(history.last().expect("just pushed"));
             break;
         };
-        nominal = candidate;
-        current_gains = gains.gains.clone();
-        last_gains = Some(gains);
+        previous = Some((
+            std::mem::replace(&mut nominal, candidate),
+            std::mem::replace(&mut current_gains, gains.gains.clone()),
+            last_gains.replace(gains),
+        ));
         let improvement = candidate_score.value - score.value;
         score = candidate_score;
         mu /= config.mu_factor;
