@@ -294,6 +294,14 @@ pub fn backward_pass(lin: &[Linearization], quad: &[QuadraticReward], mu: f64) -
     })
 }
 
+/// A feedback law the solver may return to: its nominal, its gains around that
+/// nominal, and the backward pass that produced them.
+struct PreviousLaw<A> {
+    nominal: Rollout<A>,
+    gains: Vec<Matrix>,
+    last: Option<Gains>,
+}
+
 /// Raises μ until the backward pass succeeds, or fails past `mu_max`.
 fn regularized_backward_pass(
     lin: &[Linearization],
@@ -333,7 +341,7 @@ pub fn solve<P: Problem>(
     let mut history = Vec::new();
     let mut last_gains: Option<Gains> = None;
     // The law before the last accepted step, kept so the step can be taken back.
-    let mut previous: Option<(Rollout<P::Aux>, Vec<Matrix>, Option<Gains>)> = None;
+    let mut previous: Option<PreviousLaw<P::Aux>> = None;
     let (m, n) = (nominal.actions[0].len(), nominal.states[0].len());
     let zeros_k = vec![Vector::zeros(m); nominal.actions.len()];
     // The feedback of the law that produced the nominal: none for the initial one.
@@ -353,7 +361,12 @@ pub fn solve<P: Problem>(
         )?;
         // Fresh noise may show that the last step made the law more fragile than the
         // one before it: then take the step back and stop.
-        if let Some((prev_nominal, prev_gains, _)) = &previous {
+        if let Some(PreviousLaw {
+            nominal: prev_nominal,
+            gains: prev_gains,
+            ..
+        }) = &previous
+        {
             let prev_score = problem.score(
                 &Feedback {
                     states: &prev_nominal.states,
@@ -366,9 +379,9 @@ pub fn solve<P: Problem>(
                 iteration,
             )?;
             if prev_score.successes > score.successes {
-                let (prev_nominal, _, prev_last) = previous.take().expect("checked");
-                nominal = prev_nominal;
-                last_gains = prev_last;
+                let prev = previous.take().expect("checked");
+                nominal = prev.nominal;
+                last_gains = prev.last;
                 history.push(Iteration {
                     iteration,
                     expected_return: nominal.total_reward(),
@@ -428,11 +441,11 @@ pub fn solve<P: Problem>(
             report(history.last().expect("just pushed"));
             break;
         };
-        previous = Some((
-            std::mem::replace(&mut nominal, candidate),
-            std::mem::replace(&mut current_gains, gains.gains.clone()),
-            last_gains.replace(gains),
-        ));
+        previous = Some(PreviousLaw {
+            nominal: std::mem::replace(&mut nominal, candidate),
+            gains: std::mem::replace(&mut current_gains, gains.gains.clone()),
+            last: last_gains.replace(gains),
+        });
         let improvement = candidate_score.value - score.value;
         score = candidate_score;
         mu /= config.mu_factor;
