@@ -518,7 +518,7 @@ impl BipedProblem {
 
 /// Bumped whenever the code that computes a distribution changes, so cached
 /// distributions from older code are never reused.
-pub const ALGORITHM_VERSION: u32 = 7;
+pub const ALGORITHM_VERSION: u32 = 8;
 
 /// Everything that determines a terrain's distribution besides the terrain, the gait
 /// and the simulator: what the cache is keyed on, with them.

@@ -360,7 +360,7 @@ pub fn solve<P: Problem>(
             iteration,
         )?;
         // Fresh noise may show that the last step made the law more fragile than the
-        // one before it: then take the step back and stop.
+        // one DDP had before it: then take the step back and stop.
         if let Some(PreviousLaw {
             nominal: prev_nominal,
             gains: prev_gains,
@@ -441,11 +441,16 @@ pub fn solve<P: Problem>(
             report(history.last().expect("just pushed"));
             break;
         };
-        previous = Some(PreviousLaw {
+        // Only laws DDP produced are returned to: the first step already beat the
+        // initial law on the line search's check, and DDP must improve on it.
+        let replaced = PreviousLaw {
             nominal: std::mem::replace(&mut nominal, candidate),
             gains: std::mem::replace(&mut current_gains, gains.gains.clone()),
             last: last_gains.replace(gains),
-        });
+        };
+        if replaced.last.is_some() {
+            previous = Some(replaced);
+        }
         let improvement = candidate_score.value - score.value;
         score = candidate_score;
         mu /= config.mu_factor;
