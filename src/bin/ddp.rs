@@ -107,6 +107,7 @@ fn run(args: Args) -> Result<()> {
     let mut history = Vec::new();
     let mut demo_return = None;
     let key = (
+        gps_biped::ddp::biped::ALGORITHM_VERSION,
         terrain.as_ref(),
         &gait,
         &sim,
