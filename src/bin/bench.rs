@@ -200,10 +200,8 @@ fn ddp(terrain: &str, repeats: usize) -> Result<()> {
         SimConfig::default(),
         rollout.reward,
         rollout.steps,
-    );
-    problem.eps_state = settings.eps_state;
-    problem.eps_action = settings.eps_action;
-    problem.robust_trials = settings.robust_trials;
+    )
+    .with_settings(&settings);
     let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
     let mut phases: Vec<[f64; 4]> = Vec::new();
     for _ in 0..repeats {

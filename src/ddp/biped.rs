@@ -151,6 +151,18 @@ impl BipedProblem {
         }
     }
 
+    /// Takes the finite-difference steps, scoring trials and dynamics model from
+    /// `settings`.
+    pub fn with_settings(self, settings: &DdpSettings) -> Self {
+        Self {
+            eps_state: settings.eps_state,
+            eps_action: settings.eps_action,
+            robust_trials: settings.robust_trials,
+            dynamics: settings.dynamics,
+            ..self
+        }
+    }
+
     fn simulator(&self) -> Result<Simulator> {
         let mut sim = Simulator::new(self.terrain.clone(), self.sim, 0)?;
         sim.set_state(&task::initial_state(&self.terrain));
@@ -568,11 +580,8 @@ pub fn optimize(
     settings: &DdpSettings,
     report: impl FnMut(&super::Iteration),
 ) -> Result<Optimized> {
-    let mut problem = BipedProblem::new(terrain.clone(), sim, reward, horizon);
-    problem.eps_state = settings.eps_state;
-    problem.eps_action = settings.eps_action;
-    problem.robust_trials = settings.robust_trials;
-    problem.dynamics = settings.dynamics;
+    let mut problem =
+        BipedProblem::new(terrain.clone(), sim, reward, horizon).with_settings(settings);
     let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
     let demo_return = demo.total_reward();
     let solution = super::solve(&problem, demo, &settings.solver, report)?;
