@@ -113,20 +113,21 @@ fn committed_terrains_obey_the_rules() {
 #[test]
 fn ddp_improves_on_the_demonstration_and_reports_json() {
     let dir = std::env::temp_dir().join(format!("ddp-cli-{}", std::process::id()));
-    let out = Command::new(env!("CARGO_BIN_EXE_ddp"))
-        .args([
-            "--terrain",
-            "train-03",
-            "--steps",
-            "80",
-            "--iterations",
-            "2",
-            "--samples",
-            "4",
-        ])
-        .args(["--cache-dir", dir.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let run_ddp = || {
+        Command::new(env!("CARGO_BIN_EXE_ddp"))
+            .args([
+                "--terrain",
+                "train-03",
+                "--steps",
+                "80",
+                "--iterations",
+                "2",
+            ])
+            .args(["--samples", "4", "--cache-dir", dir.to_str().unwrap()])
+            .output()
+            .unwrap()
+    };
+    let out = run_ddp();
     assert!(
         out.status.success(),
         "{}",
@@ -155,21 +156,7 @@ fn ddp_improves_on_the_demonstration_and_reports_json() {
     );
     assert_eq!(json["cached"], false);
     // The second run finds the distribution in the cache and reproduces the result.
-    let again = Command::new(env!("CARGO_BIN_EXE_ddp"))
-        .args([
-            "--terrain",
-            "train-03",
-            "--steps",
-            "80",
-            "--iterations",
-            "2",
-            "--samples",
-            "4",
-        ])
-        .args(["--cache-dir", dir.to_str().unwrap()])
-        .output()
-        .unwrap();
-    let json2 = last_json(&again);
+    let json2 = last_json(&run_ddp());
     assert_eq!(json2["cached"], true);
     assert_eq!(json2["ddp_return"], json["ddp_return"]);
     assert_eq!(json2["sample_mean_return"], json["sample_mean_return"]);

@@ -66,9 +66,15 @@ enum What {
     },
 }
 
-fn dynamics(terrain: &str, train: usize, test: usize, window: usize) -> Result<()> {
+/// The biped's DDP problem on a fixed terrain with the default settings, and the
+/// SIMBICON demonstration it starts from.
+fn demonstration(
+    terrain: &str,
+) -> Result<(
+    gps_biped::ddp::biped::BipedProblem,
+    gps_biped::ddp::Rollout<gps_biped::ddp::biped::Steps>,
+)> {
     use gps_biped::ddp::biped::{BipedProblem, DdpSettings};
-    use gps_biped::ddp::{Feedback, Linearization, Matrix, Problem, Vector};
     let terrain = Arc::new(terrain::resolve(terrain)?);
     let gait = Gait::load(&Gait::default_path())?;
     let rollout = RolloutConfig::default();
@@ -77,8 +83,16 @@ fn dynamics(terrain: &str, train: usize, test: usize, window: usize) -> Result<(
         SimConfig::default(),
         rollout.reward,
         rollout.steps,
-    );
-    let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
+    )
+    .with_settings(&DdpSettings::default());
+    let demo = problem.demonstration(Simbicon::new(gait, terrain))?;
+    Ok((problem, demo))
+}
+
+fn dynamics(terrain: &str, train: usize, test: usize, window: usize) -> Result<()> {
+    use gps_biped::ddp::biped::DdpSettings;
+    use gps_biped::ddp::{Feedback, Linearization, Matrix, Problem, Vector};
+    let (mut problem, demo) = demonstration(terrain)?;
     let (n, m, h) = (18, 6, demo.actions.len());
     let zeros_k = vec![Vector::zeros(m); h];
     let zeros_gain = vec![Matrix::zeros(m, n); h];
@@ -178,7 +192,7 @@ fn dynamics(terrain: &str, train: usize, test: usize, window: usize) -> Result<(
         "{}",
         serde_json::json!({
             "bench": "dynamics",
-            "terrain": terrain.name,
+            "terrain": problem.terrain.name,
             "train_rollouts": train,
             "test_rollouts": test,
             "models": rows.iter().map(|(k, e)| serde_json::json!({"model": k, "relative_error": e})).collect::<Vec<_>>(),
@@ -188,21 +202,10 @@ fn dynamics(terrain: &str, train: usize, test: usize, window: usize) -> Result<(
 }
 
 fn ddp(terrain: &str, repeats: usize) -> Result<()> {
-    use gps_biped::ddp::biped::{BipedProblem, DdpSettings};
     use gps_biped::ddp::{Feedback, Problem, backward_pass};
     anyhow::ensure!(repeats > 0, "--repeats must be at least 1");
-    let terrain = Arc::new(terrain::resolve(terrain)?);
-    let gait = Gait::load(&Gait::default_path())?;
-    let settings = DdpSettings::default();
+    let (problem, demo) = demonstration(terrain)?;
     let rollout = RolloutConfig::default();
-    let mut problem = BipedProblem::new(
-        terrain.clone(),
-        SimConfig::default(),
-        rollout.reward,
-        rollout.steps,
-    )
-    .with_settings(&settings);
-    let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
     let mut phases: Vec<[f64; 4]> = Vec::new();
     for _ in 0..repeats {
         let t0 = Instant::now();
@@ -236,7 +239,7 @@ fn ddp(terrain: &str, repeats: usize) -> Result<()> {
         "{}",
         serde_json::json!({
             "bench": "ddp",
-            "terrain": terrain.name,
+            "terrain": problem.terrain.name,
             "steps": rollout.steps,
             "threads": rayon::current_num_threads(),
             "linearize_seconds": lin,
