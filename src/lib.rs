@@ -6,12 +6,15 @@
 //! a [`rollout::Controller`] such as [`simbicon`] → a [`rollout::Trajectory`] scored
 //! by the [`task`] → [`evaluation`].
 
+pub mod backend;
 pub mod biped;
 pub mod cli;
 pub mod ddp;
 pub mod evaluation;
 pub mod fpu;
+pub mod gps;
 pub mod io;
+pub mod policy;
 pub mod render;
 pub mod rollout;
 pub mod simbicon;

@@ -8,10 +8,18 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Result;
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor, TensorData};
 use clap::{Parser, Subcommand};
+use gps_biped::biped::ACTION_DIM;
+use gps_biped::gps::{ImportanceBatch, gps_objective};
+use gps_biped::policy::{
+    Activation, Architecture, InferencePolicy, Normalization, Policy, PolicyConfig, TrajectoryBatch,
+};
 use gps_biped::rollout::{RolloutConfig, run_trial};
 use gps_biped::simbicon::{Gait, Simbicon};
 use gps_biped::simulator::SimConfig;
+use gps_biped::task::FEATURE_DIM;
 use gps_biped::terrain;
 
 #[derive(Parser, Debug)]
@@ -55,6 +63,39 @@ enum What {
         /// Half-width of the time window each least-squares fit pools.
         #[arg(long, default_value_t = 2)]
         window: usize,
+    },
+    /// One evaluation of the GPS objective Φ and its gradient on synthetic samples at
+    /// the paper's scale (10 terrains × 180 samples × 700 steps).
+    Gps {
+        /// shallow50, shallow100, deep20, deep50, rnn20, rnn50.
+        #[arg(long, default_value = "deep50")]
+        arch: String,
+        #[arg(long, value_enum, default_value = "softplus")]
+        activation: ActivationArg,
+        #[arg(long, default_value_t = 1800)]
+        trajectories: usize,
+        #[arg(long, default_value_t = 700)]
+        steps: usize,
+        #[arg(long, default_value_t = 10)]
+        terrains: usize,
+        #[arg(long, value_enum, default_value = "flex")]
+        device: gps_biped::backend::Backend,
+        /// Timed repetitions after one warm-up; the median sets the figure.
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Flush denormal floats to zero (FTZ/DAZ) on every thread while timing.
+        #[arg(long)]
+        flush_denormals: bool,
+    },
+    /// Policy evaluations per second for rollouts: the nalgebra copy against the Burn
+    /// module called on one state at a time.
+    Policy {
+        #[arg(long, default_value = "deep50")]
+        arch: String,
+        #[arg(long, default_value_t = 20000)]
+        calls: usize,
+        #[arg(long, value_enum, default_value = "flex")]
+        device: gps_biped::backend::Backend,
     },
     /// One DDP iteration on the biped's 700-step demonstration, by phase.
     Ddp {
@@ -303,6 +344,197 @@ fn sim(
     Ok(())
 }
 
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum ActivationArg {
+    Softplus,
+    Relu,
+}
+
+fn policy_config(arch: &str, activation: ActivationArg) -> Result<PolicyConfig> {
+    let mut config = PolicyConfig::preset(arch)?;
+    config.activation = match activation {
+        ActivationArg::Softplus => Activation::Softplus,
+        ActivationArg::Relu => Activation::Relu,
+    };
+    Ok(config)
+}
+
+/// Multiply-adds of one forward pass for one sample.
+fn forward_macs(config: &PolicyConfig) -> usize {
+    let (f, h, a) = (FEATURE_DIM, config.hidden, ACTION_DIM);
+    match config.architecture {
+        Architecture::Shallow => f * h + h * a,
+        Architecture::Deep | Architecture::Recurrent => f * h + h * h + h * a,
+    }
+}
+
+/// Synthetic samples shaped like GPS's: standardized inputs and actions, per-step log q
+/// that drifts away from the policy (so the weights collapse as in real runs), rewards
+/// of the biped's size.
+#[allow(clippy::type_complexity)]
+fn synthetic(
+    n: usize,
+    steps: usize,
+    terrains: usize,
+    device: &Device,
+) -> Result<(TrajectoryBatch, ImportanceBatch)> {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(7);
+    let normal = rand_distr::StandardNormal;
+    let mut x = vec![0f32; steps * n * FEATURE_DIM];
+    let mut u = vec![0f32; steps * n * ACTION_DIM];
+    for v in x.iter_mut().chain(u.iter_mut()) {
+        *v = rng.sample::<f32, _>(normal);
+    }
+    let mut log_q = Vec::with_capacity(n);
+    let mut rewards = Vec::with_capacity(n);
+    for _ in 0..n {
+        let mut acc = 0.0;
+        let drift: f64 = rng.random_range(-12.0..-6.0);
+        log_q.push(
+            (0..steps)
+                .map(|_| {
+                    acc += drift + rng.sample::<f64, _>(normal);
+                    acc
+                })
+                .collect::<Vec<_>>(),
+        );
+        rewards.push(
+            (0..steps)
+                .map(|_| -10.0 - rng.random::<f64>() * 5.0)
+                .collect(),
+        );
+    }
+    let per = n / terrains.max(1);
+    let groups = (0..terrains)
+        .map(|g| g * per..if g + 1 == terrains { n } else { (g + 1) * per })
+        .collect();
+    let batch = TrajectoryBatch {
+        features: Tensor::from_data(TensorData::new(x, [steps, n, FEATURE_DIM]), device),
+        actions: Tensor::from_data(TensorData::new(u, [steps, n, ACTION_DIM]), device),
+        steps,
+        count: n,
+    };
+    let importance = ImportanceBatch::new(&log_q, &rewards, steps, groups, device)?;
+    Ok((batch, importance))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn gps(
+    arch: &str,
+    activation: ActivationArg,
+    n: usize,
+    steps: usize,
+    terrains: usize,
+    backend: gps_biped::backend::Backend,
+    repeats: usize,
+    flush_denormals: bool,
+) -> Result<()> {
+    anyhow::ensure!(
+        repeats > 0 && n >= terrains && terrains > 0 && steps > 0,
+        "bad sizes"
+    );
+    let flushed = flush_denormals && gps_biped::backend::flush_denormals_everywhere();
+    let config = policy_config(arch, activation)?;
+    let device = backend.autodiff_device()?;
+    let net = config.init_net(&device);
+    let (batch, importance) = synthetic(n, steps, terrains, &device)?;
+    let mut seconds = Vec::new();
+    let mut phi = 0.0;
+    for r in 0..=repeats {
+        let start = Instant::now();
+        let objective = gps_objective(
+            net.log_prob(batch.features.clone(), batch.actions.clone()),
+            &importance,
+            1e-2,
+        );
+        phi = objective.phi.clone().into_scalar::<f64>();
+        let grads = GradientsParams::from_grads(objective.phi.backward(), &net);
+        let norm: f64 = grads
+            .get::<1>(net.log_std.id)
+            .map(|g| g.abs().sum().into_scalar::<f64>())
+            .unwrap_or(f64::NAN);
+        anyhow::ensure!(norm.is_finite(), "non-finite gradient");
+        if r > 0 {
+            seconds.push(start.elapsed().as_secs_f64());
+        }
+    }
+    seconds.sort_by(f64::total_cmp);
+    let median = seconds[seconds.len() / 2];
+    let samples = n * steps;
+    // Backward costs about twice the forward pass.
+    let gflops = 3.0 * 2.0 * forward_macs(&config) as f64 * samples as f64 / median / 1e9;
+    println!(
+        "{arch} ({}): Φ + gradient over {samples} samples in {median:.3} s on {} ({gflops:.1} GFLOP/s, Φ = {phi:.1}, {} threads)",
+        config.weights_and_biases(),
+        backend.name(),
+        rayon::current_num_threads()
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "gps",
+            "arch": arch,
+            "activation": format!("{activation:?}").to_lowercase(),
+            "parameters": net.parameters(),
+            "weights_and_biases": net.weights_and_biases(),
+            "device": backend.name(),
+            "samples": samples,
+            "trajectories": n,
+            "steps": steps,
+            "seconds": median,
+            "all_seconds": seconds,
+            "gflops": gflops,
+            "threads": rayon::current_num_threads(),
+            "flush_denormals": flushed,
+        })
+    );
+    Ok(())
+}
+
+fn policy(arch: &str, calls: usize, backend: gps_biped::backend::Backend) -> Result<()> {
+    anyhow::ensure!(calls > 0, "--calls must be at least 1");
+    let config = PolicyConfig::preset(arch)?;
+    let device = backend.device()?;
+    let policy = Policy::new(config, Normalization::identity(), &device);
+    let inference = InferencePolicy::new(&policy);
+    let features: Vec<[f64; FEATURE_DIM]> = (0..calls)
+        .map(|k| std::array::from_fn(|i| ((k * 31 + i * 7) % 13) as f64 / 6.5 - 1.0))
+        .collect();
+    let mut state = inference.initial_state();
+    let start = Instant::now();
+    let mut checksum = 0.0;
+    for f in &features {
+        checksum += inference.mean(f, &mut state)[0];
+    }
+    let nalgebra_rate = calls as f64 / start.elapsed().as_secs_f64();
+    let burn_calls = (calls / 10).max(1);
+    let start = Instant::now();
+    for f in features.iter().take(burn_calls) {
+        let x: Vec<f32> = f.iter().map(|&v| v as f32).collect();
+        let x = Tensor::<3>::from_data(TensorData::new(x, [1, 1, FEATURE_DIM]), &device);
+        let y = policy.net.forward(x).into_data();
+        checksum += f64::from(y.as_slice::<f32>().map(|s| s[0]).unwrap_or(0.0));
+    }
+    let burn_rate = burn_calls as f64 / start.elapsed().as_secs_f64();
+    println!(
+        "{arch}: {nalgebra_rate:.0} evaluations/s with nalgebra, {burn_rate:.0}/s with Burn ({}) one state at a time (checksum {checksum:.3})",
+        backend.name()
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "policy",
+            "arch": arch,
+            "nalgebra_evaluations_per_second": nalgebra_rate,
+            "burn_evaluations_per_second": burn_rate,
+            "device": backend.name(),
+            "note": "the recurrent nets' Burn figure is a single step, not an unrolled sequence",
+        })
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let result = match Args::parse().what {
         What::Sim {
@@ -319,6 +551,30 @@ fn main() -> ExitCode {
             flush_denormals,
         ),
         What::Ddp { terrain, repeats } => ddp(&terrain, repeats),
+        What::Gps {
+            arch,
+            activation,
+            trajectories,
+            steps,
+            terrains,
+            device,
+            repeats,
+            flush_denormals,
+        } => gps(
+            &arch,
+            activation,
+            trajectories,
+            steps,
+            terrains,
+            device,
+            repeats,
+            flush_denormals,
+        ),
+        What::Policy {
+            arch,
+            calls,
+            device,
+        } => policy(&arch, calls, device),
         What::Dynamics {
             terrain,
             train,

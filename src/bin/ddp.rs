@@ -10,7 +10,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
 use gps_biped::ddp::biped::{
-    DdpSettings, DynamicsModel, guiding_samples, mean_trajectory, optimize,
+    DdpSettings, DynamicsModel, cached_distribution, guiding_samples, mean_trajectory, optimize,
 };
 use gps_biped::ddp::cache;
 use gps_biped::render::{check_path, render};
@@ -105,17 +105,21 @@ fn run(args: Args) -> Result<()> {
 
     let start = Instant::now();
     let mut history = Vec::new();
-    let mut demo_return = None;
-    let key = (
-        gps_biped::ddp::biped::ALGORITHM_VERSION,
-        terrain.as_ref(),
-        &gait,
-        &sim,
-        &rollout.reward,
-        args.steps,
-        &settings,
-    );
-    let mut compute = || -> Result<_> {
+    let report = |it: &gps_biped::ddp::Iteration| {
+        history.push(it.clone());
+        println!(
+            "iteration {:>3}: return {:>10.2}  noisy return {:>10.2} ({} walked)  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
+            it.iteration,
+            it.expected_return,
+            it.score,
+            it.successes,
+            it.improvement,
+            it.alpha,
+            it.mu,
+            it.seconds
+        );
+    };
+    let (dist, demo_return, cached) = if args.no_cache {
         let result = optimize(
             &terrain,
             gait,
@@ -123,31 +127,16 @@ fn run(args: Args) -> Result<()> {
             rollout.reward,
             args.steps,
             &settings,
-            |it| {
-                println!(
-                    "iteration {:>3}: return {:>10.2}  noisy return {:>10.2} ({} walked)  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
-                    it.iteration,
-                    it.expected_return,
-                    it.score,
-                    it.successes,
-                    it.improvement,
-                    it.alpha,
-                    it.mu,
-                    it.seconds
-                );
-            },
+            report,
         )?;
-        println!("demonstration: return {:.1}", result.demo_return);
-        demo_return = Some(result.demo_return);
-        history = result.history;
-        Ok(result.dist)
-    };
-    let (dist, cached) = if args.no_cache {
-        (compute()?, false)
+        (result.dist, Some(result.demo_return), false)
     } else {
         let dir = args.cache_dir.clone().unwrap_or_else(cache::default_dir);
-        cache::get_or_compute(&dir, &terrain.name, &key, compute)?
+        cached_distribution(&terrain, gait, sim, &rollout, &settings, &dir, report)?
     };
+    if let Some(r) = demo_return {
+        println!("demonstration: return {r:.1}");
+    }
     let seconds = start.elapsed().as_secs_f64();
     if cached {
         println!("distribution for {} from the cache", terrain.name);

@@ -600,6 +600,44 @@ pub fn optimize(
     })
 }
 
+/// A terrain's distribution from the cache in `cache_dir` when it holds one for these
+/// exact inputs, else from [`optimize`] (then cached). Returns the distribution, the
+/// demonstration's return when DDP ran, and whether it came from the cache.
+pub fn cached_distribution(
+    terrain: &Arc<Terrain>,
+    gait: crate::simbicon::Gait,
+    sim: SimConfig,
+    rollout: &RolloutConfig,
+    settings: &DdpSettings,
+    cache_dir: &std::path::Path,
+    report: impl FnMut(&super::Iteration),
+) -> Result<(super::LinearGaussian, Option<f64>, bool)> {
+    let key = (
+        ALGORITHM_VERSION,
+        terrain.as_ref(),
+        &gait,
+        &sim,
+        &rollout.reward,
+        rollout.steps,
+        settings,
+    );
+    let mut demo_return = None;
+    let (dist, cached) = super::cache::get_or_compute(cache_dir, &terrain.name, &key, || {
+        let result = optimize(
+            terrain,
+            gait,
+            sim,
+            rollout.reward,
+            rollout.steps,
+            settings,
+            report,
+        )?;
+        demo_return = Some(result.demo_return);
+        Ok(result.dist)
+    })?;
+    Ok((dist, demo_return, cached))
+}
+
 /// Draws guiding samples from a distribution under motor noise, in parallel; sample
 /// `k` uses its own seeds for the motor noise and for the distribution's draws.
 pub fn guiding_samples(

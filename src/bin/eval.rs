@@ -1,0 +1,124 @@
+//! Evaluates a trained policy under the paper's protocol (noisy trials on each terrain,
+//! fraction of successful trials): a per-terrain table, optionally a rollout picture,
+//! and, as the last line, a JSON summary.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use anyhow::{Context, Result, ensure};
+use clap::Parser;
+use gps_biped::backend::Backend;
+use gps_biped::evaluation::evaluate;
+use gps_biped::policy::{InferencePolicy, Policy, PolicyController};
+use gps_biped::render::{check_path, render};
+use gps_biped::rollout::RolloutConfig;
+use gps_biped::simulator::SimConfig;
+use gps_biped::terrain::{self, Terrain, TerrainSet, TerrainSpec};
+
+#[derive(Parser, Debug)]
+#[command(about = "Evaluate a trained policy on the fixed (or generated) terrains")]
+struct Args {
+    /// A checkpoint (models/<run>/best.bpk), with policy.json beside it.
+    #[arg(long)]
+    model: PathBuf,
+    /// Which fixed terrains (ignored when --terrain or --terrain-seed is given).
+    #[arg(long, value_enum, default_value = "test")]
+    set: TerrainSet,
+    /// Noisy trials per terrain (the paper's 5).
+    #[arg(long, default_value_t = 5)]
+    trials: usize,
+    /// A fixed terrain's name or a terrain file; may be repeated.
+    #[arg(long)]
+    terrain: Vec<String>,
+    /// Generate terrains from these seeds; may be repeated.
+    #[arg(long)]
+    terrain_seed: Vec<u64>,
+    /// Write a picture of the first trial on each terrain (.png or .svg).
+    #[arg(long)]
+    render: Option<PathBuf>,
+    /// Motor noise standard deviation in N·m (default: the simulator's).
+    #[arg(long)]
+    noise: Option<f64>,
+    /// Control steps per trial.
+    #[arg(long, default_value_t = 700)]
+    steps: usize,
+    /// Base seed of the trials' motor noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn run(args: Args) -> Result<()> {
+    if let Some(path) = &args.render {
+        check_path(path)?;
+    }
+    ensure!(args.trials > 0, "--trials must be at least 1");
+    let device = Backend::DEFAULT.device()?;
+    let policy = Policy::load(&args.model, &device)
+        .with_context(|| format!("cannot load the policy {}", args.model.display()))?;
+    let inference = InferencePolicy::new(&policy);
+    let mut terrains: Vec<Terrain> = args
+        .terrain
+        .iter()
+        .map(|t| terrain::resolve(t))
+        .collect::<Result<_>>()?;
+    terrains.extend(
+        args.terrain_seed
+            .iter()
+            .map(|&s| Terrain::generate(format!("seed-{s}"), s, TerrainSpec::default())),
+    );
+    if terrains.is_empty() {
+        terrains = terrain::load_set(args.set)?;
+    }
+    let terrains: Vec<Arc<Terrain>> = terrains.into_iter().map(Arc::new).collect();
+    let mut sim = SimConfig::default();
+    if let Some(noise) = args.noise {
+        sim.motor_noise = noise;
+    }
+    sim.validate()?;
+    let rollout = RolloutConfig {
+        steps: args.steps,
+        ..RolloutConfig::default()
+    };
+    let (report, trajectories) = evaluate(
+        &terrains,
+        |_| PolicyController::new(&inference, false, 0),
+        args.trials,
+        &sim,
+        &rollout,
+        args.seed,
+    )?;
+    print!("{}", report.table());
+    if let Some(path) = &args.render {
+        let firsts: Vec<_> = trajectories.iter().step_by(args.trials).collect();
+        let ts: Vec<&Terrain> = terrains.iter().map(|t| t.as_ref()).collect();
+        render(path, &ts, &firsts).with_context(|| format!("cannot render {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    let per_terrain: Vec<_> = report
+        .per_terrain
+        .iter()
+        .map(|t| serde_json::json!({"name": t.name, "successes": t.successes, "trials": t.trials}))
+        .collect();
+    println!(
+        "{}",
+        serde_json::json!({
+            "model": args.model,
+            "architecture": policy.config.architecture,
+            "hidden": policy.config.hidden,
+            "activation": policy.config.activation,
+            "success_rate": report.success_rate,
+            "trials": report.trials,
+            "per_terrain": per_terrain,
+            "mean_return": report.mean_return,
+            "mean_speed": report.mean_speed,
+            "mean_head_height": report.mean_head_height,
+            "terrains": terrains.len(),
+        })
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    gps_biped::cli::finish(run(Args::parse()))
+}

@@ -1,0 +1,274 @@
+//! Everything a GPS run needs, as one TOML file (see `experiments/*.toml`). Unknown keys
+//! are errors that name the key; every value is checked before any work starts.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail, ensure};
+use serde::{Deserialize, Serialize};
+
+use super::optimizer::{Method, OptimizerConfig};
+use crate::backend::Backend;
+use crate::ddp::biped::DdpSettings;
+use crate::policy::{Activation, PolicyConfig};
+
+/// Which terrains to train on: the first `n` fixed training terrains, or a list of
+/// names or files.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum TerrainChoice {
+    Count(usize),
+    Names(Vec<String>),
+}
+
+impl TerrainChoice {
+    pub fn names(&self) -> Result<Vec<String>> {
+        Ok(match self {
+            TerrainChoice::Count(n) => {
+                ensure!(
+                    (1..=10).contains(n),
+                    "train_terrains must be between 1 and 10 (the fixed training terrains), got {n}"
+                );
+                (0..*n).map(|i| format!("train-{i:02}")).collect()
+            }
+            TerrainChoice::Names(v) => {
+                ensure!(!v.is_empty(), "train_terrains is an empty list");
+                v.clone()
+            }
+        })
+    }
+}
+
+/// The GPS loop's settings (Algorithm 1).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GpsSettings {
+    /// GPS iterations K.
+    pub iterations: usize,
+    /// Guiding samples drawn from each terrain's DDP distribution.
+    pub guiding_samples: usize,
+    /// On-policy samples per terrain per iteration.
+    pub on_policy_samples: usize,
+    /// Samples per terrain in the working set S_k (0 = all of them).
+    pub working_set: usize,
+    /// Initial regularizer weight w_r.
+    pub wr_initial: f64,
+    pub wr_min: f64,
+    pub wr_max: f64,
+    /// w_r is multiplied by this after an accepted step …
+    pub wr_decrease: f64,
+    /// … and by this after a rejected one.
+    pub wr_increase: f64,
+    /// Rerun DDP against the policy every iteration (adaptive guiding samples).
+    pub adaptive_guiding: bool,
+}
+
+impl Default for GpsSettings {
+    fn default() -> Self {
+        Self {
+            iterations: 10,
+            guiding_samples: 80,
+            on_policy_samples: 10,
+            working_set: 0,
+            wr_initial: 1e-2,
+            wr_min: 1e-6,
+            wr_max: 1e2,
+            wr_decrease: 0.1,
+            wr_increase: 10.0,
+            adaptive_guiding: false,
+        }
+    }
+}
+
+/// A whole run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The run's name: its logs go to `runs/<name>/`, its checkpoints to `models/<name>/`.
+    pub name: String,
+    pub policy: PolicyConfig,
+    /// Training terrains: a count of the fixed ones (`train-00` …) or a list.
+    pub train_terrains: TerrainChoice,
+    /// Held-out terrains evaluated after every iteration (a set name or a list).
+    #[serde(default = "default_test_terrains")]
+    pub test_terrains: Vec<String>,
+    #[serde(default)]
+    pub gps: GpsSettings,
+    /// The optimizer of Φ in each GPS iteration.
+    pub optimizer: OptimizerConfig,
+    /// The optimizer of the supervised initialization.
+    pub init_optimizer: OptimizerConfig,
+    /// Control steps per trial (the paper's 700).
+    #[serde(default = "default_steps")]
+    pub steps: usize,
+    /// Motor noise standard deviation, N·m per joint per step.
+    #[serde(default = "default_motor_noise")]
+    pub motor_noise: f64,
+    #[serde(default)]
+    pub ddp: DdpSettings,
+    /// Noisy evaluation trials per terrain (the paper's 5).
+    #[serde(default = "default_trials")]
+    pub eval_trials: usize,
+    #[serde(default = "default_backend")]
+    pub device: Backend,
+    #[serde(default)]
+    pub seed: u64,
+    /// Flush denormal floats to zero in the training threads.
+    #[serde(default = "default_true")]
+    pub flush_denormals: bool,
+    #[serde(default = "default_runs_dir")]
+    pub runs_dir: PathBuf,
+    #[serde(default = "default_models_dir")]
+    pub models_dir: PathBuf,
+}
+
+fn default_test_terrains() -> Vec<String> {
+    (0..10).map(|i| format!("test-{i:02}")).collect()
+}
+fn default_steps() -> usize {
+    700
+}
+fn default_motor_noise() -> f64 {
+    crate::simulator::SimConfig::default().motor_noise
+}
+fn default_trials() -> usize {
+    5
+}
+fn default_backend() -> Backend {
+    Backend::DEFAULT
+}
+fn default_true() -> bool {
+    true
+}
+fn default_runs_dir() -> PathBuf {
+    PathBuf::from("runs")
+}
+fn default_models_dir() -> PathBuf {
+    PathBuf::from("models")
+}
+
+impl TrainConfig {
+    /// Parses and checks a config; `source` names it in error messages.
+    pub fn parse(text: &str, source: &str) -> Result<Self> {
+        let config: Self =
+            toml::from_str(text).with_context(|| format!("invalid config {source}"))?;
+        config
+            .validate()
+            .with_context(|| format!("invalid config {source}"))?;
+        Ok(config)
+    }
+
+    /// Reads a config file. A bare name that is not a path is looked up in
+    /// `experiments/` (`deep50.toml` or `deep50`).
+    pub fn load(name: &str) -> Result<(Self, PathBuf)> {
+        let path = Self::resolve(name)?;
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read config {}", path.display()))?;
+        Ok((Self::parse(&text, &path.display().to_string())?, path))
+    }
+
+    pub fn resolve(name: &str) -> Result<PathBuf> {
+        let direct = PathBuf::from(name);
+        if direct.is_file() {
+            return Ok(direct);
+        }
+        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+        for candidate in [
+            experiments.join(name),
+            experiments.join(format!("{name}.toml")),
+        ] {
+            if candidate.is_file() {
+                return Ok(candidate);
+            }
+        }
+        bail!(
+            "config '{name}' not found (neither a file nor experiments/{name}); the experiments are: {}",
+            list_experiments(&experiments).join(", ")
+        )
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            !self.name.is_empty()
+                && self
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+                && !self.name.starts_with('.'),
+            "name must be non-empty and use only letters, digits, '-', '_' and '.', got '{}'",
+            self.name
+        );
+        self.policy.validate().context("in [policy]")?;
+        self.train_terrains.names()?;
+        ensure!(!self.test_terrains.is_empty(), "test_terrains is empty");
+        self.optimizer.validate().context("in [optimizer]")?;
+        self.init_optimizer
+            .validate()
+            .context("in [init_optimizer]")?;
+        let g = &self.gps;
+        ensure!(
+            g.guiding_samples >= 2,
+            "gps.guiding_samples must be at least 2"
+        );
+        ensure!(
+            g.on_policy_samples >= 1,
+            "gps.on_policy_samples must be at least 1"
+        );
+        for (key, v) in [
+            ("gps.wr_initial", g.wr_initial),
+            ("gps.wr_min", g.wr_min),
+            ("gps.wr_max", g.wr_max),
+        ] {
+            ensure!(
+                v.is_finite() && v >= 0.0,
+                "{key} must be finite and non-negative"
+            );
+        }
+        ensure!(
+            g.wr_min <= g.wr_initial && g.wr_initial <= g.wr_max,
+            "gps.wr_initial must lie between gps.wr_min and gps.wr_max"
+        );
+        ensure!(
+            g.wr_decrease > 0.0 && g.wr_decrease <= 1.0,
+            "gps.wr_decrease must be in (0, 1]"
+        );
+        ensure!(g.wr_increase >= 1.0, "gps.wr_increase must be at least 1");
+        ensure!(
+            g.working_set == 0 || g.working_set >= 2,
+            "gps.working_set must be 0 (all) or at least 2"
+        );
+        ensure!(
+            !g.adaptive_guiding,
+            "gps.adaptive_guiding is not implemented yet; set it to false"
+        );
+        ensure!(
+            (1..=100_000).contains(&self.steps),
+            "steps must be between 1 and 100000"
+        );
+        ensure!(
+            self.motor_noise.is_finite() && self.motor_noise >= 0.0,
+            "motor_noise must be finite and non-negative"
+        );
+        self.ddp.solver.validate().context("in [ddp.solver]")?;
+        ensure!(self.eval_trials >= 1, "eval_trials must be at least 1");
+        if self.policy.activation == Activation::Relu && self.optimizer.method == Method::Lbfgs {
+            eprintln!(
+                "note: the paper found LBFGS struggles with ReLU units; it used gradient descent"
+            );
+        }
+        Ok(())
+    }
+}
+
+fn list_experiments(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            name.ends_with(".toml").then_some(name)
+        })
+        .collect();
+    names.sort();
+    names
+}

@@ -1,0 +1,16 @@
+//! Guided policy search: the importance-sampled objective, the optimizers, the sample
+//! set with its mixture sampling density, and the training loop.
+
+pub mod objective;
+pub mod optimizer;
+
+pub use objective::{
+    ImportanceBatch, Objective, gps_objective, normalized_weights, supervised_loss,
+};
+pub use optimizer::{Method, OptimizeReport, OptimizerConfig, minimize};
+pub mod config;
+pub mod samples;
+pub mod train;
+
+pub use config::{GpsSettings, TerrainChoice, TrainConfig};
+pub use train::{Summary, TrainOptions, train};

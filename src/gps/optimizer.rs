@@ -1,0 +1,160 @@
+//! The optimizers behind one interface: minimize a scalar loss of a [`PolicyNet`].
+//! LBFGS (Burn's, with a strong-Wolfe line search) for softplus nets, plain gradient
+//! descent with optional momentum for ReLU nets, and Adam.
+
+use anyhow::{Result, bail, ensure};
+use burn::optim::{
+    AdamConfig, GradientsParams, LBFGSConfig, LineSearchFn, SgdConfig, momentum::MomentumConfig,
+};
+use burn::tensor::Tensor;
+use serde::{Deserialize, Serialize};
+
+use crate::policy::PolicyNet;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    Lbfgs,
+    Sgd,
+    Adam,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimizerConfig {
+    pub method: Method,
+    /// LBFGS: most iterations (each a line search). SGD/Adam: gradient steps.
+    pub iterations: usize,
+    /// SGD/Adam step size (LBFGS starts its line search at 1).
+    pub learning_rate: f64,
+    /// SGD momentum (0 = plain gradient descent).
+    pub momentum: f64,
+    /// LBFGS memory.
+    pub history: usize,
+}
+
+impl Default for OptimizerConfig {
+    fn default() -> Self {
+        Self {
+            method: Method::Lbfgs,
+            iterations: 50,
+            learning_rate: 1e-3,
+            momentum: 0.0,
+            history: 20,
+        }
+    }
+}
+
+impl OptimizerConfig {
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            self.iterations >= 1,
+            "optimizer.iterations must be at least 1"
+        );
+        ensure!(
+            self.learning_rate.is_finite() && self.learning_rate > 0.0,
+            "optimizer.learning_rate must be positive"
+        );
+        ensure!(
+            (0.0..1.0).contains(&self.momentum),
+            "optimizer.momentum must be in [0, 1)"
+        );
+        ensure!(self.history >= 1, "optimizer.history must be at least 1");
+        Ok(())
+    }
+}
+
+/// What an optimization did.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct OptimizeReport {
+    pub initial_loss: f64,
+    pub final_loss: f64,
+    pub evaluations: usize,
+}
+
+/// Minimizes `loss` from `net`. The loss must be a scalar on an autodiff device. A
+/// non-finite loss at the start or the end is an error; the best finite point seen is
+/// what gradient descent and Adam return.
+pub fn minimize(
+    config: &OptimizerConfig,
+    net: PolicyNet,
+    mut loss: impl FnMut(&PolicyNet) -> Tensor<1>,
+) -> Result<(PolicyNet, OptimizeReport)> {
+    config.validate()?;
+    let mut evaluations = 0usize;
+    let mut evaluate = |m: &PolicyNet| -> (f64, GradientsParams) {
+        evaluations += 1;
+        let l = loss(m);
+        let value = l.clone().into_scalar::<f64>();
+        let grads = GradientsParams::from_grads(l.backward(), m);
+        (value, grads)
+    };
+    let (initial_loss, first_grads) = evaluate(&net);
+    if !initial_loss.is_finite() {
+        bail!("the objective is not finite at the start of optimization ({initial_loss})");
+    }
+    let (net, final_loss) = match config.method {
+        Method::Lbfgs => {
+            drop(first_grads);
+            let mut lbfgs = LBFGSConfig::new()
+                .with_max_iter(config.iterations)
+                .with_history_size(config.history)
+                .with_max_eval(Some(config.iterations * 5 / 4 + 5))
+                .with_line_search_fn(LineSearchFn::StrongWolfe)
+                .init();
+            let mut saw_nan = false;
+            let (net, value) = lbfgs.step(1.0, net, |m: PolicyNet| {
+                let (v, g) = evaluate(&m);
+                if v.is_finite() {
+                    (v, g)
+                } else {
+                    saw_nan = true;
+                    (f64::MAX, g)
+                }
+            });
+            if saw_nan {
+                eprintln!("warning: LBFGS met a non-finite objective during its line search");
+            }
+            (net, value)
+        }
+        Method::Sgd | Method::Adam => {
+            let mut optim = match config.method {
+                Method::Sgd => SgdConfig::new()
+                    .with_momentum((config.momentum > 0.0).then(|| {
+                        MomentumConfig::new()
+                            .with_momentum(config.momentum)
+                            .with_dampening(0.0)
+                    }))
+                    .init(),
+                _ => AdamConfig::new().init(),
+            };
+            let mut net = net;
+            let mut grads = first_grads;
+            let mut best = (initial_loss, net.clone());
+            for _ in 0..config.iterations {
+                net = optim.step(config.learning_rate, net, grads);
+                let (v, g) = evaluate(&net);
+                if !v.is_finite() {
+                    eprintln!("warning: gradient descent diverged; keeping the best point");
+                    break;
+                }
+                if v < best.0 {
+                    best = (v, net.clone());
+                }
+                grads = g;
+            }
+            (best.1, best.0)
+        }
+    };
+    if !final_loss.is_finite() || final_loss == f64::MAX {
+        bail!("the objective is not finite after optimization ({final_loss})");
+    }
+    Ok((
+        net,
+        OptimizeReport {
+            initial_loss,
+            final_loss,
+            evaluations,
+        },
+    ))
+}

@@ -1,0 +1,703 @@
+//! The GPS loop (Algorithm 1 of GPS 2013) end to end: DDP guiding distributions per
+//! training terrain, guiding samples, supervised initialization, then K iterations of
+//! optimizing Φ, on-policy sampling, and accepting or rejecting the new policy by the
+//! estimated return. Logs to TensorBoard and JSON lines, checkpoints every iteration,
+//! and resumes from the last complete one.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail, ensure};
+use burn::module::Module;
+use burn::tensor::{Device, Tensor};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::config::TrainConfig;
+use super::objective::{ImportanceBatch, gps_objective, supervised_loss};
+use super::optimizer::{OptimizeReport, minimize};
+use super::samples::SampleSet;
+use crate::ddp::biped::{cached_distribution, guiding_samples};
+use crate::ddp::cache;
+use crate::evaluation::{self, Report, trial_seed};
+use crate::policy::{
+    InferencePolicy, Normalization, Policy, PolicyController, PolicyNet, TrajectoryBatch,
+};
+use crate::rollout::{RolloutConfig, Trajectory, run_trial};
+use crate::simbicon::Gait;
+use crate::simulator::SimConfig;
+use crate::terrain::{self, Terrain};
+
+/// Base seed of the evaluation trials, shared with `eval` and `demo` so their numbers
+/// are comparable.
+pub const EVAL_SEED: u64 = 0;
+
+/// Options that are not part of the experiment.
+#[derive(Debug, Clone, Default)]
+pub struct TrainOptions {
+    /// Continue from the last complete iteration in `models/<name>/`.
+    pub resume: bool,
+    /// Where DDP distributions are cached (default `runs/cache/ddp`).
+    pub cache_dir: Option<PathBuf>,
+}
+
+/// What `train` reports at the end.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub run: String,
+    pub architecture: String,
+    pub train_terrains: usize,
+    pub iterations: usize,
+    pub train_success: f64,
+    pub test_success: f64,
+    pub initial_estimate: f64,
+    pub final_estimate: f64,
+    pub best_iteration: usize,
+    pub seconds: f64,
+    pub checkpoint: PathBuf,
+    pub logdir: PathBuf,
+    pub train_report: Report,
+    pub test_report: Report,
+}
+
+/// One iteration's numbers, as logged.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct IterationLog {
+    pub iteration: usize,
+    pub phi: f64,
+    /// Estimated return of the new policy per training terrain (Φ without regularizer).
+    pub estimated_return: f64,
+    /// The same for the best policy before this iteration, on the same samples.
+    pub best_estimated_return: f64,
+    pub wr: f64,
+    pub accepted: bool,
+    pub samples: usize,
+    pub on_policy_success: f64,
+    pub train_success: f64,
+    pub test_success: f64,
+    pub optimizer_evaluations: usize,
+    pub optimize_seconds: f64,
+    pub sample_seconds: f64,
+    pub eval_seconds: f64,
+}
+
+/// What survives between iterations (`models/<name>/state.json`): with the checkpoints
+/// and the fixed seeds it rebuilds the whole sample set on resume.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RunState {
+    config: TrainConfig,
+    completed: usize,
+    wr: f64,
+    best_iteration: usize,
+    supervised_loss: f64,
+    initial_estimate: f64,
+    history: Vec<IterationLog>,
+    seconds: f64,
+}
+
+fn bar(len: u64, message: &str) -> ProgressBar {
+    let pb = if std::io::stdout().is_terminal() {
+        ProgressBar::new(len)
+    } else {
+        ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::hidden())
+    };
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{msg:>12} [{bar:30}] {pos}/{len} {elapsed_precise} ({per_sec}, eta {eta})",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    pb.set_message(message.to_string());
+    pb
+}
+
+/// TensorBoard event file plus a plain JSON-lines record of the same numbers.
+struct Logger {
+    tb: tensorboard_rs::summary_writer::SummaryWriter,
+    jsonl: PathBuf,
+}
+
+impl Logger {
+    fn new(dir: &Path) -> Result<Self> {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create the log directory {}", dir.display()))?;
+        Ok(Self {
+            tb: tensorboard_rs::summary_writer::SummaryWriter::new(dir),
+            jsonl: dir.join("metrics.jsonl"),
+        })
+    }
+
+    fn scalars(&mut self, step: usize, values: &[(&str, f64)]) -> Result<()> {
+        for (tag, v) in values {
+            self.tb.add_scalar(tag, *v as f32, step);
+        }
+        self.tb.flush();
+        let mut record = serde_json::Map::new();
+        record.insert("step".into(), step.into());
+        for (tag, v) in values {
+            record.insert((*tag).into(), serde_json::json!(v));
+        }
+        use std::io::Write;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.jsonl)
+            .with_context(|| format!("cannot write {}", self.jsonl.display()))?;
+        writeln!(f, "{}", serde_json::Value::Object(record))?;
+        Ok(())
+    }
+}
+
+/// Everything fixed for a run.
+struct Setup {
+    config: TrainConfig,
+    device: Device,
+    eval_device: Device,
+    sim: SimConfig,
+    rollout: RolloutConfig,
+    gait: Gait,
+    train: Vec<Arc<Terrain>>,
+    test: Vec<Arc<Terrain>>,
+    model_dir: PathBuf,
+    log_dir: PathBuf,
+    cache_dir: PathBuf,
+}
+
+impl Setup {
+    fn checkpoint(&self, name: &str) -> PathBuf {
+        self.model_dir.join(format!("{name}.bpk"))
+    }
+
+    fn state_path(&self) -> PathBuf {
+        self.model_dir.join("state.json")
+    }
+
+    fn guiding_seed(&self) -> u64 {
+        self.config.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ 0x6775_6964
+    }
+
+    fn policy_seed(&self, iteration: usize) -> u64 {
+        self.config.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (0x7071_0000 + iteration as u64)
+    }
+}
+
+/// Runs GPS as `config` says and evaluates the result on the training and test
+/// terrains.
+pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
+    let start = Instant::now();
+    let setup = prepare(config, options)?;
+    if setup.config.flush_denormals {
+        crate::backend::flush_denormals_everywhere();
+    }
+    let state_path = setup.state_path();
+    let resumed: Option<RunState> = if options.resume {
+        let text = std::fs::read_to_string(&state_path).with_context(|| {
+            format!(
+                "--resume: cannot read {} (no run to resume)",
+                state_path.display()
+            )
+        })?;
+        let state: RunState = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a run state", state_path.display()))?;
+        ensure!(
+            state.config.name == setup.config.name
+                && state.config.policy == setup.config.policy
+                && state.config.train_terrains == setup.config.train_terrains
+                && state.config.gps.guiding_samples == setup.config.gps.guiding_samples
+                && state.config.gps.on_policy_samples == setup.config.gps.on_policy_samples
+                && state.config.seed == setup.config.seed
+                && state.config.steps == setup.config.steps,
+            "--resume: the run in {} was made with a different config (network, terrains, samples, steps or seed)",
+            setup.model_dir.display()
+        );
+        Some(state)
+    } else {
+        if state_path.exists() {
+            bail!(
+                "{} already holds a run; pass --resume to continue it, or choose another --out or name",
+                setup.model_dir.display()
+            );
+        }
+        None
+    };
+    let mut logger = Logger::new(&setup.log_dir)?;
+    std::fs::create_dir_all(&setup.model_dir)
+        .with_context(|| format!("cannot create {}", setup.model_dir.display()))?;
+
+    // 1–2. DDP distributions and guiding samples.
+    let t0 = Instant::now();
+    let guiding = guiding_set(&setup)?;
+    let ddp_seconds = t0.elapsed().as_secs_f64();
+    let mut set = SampleSet::new(guiding, setup.config.steps);
+    let guiding_success = fraction(set.terrains.iter().flat_map(|t| &t.samples));
+    println!(
+        "{} guiding samples on {} terrains ({:.0}% walk) in {:.1} s",
+        set.len(),
+        set.terrains.len(),
+        100.0 * guiding_success,
+        ddp_seconds
+    );
+
+    // 3. Supervised initialization (or the state of the interrupted run).
+    let mut state;
+    let mut best: Policy;
+    match resumed {
+        Some(s) => {
+            state = s;
+            best = Policy::load(&setup.checkpoint("init"), &setup.device)?;
+            replay(&setup, &mut set, &state)?;
+            best.net = Policy::load_weights(best.net, &setup.checkpoint("best"))?;
+            println!(
+                "resumed {} after iteration {} (w_r {:.3e}, best from iteration {})",
+                setup.config.name, state.completed, state.wr, state.best_iteration
+            );
+        }
+        None => {
+            let t0 = Instant::now();
+            let samples: Vec<&Trajectory> =
+                set.terrains.iter().flat_map(|t| t.samples.iter()).collect();
+            let normalization = Normalization::fit(&samples)?;
+            let policy = Policy::new(setup.config.policy, normalization, &setup.device);
+            let (policy, report) = supervised_init(&setup, policy, &set)?;
+            let init_seconds = t0.elapsed().as_secs_f64();
+            policy.save(&setup.checkpoint("init"))?;
+            policy.save_weights(&setup.checkpoint("best"))?;
+            let initial_estimate = estimate(&policy, &set, &setup.eval_device)?;
+            let (train_eval, test_eval) = evaluate_both(&setup, &policy)?;
+            println!(
+                "supervised initialization: loss {:.3} → {:.3} ({} evaluations, {:.1} s); estimated return {:.1}; success train {:.2} test {:.2}",
+                report.initial_loss,
+                report.final_loss,
+                report.evaluations,
+                init_seconds,
+                initial_estimate,
+                train_eval.success_rate,
+                test_eval.success_rate
+            );
+            logger.scalars(
+                0,
+                &[
+                    ("init/supervised_loss", report.final_loss),
+                    ("gps/estimated_return", initial_estimate),
+                    ("gps/samples", set.len() as f64),
+                    ("gps/wr", setup.config.gps.wr_initial),
+                    ("eval/train_success", train_eval.success_rate),
+                    ("eval/test_success", test_eval.success_rate),
+                    ("eval/guiding_success", guiding_success),
+                    ("time/ddp_seconds", ddp_seconds),
+                    ("time/init_seconds", init_seconds),
+                ],
+            )?;
+            state = RunState {
+                config: setup.config.clone(),
+                completed: 0,
+                wr: setup.config.gps.wr_initial,
+                best_iteration: 0,
+                supervised_loss: report.final_loss,
+                initial_estimate,
+                history: Vec::new(),
+                seconds: start.elapsed().as_secs_f64(),
+            };
+            save_state(&setup, &state)?;
+            best = policy;
+        }
+    }
+    let seconds_before = state.seconds - start.elapsed().as_secs_f64();
+
+    // 4. GPS iterations.
+    let gps = setup.config.gps;
+    for k in state.completed + 1..=gps.iterations {
+        let t0 = Instant::now();
+        let selection = working_set(&setup, &set, k);
+        let (phi, candidate, report) = optimize_phi(&setup, &best, &set, &selection, state.wr)?;
+        let optimize_seconds = t0.elapsed().as_secs_f64();
+
+        let t0 = Instant::now();
+        let fresh = draw_policy_samples(&setup, &candidate, k)?;
+        let on_policy_success = fraction(fresh.iter().flatten());
+        candidate.save_weights(&setup.checkpoint(&format!("iter-{k:03}")))?;
+        set.add_policy(
+            snapshot(&candidate, &setup.eval_device),
+            fresh,
+            &setup.eval_device,
+        )?;
+        let sample_seconds = t0.elapsed().as_secs_f64();
+
+        // Compare by the estimate without the regularizer, on every sample.
+        let new_estimate = estimate(&candidate, &set, &setup.eval_device)?;
+        let best_estimate = estimate(&best, &set, &setup.eval_device)?;
+        let accepted = new_estimate > best_estimate;
+        if accepted {
+            best = candidate;
+            state.best_iteration = k;
+            state.wr = (state.wr * gps.wr_decrease).max(gps.wr_min);
+        } else {
+            state.wr = (state.wr * gps.wr_increase).min(gps.wr_max);
+        }
+        let t0 = Instant::now();
+        let (train_eval, test_eval) = evaluate_both(&setup, &best)?;
+        let eval_seconds = t0.elapsed().as_secs_f64();
+        let log = IterationLog {
+            iteration: k,
+            phi,
+            estimated_return: new_estimate,
+            best_estimated_return: best_estimate,
+            wr: state.wr,
+            accepted,
+            samples: set.len(),
+            on_policy_success,
+            train_success: train_eval.success_rate,
+            test_success: test_eval.success_rate,
+            optimizer_evaluations: report.evaluations,
+            optimize_seconds,
+            sample_seconds,
+            eval_seconds,
+        };
+        println!(
+            "iteration {k:>3}: Φ {:>12.1}  estimate {:>9.1} vs best {:>9.1} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  success train {:.2} test {:.2}  ({:.0} s optimize, {:.0} s sample)",
+            log.phi,
+            new_estimate,
+            best_estimate,
+            if accepted { "accepted" } else { "rejected" },
+            state.wr,
+            set.len(),
+            on_policy_success,
+            log.train_success,
+            log.test_success,
+            optimize_seconds,
+            sample_seconds
+        );
+        logger.scalars(
+            k,
+            &[
+                ("gps/phi", log.phi),
+                ("gps/estimated_return", log.estimated_return),
+                ("gps/best_estimated_return", log.best_estimated_return),
+                ("gps/wr", log.wr),
+                ("gps/accepted", f64::from(u8::from(accepted))),
+                ("gps/samples", log.samples as f64),
+                ("gps/on_policy_success", on_policy_success),
+                ("eval/train_success", log.train_success),
+                ("eval/test_success", log.test_success),
+                ("init/supervised_loss", state.supervised_loss),
+                ("time/optimize_seconds", optimize_seconds),
+                ("time/sample_seconds", sample_seconds),
+                ("time/eval_seconds", eval_seconds),
+            ],
+        )?;
+        // Checkpoint: the best weights, then the state that points at them.
+        best.save_weights(&setup.checkpoint("best"))?;
+        state.completed = k;
+        state.history.push(log);
+        state.seconds = seconds_before + start.elapsed().as_secs_f64();
+        save_state(&setup, &state)?;
+    }
+
+    // 5. The best policy, evaluated as the paper does.
+    let (train_report, test_report) = evaluate_both(&setup, &best)?;
+    let final_estimate = estimate(&best, &set, &setup.eval_device)?;
+    Ok(Summary {
+        run: setup.config.name.clone(),
+        architecture: architecture_name(&setup.config),
+        train_terrains: setup.train.len(),
+        iterations: state.completed,
+        train_success: train_report.success_rate,
+        test_success: test_report.success_rate,
+        initial_estimate: state.initial_estimate,
+        final_estimate,
+        best_iteration: state.best_iteration,
+        seconds: seconds_before + start.elapsed().as_secs_f64(),
+        checkpoint: setup.checkpoint("best"),
+        logdir: setup.log_dir.clone(),
+        train_report,
+        test_report,
+    })
+}
+
+/// `deep50-softplus` and the like.
+pub fn architecture_name(config: &TrainConfig) -> String {
+    let p = &config.policy;
+    format!(
+        "{}{}-{}",
+        serde_json::to_value(p.architecture)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default(),
+        p.hidden,
+        serde_json::to_value(p.activation)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default()
+    )
+}
+
+fn prepare(config: TrainConfig, options: &TrainOptions) -> Result<Setup> {
+    config.validate()?;
+    let device = config.device.autodiff_device()?;
+    let eval_device = config.device.device()?;
+    let sim = SimConfig {
+        motor_noise: config.motor_noise,
+        ..SimConfig::default()
+    };
+    let rollout = RolloutConfig {
+        steps: config.steps,
+        ..RolloutConfig::default()
+    };
+    let gait = Gait::load(&Gait::default_path())?;
+    let load = |names: &[String]| -> Result<Vec<Arc<Terrain>>> {
+        names
+            .iter()
+            .map(|n| terrain::resolve(n).map(Arc::new))
+            .collect()
+    };
+    let train = load(&config.train_terrains.names()?)?;
+    let test = load(&config.test_terrains)?;
+    let model_dir = config.models_dir.join(&config.name);
+    let log_dir = config.runs_dir.join(&config.name);
+    Ok(Setup {
+        device,
+        eval_device,
+        sim,
+        rollout,
+        gait,
+        train,
+        test,
+        model_dir,
+        log_dir,
+        cache_dir: options.cache_dir.clone().unwrap_or_else(cache::default_dir),
+        config,
+    })
+}
+
+fn save_state(setup: &Setup, state: &RunState) -> Result<()> {
+    crate::io::write_atomic(
+        &setup.state_path(),
+        serde_json::to_string_pretty(state)?.as_bytes(),
+    )
+}
+
+fn fraction<'a>(samples: impl Iterator<Item = &'a Trajectory>) -> f64 {
+    let (mut ok, mut n) = (0usize, 0usize);
+    for s in samples {
+        n += 1;
+        ok += usize::from(s.outcome.success);
+    }
+    if n == 0 { 0.0 } else { ok as f64 / n as f64 }
+}
+
+/// DDP (from the cache when present) and its guiding samples on every training terrain.
+fn guiding_set(
+    setup: &Setup,
+) -> Result<Vec<(Arc<Terrain>, crate::ddp::LinearGaussian, Vec<Trajectory>)>> {
+    let pb = bar(setup.train.len() as u64, "DDP");
+    let mut out = Vec::new();
+    for terrain in &setup.train {
+        pb.set_message(format!("DDP {}", terrain.name));
+        let (dist, _, cached) = cached_distribution(
+            terrain,
+            setup.gait,
+            setup.sim,
+            &setup.rollout,
+            &setup.config.ddp,
+            &setup.cache_dir,
+            |_| {},
+        )?;
+        if !cached {
+            pb.println(format!("DDP on {} computed and cached", terrain.name));
+        }
+        let samples = guiding_samples(
+            &dist,
+            terrain,
+            &setup.sim,
+            &setup.rollout,
+            setup.config.gps.guiding_samples,
+            setup.guiding_seed(),
+        )
+        .with_context(|| format!("guiding samples on {}", terrain.name))?;
+        out.push((terrain.clone(), dist, samples));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok(out)
+}
+
+/// `log π(u | x)` in torque units for a batch, through any network (the closure form
+/// the optimizers need).
+fn log_prob(net: &PolicyNet, norm: &Normalization, batch: &TrajectoryBatch) -> Tensor<2> {
+    net.log_prob(batch.features.clone(), batch.actions.clone())
+        .add_scalar(norm.log_jacobian())
+}
+
+/// Maximum likelihood of the guiding samples' actions.
+fn supervised_init(
+    setup: &Setup,
+    mut policy: Policy,
+    set: &SampleSet,
+) -> Result<(Policy, OptimizeReport)> {
+    let samples: Vec<&Trajectory> = set.terrains.iter().flat_map(|t| t.samples.iter()).collect();
+    let batch = TrajectoryBatch::new(&samples, set.steps, &policy.normalization, &setup.device)?;
+    let pb = bar(setup.config.init_optimizer.iterations as u64, "supervised");
+    let norm = policy.normalization.clone();
+    let (net, report) = minimize(&setup.config.init_optimizer, policy.net, |m| {
+        pb.inc(1);
+        supervised_loss(log_prob(m, &norm, &batch))
+    })
+    .context("supervised initialization")?;
+    pb.finish_and_clear();
+    policy.net = net;
+    Ok((policy, report))
+}
+
+/// The samples of each terrain in the working set S_k.
+fn working_set(setup: &Setup, set: &SampleSet, iteration: usize) -> Vec<Vec<usize>> {
+    let size = setup.config.gps.working_set;
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(setup.policy_seed(iteration) ^ 0x5e7);
+    set.terrains
+        .iter()
+        .map(|t| {
+            let n = t.samples.len();
+            if size == 0 || size >= n {
+                (0..n).collect()
+            } else {
+                let mut chosen = rand::seq::index::sample(&mut rng, n, size).into_vec();
+                chosen.sort_unstable();
+                chosen
+            }
+        })
+        .collect()
+}
+
+/// θ_k = argmax Φ from θ*, returning Φ(θ_k) too.
+fn optimize_phi(
+    setup: &Setup,
+    start: &Policy,
+    set: &SampleSet,
+    selection: &[Vec<usize>],
+    wr: f64,
+) -> Result<(f64, Policy, OptimizeReport)> {
+    let (batch, importance): (TrajectoryBatch, ImportanceBatch) =
+        set.batch(selection, start, &setup.device)?;
+    let norm = start.normalization.clone();
+    // Minimize −Φ per step and terrain, so that a gradient-descent step size means
+    // the same at every scale (LBFGS does not care).
+    let scale = (set.steps * importance.groups.len()) as f64;
+    let pb = bar(setup.config.optimizer.iterations as u64, "optimize Φ");
+    let (net, report) = minimize(&setup.config.optimizer, start.net.clone(), |m| {
+        pb.inc(1);
+        gps_objective(log_prob(m, &norm, &batch), &importance, wr)
+            .phi
+            .neg()
+            .div_scalar(scale)
+    })
+    .context("optimizing the GPS objective")?;
+    pb.finish_and_clear();
+    let candidate = Policy {
+        net,
+        ..start.clone()
+    };
+    Ok((-report.final_loss * scale, candidate, report))
+}
+
+/// A copy of the policy without autodiff, on the evaluation device.
+fn snapshot(policy: &Policy, device: &Device) -> Policy {
+    Policy {
+        net: policy.net.valid().to_device(device),
+        ..policy.clone()
+    }
+}
+
+/// The estimated return per training terrain (Φ without regularizer, all samples).
+fn estimate(policy: &Policy, set: &SampleSet, device: &Device) -> Result<f64> {
+    let plain = snapshot(policy, device);
+    let (batch, importance) = set.batch(&set.everything(), &plain, device)?;
+    let value = gps_objective(
+        log_prob(&plain.net, &plain.normalization, &batch),
+        &importance,
+        0.0,
+    )
+    .estimate
+    .into_scalar::<f64>();
+    ensure!(
+        value.is_finite(),
+        "the GPS objective is not finite ({value}); the run stops here, its checkpoints are intact"
+    );
+    Ok(value / set.terrains.len() as f64)
+}
+
+/// On-policy samples of iteration `k`, `on_policy_samples` per training terrain (a
+/// sample whose simulation blows up is left out, with a warning).
+fn draw_policy_samples(setup: &Setup, policy: &Policy, k: usize) -> Result<Vec<Vec<Trajectory>>> {
+    let inference = InferencePolicy::new(&snapshot(policy, &setup.eval_device));
+    let count = setup.config.gps.on_policy_samples;
+    let base = setup.policy_seed(k);
+    let pb = bar((setup.train.len() * count) as u64, "sampling");
+    let out = setup
+        .train
+        .iter()
+        .map(|terrain| {
+            let runs: Vec<Result<Trajectory>> = (0..count)
+                .into_par_iter()
+                .map(|j| {
+                    let seed = trial_seed(base, &terrain.name, j);
+                    let mut controller =
+                        PolicyController::new(&inference, true, seed ^ 0x5eed_5eed);
+                    let r = run_trial(terrain, &setup.sim, &mut controller, &setup.rollout, seed);
+                    pb.inc(1);
+                    r
+                })
+                .collect();
+            let mut kept = Vec::new();
+            for r in runs {
+                match r {
+                    Ok(t) => kept.push(t),
+                    Err(e) => {
+                        pb.println(format!("warning: an on-policy sample was dropped: {e:#}"))
+                    }
+                }
+            }
+            kept
+        })
+        .collect();
+    pb.finish_and_clear();
+    Ok(out)
+}
+
+/// Rebuilds the sample set of an interrupted run from its checkpoints and seeds.
+fn replay(setup: &Setup, set: &mut SampleSet, state: &RunState) -> Result<()> {
+    let init = Policy::load(&setup.checkpoint("init"), &setup.device)?;
+    for k in 1..=state.completed {
+        let mut policy = init.clone();
+        policy.net = Policy::load_weights(policy.net, &setup.checkpoint(&format!("iter-{k:03}")))?;
+        let fresh = draw_policy_samples(setup, &policy, k)?;
+        set.add_policy(
+            snapshot(&policy, &setup.eval_device),
+            fresh,
+            &setup.eval_device,
+        )?;
+    }
+    Ok(())
+}
+
+/// The paper's protocol on the training and the test terrains.
+fn evaluate_both(setup: &Setup, policy: &Policy) -> Result<(Report, Report)> {
+    let inference = InferencePolicy::new(&snapshot(policy, &setup.eval_device));
+    let run = |terrains: &[Arc<Terrain>]| -> Result<Report> {
+        Ok(evaluation::evaluate(
+            terrains,
+            |_| PolicyController::new(&inference, false, 0),
+            setup.config.eval_trials,
+            &setup.sim,
+            &setup.rollout,
+            EVAL_SEED,
+        )?
+        .0)
+    };
+    Ok((run(&setup.train)?, run(&setup.test)?))
+}

@@ -1,0 +1,376 @@
+//! The policies: shallow, deep and recurrent networks from the 30 task features to the
+//! 6 joint torques, with a Gaussian output noise. The trainable network is a Burn module
+//! ([`PolicyNet`]); fixed input and output statistics ([`Normalization`]) are computed
+//! from the training samples and saved beside it; [`inference`] evaluates a copy of the
+//! weights with plain nalgebra inside the simulator.
+
+pub mod inference;
+pub mod network;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail, ensure};
+use burn::module::Module;
+use burn::store::ModuleRecord;
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+pub use inference::{InferencePolicy, PolicyController};
+pub use network::PolicyNet;
+
+use crate::biped::ACTION_DIM;
+use crate::rollout::Trajectory;
+use crate::task::FEATURE_DIM;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Architecture {
+    /// One hidden layer.
+    Shallow,
+    /// Two hidden layers.
+    Deep,
+    /// One recurrent hidden layer.
+    Recurrent,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    Softplus,
+    Relu,
+}
+
+/// What network to build.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyConfig {
+    pub architecture: Architecture,
+    /// Units per hidden layer.
+    pub hidden: usize,
+    pub activation: Activation,
+    /// Initial log standard deviation of the output noise, in normalized torque units.
+    #[serde(default)]
+    pub init_log_std: f64,
+}
+
+impl PolicyConfig {
+    pub fn new(architecture: Architecture, hidden: usize, activation: Activation) -> Self {
+        Self {
+            architecture,
+            hidden,
+            activation,
+            init_log_std: 0.0,
+        }
+    }
+
+    /// The paper's six networks by name: `shallow50`, `shallow100`, `deep20`, `deep50`,
+    /// `rnn20` (or `recurrent20`), `rnn50`, with softplus units.
+    pub fn preset(name: &str) -> Result<Self> {
+        let (arch, hidden) = match name {
+            "shallow50" => (Architecture::Shallow, 50),
+            "shallow100" => (Architecture::Shallow, 100),
+            "deep20" => (Architecture::Deep, 20),
+            "deep50" => (Architecture::Deep, 50),
+            "rnn20" | "recurrent20" => (Architecture::Recurrent, 20),
+            "rnn50" | "recurrent50" => (Architecture::Recurrent, 50),
+            _ => bail!(
+                "unknown network '{name}' (known: shallow50, shallow100, deep20, deep50, rnn20, rnn50)"
+            ),
+        };
+        Ok(Self::new(arch, hidden, Activation::Softplus))
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            (1..=4096).contains(&self.hidden),
+            "hidden must be between 1 and 4096, got {}",
+            self.hidden
+        );
+        ensure!(
+            self.init_log_std.is_finite() && self.init_log_std.abs() <= 10.0,
+            "init_log_std must be finite and at most 10 in size"
+        );
+        Ok(())
+    }
+
+    /// Weights and biases (with `h_0` for the recurrent nets), computed from the shapes.
+    pub fn weights_and_biases(&self) -> usize {
+        let (f, h, a) = (FEATURE_DIM, self.hidden, ACTION_DIM);
+        match self.architecture {
+            Architecture::Shallow => f * h + h + h * a + a,
+            Architecture::Deep => f * h + h + h * h + h + h * a + a,
+            Architecture::Recurrent => f * h + h + h * h + h + h * a + a,
+        }
+    }
+}
+
+/// Fixed affine maps: standardized features in, standardized torques out. Computed
+/// once from the guiding samples and never trained.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Normalization {
+    pub feature_mean: Vec<f64>,
+    pub feature_std: Vec<f64>,
+    pub action_mean: Vec<f64>,
+    pub action_std: Vec<f64>,
+}
+
+impl Normalization {
+    /// No change of units.
+    pub fn identity() -> Self {
+        Self {
+            feature_mean: vec![0.0; FEATURE_DIM],
+            feature_std: vec![1.0; FEATURE_DIM],
+            action_mean: vec![0.0; ACTION_DIM],
+            action_std: vec![1.0; ACTION_DIM],
+        }
+    }
+
+    /// Means and standard deviations over every step of `trajectories`. A nearly
+    /// constant feature keeps a unit scale rather than blowing up.
+    pub fn fit(trajectories: &[&Trajectory]) -> Result<Self> {
+        let steps: usize = trajectories.iter().map(|t| t.len()).sum();
+        ensure!(steps > 1, "normalization needs at least two samples");
+        let stats = |dim: usize, value: &dyn Fn(&Trajectory, usize, usize) -> f64| {
+            let mut mean = vec![0.0; dim];
+            let mut sq = vec![0.0; dim];
+            for traj in trajectories {
+                for t in 0..traj.len() {
+                    for k in 0..dim {
+                        let v = value(traj, t, k);
+                        mean[k] += v;
+                        sq[k] += v * v;
+                    }
+                }
+            }
+            let n = steps as f64;
+            let std: Vec<f64> = (0..dim)
+                .map(|k| {
+                    let m = mean[k] / n;
+                    let var = (sq[k] / n - m * m).max(0.0);
+                    if var.sqrt() < 1e-3 { 1.0 } else { var.sqrt() }
+                })
+                .collect();
+            (mean.iter().map(|m| m / n).collect::<Vec<_>>(), std)
+        };
+        let (feature_mean, feature_std) = stats(FEATURE_DIM, &|tr, t, k| tr.features[t][k]);
+        let (action_mean, action_std) = stats(ACTION_DIM, &|tr, t, k| tr.actions[t][k]);
+        Ok(Self {
+            feature_mean,
+            feature_std,
+            action_mean,
+            action_std,
+        })
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            self.feature_mean.len() == FEATURE_DIM
+                && self.feature_std.len() == FEATURE_DIM
+                && self.action_mean.len() == ACTION_DIM
+                && self.action_std.len() == ACTION_DIM,
+            "normalization has the wrong sizes"
+        );
+        let all = self
+            .feature_mean
+            .iter()
+            .chain(&self.feature_std)
+            .chain(&self.action_mean)
+            .chain(&self.action_std);
+        ensure!(
+            all.into_iter().all(|v| v.is_finite()),
+            "normalization is not finite"
+        );
+        ensure!(
+            self.feature_std
+                .iter()
+                .chain(&self.action_std)
+                .all(|&s| s > 0.0),
+            "normalization scales must be positive"
+        );
+        Ok(())
+    }
+
+    /// `log π(u)` in torque units = `log π(ũ)` in normalized units + this constant
+    /// (the Jacobian of the output scaling).
+    pub fn log_jacobian(&self) -> f64 {
+        -self.action_std.iter().map(|s| s.ln()).sum::<f64>()
+    }
+
+    pub fn normalize_features(&self, x: &[f64], out: &mut [f32]) {
+        for k in 0..FEATURE_DIM {
+            out[k] = ((x[k] - self.feature_mean[k]) / self.feature_std[k]) as f32;
+        }
+    }
+
+    pub fn normalize_action(&self, u: &[f64], out: &mut [f32]) {
+        for k in 0..ACTION_DIM {
+            out[k] = ((u[k] - self.action_mean[k]) / self.action_std[k]) as f32;
+        }
+    }
+}
+
+/// Trajectories of equal length as time-major tensors, normalized for the network.
+pub struct TrajectoryBatch {
+    /// `[T, N, FEATURE_DIM]`
+    pub features: Tensor<3>,
+    /// `[T, N, ACTION_DIM]`
+    pub actions: Tensor<3>,
+    pub steps: usize,
+    pub count: usize,
+}
+
+impl TrajectoryBatch {
+    pub fn new(
+        trajectories: &[&Trajectory],
+        steps: usize,
+        norm: &Normalization,
+        device: &Device,
+    ) -> Result<Self> {
+        let n = trajectories.len();
+        ensure!(n > 0, "a batch needs at least one trajectory");
+        for t in trajectories {
+            ensure!(
+                t.len() >= steps,
+                "trajectory on {} has {} steps, the batch needs {steps}",
+                t.terrain,
+                t.len()
+            );
+        }
+        let mut x = vec![0f32; steps * n * FEATURE_DIM];
+        let mut u = vec![0f32; steps * n * ACTION_DIM];
+        for t in 0..steps {
+            for (i, traj) in trajectories.iter().enumerate() {
+                let row = t * n + i;
+                norm.normalize_features(
+                    &traj.features[t],
+                    &mut x[row * FEATURE_DIM..(row + 1) * FEATURE_DIM],
+                );
+                norm.normalize_action(
+                    &traj.actions[t][..ACTION_DIM],
+                    &mut u[row * ACTION_DIM..(row + 1) * ACTION_DIM],
+                );
+            }
+        }
+        Ok(Self {
+            features: Tensor::from_data(TensorData::new(x, [steps, n, FEATURE_DIM]), device),
+            actions: Tensor::from_data(TensorData::new(u, [steps, n, ACTION_DIM]), device),
+            steps,
+            count: n,
+        })
+    }
+}
+
+/// A network with its configuration and normalization: everything needed to act.
+#[derive(Debug, Clone)]
+pub struct Policy {
+    pub config: PolicyConfig,
+    pub normalization: Normalization,
+    pub net: PolicyNet,
+}
+
+/// The description written beside a policy's weights.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyMeta {
+    pub config: PolicyConfig,
+    pub normalization: Normalization,
+}
+
+impl Policy {
+    pub fn new(config: PolicyConfig, normalization: Normalization, device: &Device) -> Self {
+        let net = config.init_net(device);
+        Self {
+            config,
+            normalization,
+            net,
+        }
+    }
+
+    /// `log π(u_t | x_{1:t})` in torque units for every step of every trajectory of the
+    /// batch: `[T, N]`.
+    pub fn log_prob(&self, batch: &TrajectoryBatch) -> Tensor<2> {
+        self.net
+            .log_prob(batch.features.clone(), batch.actions.clone())
+            .add_scalar(self.normalization.log_jacobian())
+    }
+
+    /// The same, read back as `f64`, one row per trajectory.
+    pub fn log_prob_values(&self, batch: &TrajectoryBatch) -> Vec<Vec<f64>> {
+        let logp = self.log_prob(batch).into_data().convert::<f32>();
+        let values = logp.as_slice::<f32>().expect("f32 data");
+        (0..batch.count)
+            .map(|i| {
+                (0..batch.steps)
+                    .map(|t| values[t * batch.count + i] as f64)
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// The `.json` description that sits beside a weights file.
+    pub fn meta_path(weights: &Path) -> PathBuf {
+        weights.with_file_name("policy.json")
+    }
+
+    /// Writes the description (once per run) beside `weights`, then the weights, both
+    /// atomically.
+    pub fn save(&self, weights: &Path) -> Result<()> {
+        let meta = PolicyMeta {
+            config: self.config,
+            normalization: self.normalization.clone(),
+        };
+        crate::io::write_atomic(
+            &Self::meta_path(weights),
+            serde_json::to_string_pretty(&meta)?.as_bytes(),
+        )?;
+        self.save_weights(weights)
+    }
+
+    /// Writes only the network's weights (Burn's burnpack record), atomically.
+    pub fn save_weights(&self, weights: &Path) -> Result<()> {
+        let bytes = self
+            .net
+            .clone()
+            .into_record()
+            .into_bytes()
+            .map_err(|e| anyhow::anyhow!("cannot encode the policy weights: {e:?}"))?;
+        crate::io::write_atomic(weights, &bytes)
+    }
+
+    /// Loads a policy from its weights file and the `policy.json` beside it.
+    pub fn load(weights: &Path, device: &Device) -> Result<Self> {
+        let meta_path = Self::meta_path(weights);
+        let meta: PolicyMeta = serde_json::from_str(
+            &std::fs::read_to_string(&meta_path)
+                .with_context(|| format!("cannot read {}", meta_path.display()))?,
+        )
+        .with_context(|| format!("{} is not a policy description", meta_path.display()))?;
+        meta.config.validate()?;
+        meta.normalization.validate()?;
+        let mut policy = Self::new(meta.config, meta.normalization, device);
+        policy.net = Self::load_weights(policy.net, weights)?;
+        Ok(policy)
+    }
+
+    /// Loads weights into a network of the right shape.
+    pub fn load_weights(net: PolicyNet, weights: &Path) -> Result<PolicyNet> {
+        let bytes = std::fs::read(weights)
+            .with_context(|| format!("cannot read the checkpoint {}", weights.display()))?;
+        let record = ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+            .map_err(|e| anyhow::anyhow!("{} is not a Burn record: {e:?}", weights.display()))?;
+        let net = net.try_load_record(record).map_err(|e| {
+            anyhow::anyhow!("{} does not fit this network: {e:?}", weights.display())
+        })?;
+        let values = inference::InferencePolicy::flat_parameters(&net);
+        ensure!(
+            values.iter().all(|v| v.is_finite()),
+            "{} holds non-finite weights",
+            weights.display()
+        );
+        Ok(net)
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,179 @@
+//! The networks as Burn modules: shallow (one hidden layer), deep (two) and recurrent
+//! (`h_t = a(W x_t + U h_{t-1} + b)`, `u_t = V h_t + c`, learned `h_0`), each with a
+//! state-independent Gaussian output noise (learned log standard deviations).
+//!
+//! The module works in normalized units: inputs are standardized features and outputs
+//! are standardized torques; [`super::Normalization`] converts.
+
+use burn::module::{Module, Param};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation;
+use burn::tensor::{Device, Tensor};
+
+use super::{Activation, Architecture, PolicyConfig};
+use crate::biped::ACTION_DIM;
+use crate::task::FEATURE_DIM;
+
+/// The trainable part of a policy.
+#[derive(Module, Debug)]
+pub struct PolicyNet {
+    /// Feed-forward: the hidden layers in order. Recurrent: `W x + b` alone.
+    pub hidden: Vec<Linear>,
+    /// Recurrent only: `U`, without bias.
+    pub recurrent: Option<Linear>,
+    /// Recurrent only: the learned `h_0`.
+    pub initial_state: Option<Param<Tensor<1>>>,
+    /// `V h + c`: the mean torques (normalized).
+    pub output: Linear,
+    /// Log standard deviation of each torque (normalized units).
+    pub log_std: Param<Tensor<1>>,
+    #[module(skip)]
+    pub activation: Activation,
+}
+
+impl PolicyConfig {
+    /// A freshly initialized network for this configuration.
+    pub fn init_net(&self, device: &Device) -> PolicyNet {
+        let h = self.hidden;
+        let layers = match self.architecture {
+            Architecture::Shallow | Architecture::Recurrent => 1,
+            Architecture::Deep => 2,
+        };
+        let hidden = (0..layers)
+            .map(|l| LinearConfig::new(if l == 0 { FEATURE_DIM } else { h }, h).init(device))
+            .collect();
+        let recurrent = (self.architecture == Architecture::Recurrent)
+            .then(|| LinearConfig::new(h, h).with_bias(false).init(device));
+        let initial_state = (self.architecture == Architecture::Recurrent)
+            .then(|| Param::from_tensor(Tensor::zeros([h], device)));
+        PolicyNet {
+            hidden,
+            recurrent,
+            initial_state,
+            output: LinearConfig::new(h, ACTION_DIM).init(device),
+            log_std: Param::from_tensor(Tensor::full([ACTION_DIM], self.init_log_std, device)),
+            activation: self.activation,
+        }
+    }
+}
+
+impl PolicyNet {
+    /// The hidden units. Softplus units are computed as `log σ(z) = −softplus(−z)`:
+    /// a softplus unit with its input and output negated, which the neighbouring layers'
+    /// weights absorb exactly (negate the layer's weights and bias and the next layer's
+    /// weights), so the nets are the same function class with the same parameters up to
+    /// sign. Burn fuses `log σ` and its derivative into single passes; its `softplus` is
+    /// seven tensor operations, and this is the training's hottest loop.
+    fn act<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        match self.activation {
+            Activation::Softplus => activation::log_sigmoid(x),
+            Activation::Relu => activation::relu(x),
+        }
+    }
+
+    pub fn is_recurrent(&self) -> bool {
+        self.recurrent.is_some()
+    }
+
+    /// Mean torques (normalized) for a batch of trajectories laid out time-major:
+    /// `x` is `[T, N, FEATURE_DIM]`, the result `[T, N, ACTION_DIM]`. The recurrent net
+    /// unrolls over the T steps of every trajectory at once.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let [t_len, n, f] = x.dims();
+        let flat = x.reshape([t_len * n, f]);
+        let hidden = match (&self.recurrent, &self.initial_state) {
+            (Some(u), Some(h0)) => {
+                let h = self.hidden[0].out_features();
+                let mut state = h0.val().reshape([1, h]).expand([n, h]);
+                let mut states = Vec::with_capacity(t_len);
+                // Slicing the inputs (data, no gradient) rather than `W x` for all steps:
+                // the backward pass of a slice writes a gradient the size of its source,
+                // which over T slices would cost O(T²).
+                for t in 0..t_len {
+                    let x_t = flat.clone().slice([t * n..(t + 1) * n]);
+                    state = self.act(self.hidden[0].forward(x_t) + u.forward(state));
+                    states.push(state.clone());
+                }
+                Tensor::stack::<3>(states, 0).reshape([t_len * n, h])
+            }
+            _ => self
+                .hidden
+                .iter()
+                .fold(flat, |z, layer| self.act(layer.forward(z))),
+        };
+        self.output.forward(hidden).reshape([t_len, n, ACTION_DIM])
+    }
+
+    /// Log density (normalized units) of the actions `u` (`[T, N, ACTION_DIM]`) given
+    /// the inputs `x` (`[T, N, FEATURE_DIM]`): `[T, N]`.
+    pub fn log_prob(&self, x: Tensor<3>, u: Tensor<3>) -> Tensor<2> {
+        let [t_len, n, _] = u.dims();
+        let mean = self.forward(x);
+        let log_std = self.log_std.val();
+        let inv_std = log_std.clone().neg().exp().reshape([1, 1, ACTION_DIM]);
+        let z = (u - mean) * inv_std;
+        let quad = (z.clone() * z).sum_dim(2).reshape([t_len, n]);
+        let norm = log_std.sum() + 0.5 * ACTION_DIM as f64 * (2.0 * std::f64::consts::PI).ln();
+        quad.mul_scalar(-0.5) - norm.reshape([1, 1])
+    }
+
+    /// Trainable scalars: weights, biases, `h_0` and the log standard deviations.
+    pub fn parameters(&self) -> usize {
+        self.num_params()
+    }
+
+    /// Weights and biases (and `h_0`) alone: the count to compare with the paper's.
+    pub fn weights_and_biases(&self) -> usize {
+        self.num_params() - ACTION_DIM
+    }
+}
+
+impl PolicyNet {
+    /// The same network with its trainable values replaced, in visiting order (the
+    /// order of [`super::InferencePolicy::flat_parameters`]), stored as `dtype`.
+    /// Finite-difference checks and precision changes use it.
+    pub fn with_flat_parameters(self, values: &[f64], dtype: burn::tensor::DType) -> Self {
+        struct SetFlat<'a> {
+            values: &'a [f64],
+            offset: usize,
+            dtype: burn::tensor::DType,
+        }
+        impl burn::module::ModuleMapper for SetFlat<'_> {
+            fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                let (dtype, offset) = (self.dtype, &mut self.offset);
+                let values = self.values;
+                param.map(|t| {
+                    let shape = t.shape();
+                    let n = shape.num_elements();
+                    let data =
+                        burn::tensor::TensorData::new(values[*offset..*offset + n].to_vec(), shape);
+                    *offset += n;
+                    let fresh = Tensor::from_data(data, (&t.device(), dtype));
+                    if t.is_require_grad() {
+                        fresh.require_grad()
+                    } else {
+                        fresh
+                    }
+                })
+            }
+        }
+        let mut mapper = SetFlat {
+            values,
+            offset: 0,
+            dtype,
+        };
+        let net = self.map(&mut mapper);
+        assert_eq!(mapper.offset, values.len(), "one value per parameter");
+        net
+    }
+}
+
+trait OutFeatures {
+    fn out_features(&self) -> usize;
+}
+
+impl OutFeatures for Linear {
+    fn out_features(&self) -> usize {
+        self.weight.shape().dims::<2>()[1]
+    }
+}

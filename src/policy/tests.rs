@@ -1,0 +1,233 @@
+//! Tests of the networks against independent truths: parameter counts from the shapes,
+//! the Burn module against the nalgebra copy, the log-likelihood against the Gaussian
+//! density written out by hand, the two CPU backends against each other, and the saved
+//! record against the original.
+
+use burn::tensor::{DType, Device, Tensor, TensorData};
+
+use super::*;
+use crate::rollout::{Outcome, Trajectory};
+
+pub(crate) fn presets() -> Vec<PolicyConfig> {
+    [
+        "shallow50",
+        "shallow100",
+        "deep20",
+        "deep50",
+        "rnn20",
+        "rnn50",
+    ]
+    .iter()
+    .map(|n| PolicyConfig::preset(n).unwrap())
+    .collect()
+}
+
+/// A deterministic pseudo-random value in [-1, 1).
+pub(crate) fn noise(k: usize) -> f64 {
+    let x = (k as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ 0x2545_f491_4f6c_dd1d;
+    let x = x.wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    ((x >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+}
+
+/// Synthetic trajectories with smooth features and arbitrary torques.
+pub(crate) fn trajectories(n: usize, steps: usize) -> Vec<Trajectory> {
+    (0..n)
+        .map(|i| Trajectory {
+            terrain: format!("synthetic-{}", i % 2),
+            noise_seed: i as u64,
+            control_dt: 0.01,
+            states: vec![[0.0; crate::biped::STATE_DIM]; steps + 1],
+            features: (0..steps)
+                .map(|t| {
+                    std::array::from_fn(|k| {
+                        (0.1 * t as f64 + k as f64 + i as f64).sin() * (1.0 + k as f64 * 0.1)
+                            + 0.3 * noise(i * 100_000 + t * 100 + k)
+                    })
+                })
+                .collect(),
+            actions: (0..steps)
+                .map(|t| std::array::from_fn(|k| 50.0 * noise(7 + i * 10_000 + t * 10 + k)))
+                .collect(),
+            rewards: (0..steps).map(|t| -10.0 + noise(3 * i + 5 * t)).collect(),
+            foot_contacts: vec![[true, false]; steps],
+            outcome: Outcome {
+                success: true,
+                failure: None,
+                distance: 0.0,
+                mean_speed: 0.0,
+            },
+        })
+        .collect()
+}
+
+fn random_policy(config: PolicyConfig, device: &Device, seed: usize) -> Policy {
+    let trajs = trajectories(4, 10);
+    let refs: Vec<&Trajectory> = trajs.iter().collect();
+    let mut policy = Policy::new(config, Normalization::fit(&refs).unwrap(), device);
+    let n = InferencePolicy::flat_parameters(&policy.net).len();
+    let values: Vec<f64> = (0..n).map(|k| 0.4 * noise(seed * 1_000_003 + k)).collect();
+    policy.net = policy.net.with_flat_parameters(&values, DType::F32);
+    policy
+}
+
+#[test]
+fn parameter_counts_match_the_shapes_and_the_paper_minus_the_noise_model() {
+    let device = Device::flex();
+    let expected = [1856, 3706, 1166, 4406, 1166, 4406];
+    let paper = [1880, 3730, 1190, 4430, 1190, 4430];
+    for ((config, want), paper) in presets().into_iter().zip(expected).zip(paper) {
+        let net = config.init_net(&device);
+        assert_eq!(net.weights_and_biases(), want, "{config:?}");
+        assert_eq!(config.weights_and_biases(), want);
+        assert_eq!(
+            net.parameters(),
+            want + ACTION_DIM,
+            "plus one log-std per torque"
+        );
+        assert_eq!(paper - want, 24, "the paper's counts are 24 above ours");
+    }
+}
+
+#[test]
+fn the_nalgebra_copy_acts_like_the_burn_module() {
+    let device = Device::flex();
+    let steps = 60;
+    let trajs = trajectories(3, steps);
+    let refs: Vec<&Trajectory> = trajs.iter().collect();
+    for (c, config) in presets().into_iter().enumerate() {
+        for activation in [Activation::Softplus, Activation::Relu] {
+            let config = PolicyConfig {
+                activation,
+                ..config
+            };
+            let policy = random_policy(config, &device, c);
+            let batch = TrajectoryBatch::new(&refs, steps, &policy.normalization, &device).unwrap();
+            let mean = policy.net.forward(batch.features.clone()).into_data();
+            let mean = mean.as_slice::<f32>().unwrap();
+            let inference = InferencePolicy::new(&policy);
+            for (i, traj) in trajs.iter().enumerate() {
+                let mut state = inference.initial_state();
+                for t in 0..steps {
+                    let u = inference.mean(&traj.features[t], &mut state);
+                    for k in 0..ACTION_DIM {
+                        let burn = f64::from(mean[(t * trajs.len() + i) * ACTION_DIM + k])
+                            * policy.normalization.action_std[k]
+                            + policy.normalization.action_mean[k];
+                        assert!(
+                            (u[k] - burn).abs() <= 1e-4 * (1.0 + burn.abs()),
+                            "{config:?} sample {i} step {t} torque {k}: {} vs {burn}",
+                            u[k]
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn log_likelihood_is_the_gaussian_density_written_out() {
+    let device = Device::flex();
+    let steps = 5;
+    let trajs = trajectories(2, steps);
+    let refs: Vec<&Trajectory> = trajs.iter().collect();
+    let policy = random_policy(PolicyConfig::preset("deep20").unwrap(), &device, 3);
+    let batch = TrajectoryBatch::new(&refs, steps, &policy.normalization, &device).unwrap();
+    let logp = policy.log_prob_values(&batch);
+    let inference = InferencePolicy::new(&policy);
+    let std = inference.torque_std();
+    let mut total = 0.0;
+    for (i, traj) in trajs.iter().enumerate() {
+        let mut state = inference.initial_state();
+        for t in 0..steps {
+            let mean = inference.mean(&traj.features[t], &mut state);
+            // log N(u; μ, diag σ²) in torque units, by hand.
+            let by_hand: f64 = (0..ACTION_DIM)
+                .map(|k| {
+                    let z = (traj.actions[t][k] - mean[k]) / std[k];
+                    -0.5 * z * z - std[k].ln() - 0.5 * (2.0 * std::f64::consts::PI).ln()
+                })
+                .sum();
+            assert!(
+                (logp[i][t] - by_hand).abs() < 1e-3 * (1.0 + by_hand.abs()),
+                "sample {i} step {t}: {} vs {by_hand}",
+                logp[i][t]
+            );
+            total += by_hand;
+        }
+    }
+    // The supervised loss is the negative mean of the same numbers.
+    let loss = crate::gps::supervised_loss(policy.log_prob(&batch)).into_scalar::<f64>();
+    let by_hand = -total / (trajs.len() * steps) as f64;
+    assert!(
+        (loss - by_hand).abs() < 1e-4 * by_hand.abs(),
+        "{loss} vs {by_hand}"
+    );
+}
+
+#[test]
+fn ndarray_and_flex_give_the_same_loss() {
+    let flex = Device::flex();
+    #[allow(deprecated)]
+    let ndarray = Device::ndarray();
+    let steps = 30;
+    let trajs = trajectories(4, steps);
+    let refs: Vec<&Trajectory> = trajs.iter().collect();
+    for (c, config) in presets().into_iter().enumerate() {
+        let a = random_policy(config, &flex, 10 + c);
+        let values = InferencePolicy::flat_parameters(&a.net);
+        let b = Policy {
+            net: config
+                .init_net(&ndarray)
+                .with_flat_parameters(&values, DType::F32),
+            ..a.clone()
+        };
+        let loss = |p: &Policy, d: &Device| {
+            let batch = TrajectoryBatch::new(&refs, steps, &p.normalization, d).unwrap();
+            crate::gps::supervised_loss(p.log_prob(&batch)).into_scalar::<f64>()
+        };
+        let (la, lb) = (loss(&a, &flex), loss(&b, &ndarray));
+        assert!(
+            (la - lb).abs() <= 1e-4 * la.abs(),
+            "{config:?}: {la} vs {lb}"
+        );
+    }
+}
+
+#[test]
+fn a_saved_policy_loads_back_identical_and_bad_files_are_refused() {
+    let device = Device::flex();
+    let dir = std::env::temp_dir().join(format!("gps-policy-{}", std::process::id()));
+    let path = dir.join("best.bpk");
+    let policy = random_policy(PolicyConfig::preset("rnn20").unwrap(), &device, 5);
+    policy.save(&path).unwrap();
+    let loaded = Policy::load(&path, &device).unwrap();
+    assert_eq!(loaded.config, policy.config);
+    assert_eq!(loaded.normalization, policy.normalization);
+    assert_eq!(
+        InferencePolicy::flat_parameters(&loaded.net),
+        InferencePolicy::flat_parameters(&policy.net)
+    );
+    std::fs::write(&path, b"not a record").unwrap();
+    let err = format!("{:#}", Policy::load(&path, &device).unwrap_err());
+    assert!(err.contains("not a Burn record"), "{err}");
+    // Weights of another shape do not load into this network.
+    let other = random_policy(PolicyConfig::preset("deep50").unwrap(), &device, 6);
+    other.save_weights(&path).unwrap();
+    let err = format!("{:#}", Policy::load(&path, &device).unwrap_err());
+    assert!(err.contains("does not fit"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn f64_networks_compute_in_f64() {
+    let device = Device::flex();
+    let net = PolicyConfig::preset("deep20").unwrap().init_net(&device);
+    let values = InferencePolicy::flat_parameters(&net);
+    let net = net.with_flat_parameters(&values, DType::F64);
+    let x = Tensor::<3>::from_data(
+        TensorData::new(vec![0.5f64; FEATURE_DIM], [1, 1, FEATURE_DIM]),
+        (&device, DType::F64),
+    );
+    assert_eq!(net.forward(x).dtype(), DType::F64);
+}
