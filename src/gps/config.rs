@@ -60,6 +60,12 @@ pub struct GpsSettings {
     pub wr_increase: f64,
     /// Rerun DDP against the policy every iteration (adaptive guiding samples).
     pub adaptive_guiding: bool,
+    /// Draw on-policy samples from the supervised initialization before the first
+    /// iteration, so θ* is first judged on its own samples as well as DDP's.
+    pub sample_initial: bool,
+    /// After a rejected iteration, draw on-policy samples from θ* (Algorithm 1's
+    /// optional resampling).
+    pub resample_best: bool,
 }
 
 impl Default for GpsSettings {
@@ -75,6 +81,8 @@ impl Default for GpsSettings {
             wr_decrease: 0.1,
             wr_increase: 10.0,
             adaptive_guiding: false,
+            sample_initial: true,
+            resample_best: true,
         }
     }
 }

@@ -14,3 +14,6 @@ pub mod train;
 
 pub use config::{GpsSettings, TerrainChoice, TrainConfig};
 pub use train::{Summary, TrainOptions, train};
+
+#[cfg(test)]
+mod tests;

@@ -55,6 +55,8 @@ pub struct Summary {
     pub iterations: usize,
     pub train_success: f64,
     pub test_success: f64,
+    /// The estimated returns per training terrain of the supervised initialization and
+    /// of the returned policy, both on the final sample set.
     pub initial_estimate: f64,
     pub final_estimate: f64,
     pub best_iteration: usize,
@@ -98,7 +100,16 @@ struct RunState {
     supervised_loss: f64,
     initial_estimate: f64,
     history: Vec<IterationLog>,
+    /// Every policy sampled so far, in order: its checkpoint and the seed of its samples.
+    sampled: Vec<SampledPolicy>,
     seconds: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SampledPolicy {
+    checkpoint: String,
+    seed: u64,
 }
 
 fn bar(len: u64, message: &str) -> ProgressBar {
@@ -303,6 +314,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
                 supervised_loss: report.final_loss,
                 initial_estimate,
                 history: Vec::new(),
+                sampled: Vec::new(),
                 seconds: start.elapsed().as_secs_f64(),
             };
             save_state(&setup, &state)?;
@@ -313,6 +325,17 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
 
     // 4. GPS iterations.
     let gps = setup.config.gps;
+    if gps.sample_initial && state.sampled.is_empty() && state.completed < gps.iterations {
+        add_samples(
+            &setup,
+            &mut set,
+            &mut state,
+            &best,
+            "init",
+            setup.policy_seed(0),
+        )?;
+        save_state(&setup, &state)?;
+    }
     for k in state.completed + 1..=gps.iterations {
         let t0 = Instant::now();
         let selection = working_set(&setup, &set, k);
@@ -320,15 +343,12 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         let optimize_seconds = t0.elapsed().as_secs_f64();
 
         let t0 = Instant::now();
-        let fresh = draw_policy_samples(&setup, &candidate, k)?;
-        let on_policy_success = fraction(fresh.iter().flatten());
-        candidate.save_weights(&setup.checkpoint(&format!("iter-{k:03}")))?;
-        set.add_policy(
-            snapshot(&candidate, &setup.eval_device),
-            fresh,
-            &setup.eval_device,
-        )?;
-        let sample_seconds = t0.elapsed().as_secs_f64();
+        let name = format!("iter-{k:03}");
+        candidate.save_weights(&setup.checkpoint(&name))?;
+        let seed = setup.policy_seed(k);
+        let fresh = add_samples(&setup, &mut set, &mut state, &candidate, &name, seed)?;
+        let on_policy_success = fraction(fresh.iter());
+        let mut sample_seconds = t0.elapsed().as_secs_f64();
 
         // Compare by the estimate without the regularizer, on every sample.
         let new_estimate = estimate(&candidate, &set, &setup.eval_device)?;
@@ -340,6 +360,20 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
             state.wr = (state.wr * gps.wr_decrease).max(gps.wr_min);
         } else {
             state.wr = (state.wr * gps.wr_increase).min(gps.wr_max);
+            if gps.resample_best {
+                // θ* is judged by its own samples too, not only by off-policy ones.
+                let t0 = Instant::now();
+                let name = checkpoint_name(state.best_iteration);
+                add_samples(
+                    &setup,
+                    &mut set,
+                    &mut state,
+                    &best,
+                    &name,
+                    setup.policy_seed(k) ^ 0xbe57,
+                )?;
+                sample_seconds += t0.elapsed().as_secs_f64();
+            }
         }
         let t0 = Instant::now();
         let (train_eval, test_eval) = evaluate_both(&setup, &best)?;
@@ -361,8 +395,10 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
             eval_seconds,
         };
         println!(
-            "iteration {k:>3}: Φ {:>12.1}  estimate {:>9.1} vs best {:>9.1} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  success train {:.2} test {:.2}  ({:.0} s optimize, {:.0} s sample)",
+            "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  success train {:.2} test {:.2}  ({:.0} s optimize, {:.0} s sample)",
+            -report.initial_loss * (set.steps * set.terrains.len()) as f64,
             log.phi,
+            report.evaluations,
             new_estimate,
             best_estimate,
             if accepted { "accepted" } else { "rejected" },
@@ -402,7 +438,10 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
 
     // 5. The best policy, evaluated as the paper does.
     let (train_report, test_report) = evaluate_both(&setup, &best)?;
+    // Both on the final sample set, so the two numbers are comparable.
     let final_estimate = estimate(&best, &set, &setup.eval_device)?;
+    let init = Policy::load(&setup.checkpoint("init"), &setup.eval_device)?;
+    let initial_estimate = estimate(&init, &set, &setup.eval_device)?;
     Ok(Summary {
         run: setup.config.name.clone(),
         architecture: architecture_name(&setup.config),
@@ -410,7 +449,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         iterations: state.completed,
         train_success: train_report.success_rate,
         test_success: test_report.success_rate,
-        initial_estimate: state.initial_estimate,
+        initial_estimate,
         final_estimate,
         best_iteration: state.best_iteration,
         seconds: seconds_before + start.elapsed().as_secs_f64(),
@@ -442,6 +481,9 @@ fn prepare(config: TrainConfig, options: &TrainOptions) -> Result<Setup> {
     config.validate()?;
     let device = config.device.autodiff_device()?;
     let eval_device = config.device.device()?;
+    // Network initialization draws from the device's generator.
+    device.seed(config.seed);
+    eval_device.seed(config.seed);
     let sim = SimConfig {
         motor_noise: config.motor_noise,
         ..SimConfig::default()
@@ -585,13 +627,31 @@ fn optimize_phi(
     let (batch, importance): (TrajectoryBatch, ImportanceBatch) =
         set.batch(selection, start, &setup.device)?;
     let norm = start.normalization.clone();
+    // The policy's noise stays where the supervised fit put it: with a learned noise,
+    // Φ is unbounded (log Z_t grows without limit as σ → 0 around any one sample the
+    // network can match).
+    let fixed_log_std: Vec<f64> = start
+        .net
+        .log_std
+        .val()
+        .into_data()
+        .convert::<f64>()
+        .try_to_vec::<f64>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     // Minimize −Φ per step and terrain, so that a gradient-descent step size means
     // the same at every scale (LBFGS does not care).
     let scale = (set.steps * importance.groups.len()) as f64;
     let pb = bar(setup.config.optimizer.iterations as u64, "optimize Φ");
     let (net, report) = minimize(&setup.config.optimizer, start.net.clone(), |m| {
         pb.inc(1);
-        gps_objective(log_prob(m, &norm, &batch), &importance, wr)
+        let log_pi = m
+            .log_prob_with(
+                batch.features.clone(),
+                batch.actions.clone(),
+                Some(&fixed_log_std),
+            )
+            .add_scalar(norm.log_jacobian());
+        gps_objective(log_pi, &importance, wr)
             .phi
             .neg()
             .div_scalar(scale)
@@ -633,10 +693,9 @@ fn estimate(policy: &Policy, set: &SampleSet, device: &Device) -> Result<f64> {
 
 /// On-policy samples of iteration `k`, `on_policy_samples` per training terrain (a
 /// sample whose simulation blows up is left out, with a warning).
-fn draw_policy_samples(setup: &Setup, policy: &Policy, k: usize) -> Result<Vec<Vec<Trajectory>>> {
+fn draw_policy_samples(setup: &Setup, policy: &Policy, base: u64) -> Result<Vec<Vec<Trajectory>>> {
     let inference = InferencePolicy::new(&snapshot(policy, &setup.eval_device));
     let count = setup.config.gps.on_policy_samples;
-    let base = setup.policy_seed(k);
     let pb = bar((setup.train.len() * count) as u64, "sampling");
     let out = setup
         .train
@@ -669,13 +728,58 @@ fn draw_policy_samples(setup: &Setup, policy: &Policy, k: usize) -> Result<Vec<V
     Ok(out)
 }
 
+/// The checkpoint that holds the best policy of iteration `k` (0: the initialization).
+fn checkpoint_name(k: usize) -> String {
+    if k == 0 {
+        "init".to_string()
+    } else {
+        format!("iter-{k:03}")
+    }
+}
+
+/// Draws on-policy samples of `policy` (saved as `checkpoint`) on every training
+/// terrain, adds it to the mixture and records it in the state; returns the samples'
+/// outcomes.
+fn add_samples(
+    setup: &Setup,
+    set: &mut SampleSet,
+    state: &mut RunState,
+    policy: &Policy,
+    checkpoint: &str,
+    seed: u64,
+) -> Result<Vec<Trajectory>> {
+    let fresh = draw_policy_samples(setup, policy, seed)?;
+    let summary: Vec<Trajectory> = fresh
+        .iter()
+        .flatten()
+        .map(|t| Trajectory {
+            states: Vec::new(),
+            features: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            foot_contacts: Vec::new(),
+            ..t.clone()
+        })
+        .collect();
+    set.add_policy(
+        snapshot(policy, &setup.eval_device),
+        fresh,
+        &setup.eval_device,
+    )?;
+    state.sampled.push(SampledPolicy {
+        checkpoint: checkpoint.to_string(),
+        seed,
+    });
+    Ok(summary)
+}
+
 /// Rebuilds the sample set of an interrupted run from its checkpoints and seeds.
 fn replay(setup: &Setup, set: &mut SampleSet, state: &RunState) -> Result<()> {
     let init = Policy::load(&setup.checkpoint("init"), &setup.device)?;
-    for k in 1..=state.completed {
+    for source in &state.sampled {
         let mut policy = init.clone();
-        policy.net = Policy::load_weights(policy.net, &setup.checkpoint(&format!("iter-{k:03}")))?;
-        let fresh = draw_policy_samples(setup, &policy, k)?;
+        policy.net = Policy::load_weights(policy.net, &setup.checkpoint(&source.checkpoint))?;
+        let fresh = draw_policy_samples(setup, &policy, source.seed)?;
         set.add_policy(
             snapshot(&policy, &setup.eval_device),
             fresh,

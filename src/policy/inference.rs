@@ -168,13 +168,14 @@ impl Controller for PolicyController<'_> {
 
     fn act(&mut self, obs: &Observation) -> Action {
         let mean = self.policy.mean(obs.features, &mut self.state);
-        if !self.stochastic {
-            return mean;
-        }
         let std = self.policy.torque_std();
         std::array::from_fn(|k| {
-            let e: f64 = StandardNormal.sample(&mut self.rng);
-            mean[k] + std[k] * e
+            if self.stochastic {
+                let e: f64 = StandardNormal.sample(&mut self.rng);
+                mean[k] + std[k] * e
+            } else {
+                mean[k]
+            }
         })
     }
 }

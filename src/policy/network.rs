@@ -107,9 +107,31 @@ impl PolicyNet {
     /// Log density (normalized units) of the actions `u` (`[T, N, ACTION_DIM]`) given
     /// the inputs `x` (`[T, N, FEATURE_DIM]`): `[T, N]`.
     pub fn log_prob(&self, x: Tensor<3>, u: Tensor<3>) -> Tensor<2> {
+        self.log_prob_with(x, u, None)
+    }
+
+    /// [`Self::log_prob`] with the noise held at `fixed_log_std` when given: the
+    /// log-stds then get a zero gradient (they stay in the graph, as the optimizers
+    /// expect one gradient per parameter) and do not move.
+    pub fn log_prob_with(
+        &self,
+        x: Tensor<3>,
+        u: Tensor<3>,
+        fixed_log_std: Option<&[f64]>,
+    ) -> Tensor<2> {
         let [t_len, n, _] = u.dims();
         let mean = self.forward(x);
-        let log_std = self.log_std.val();
+        let log_std = match fixed_log_std {
+            None => self.log_std.val(),
+            Some(values) => {
+                let own = self.log_std.val();
+                let fixed = Tensor::<1>::from_data(
+                    burn::tensor::TensorData::new(values.to_vec(), [ACTION_DIM]),
+                    (&own.device(), own.dtype()),
+                );
+                own.mul_scalar(0.0) + fixed
+            }
+        };
         let inv_std = log_std.clone().neg().exp().reshape([1, 1, ACTION_DIM]);
         let z = (u - mean) * inv_std;
         let quad = (z.clone() * z).sum_dim(2).reshape([t_len, n]);

@@ -1,0 +1,285 @@
+//! Tests of the GPS losses against independent truths: normalized weights, invariance
+//! to the scale of q, the plain sum of rewards, finite-difference gradients through
+//! every architecture (in f64), and LBFGS fitting a known teacher.
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::GradientsParams;
+use burn::tensor::{DType, Device, Tensor};
+
+use super::objective::{ImportanceBatch, gps_objective, normalized_weights, supervised_loss};
+use super::optimizer::{Method, OptimizerConfig, minimize};
+use crate::policy::tests::{noise, presets, trajectories};
+use crate::policy::{
+    Activation, InferencePolicy, Normalization, PolicyConfig, PolicyNet, TrajectoryBatch,
+};
+use crate::rollout::Trajectory;
+
+fn importance(
+    n: usize,
+    steps: usize,
+    groups: usize,
+    shift: f64,
+    device: &Device,
+) -> ImportanceBatch {
+    let log_q: Vec<Vec<f64>> = (0..n)
+        .map(|i| {
+            let mut acc = 0.0;
+            (0..steps)
+                .map(|t| {
+                    acc += -8.0 + 3.0 * noise(1000 + i * 1000 + t);
+                    acc + shift
+                })
+                .collect()
+        })
+        .collect();
+    let rewards: Vec<Vec<f64>> = (0..n)
+        .map(|i| {
+            (0..steps)
+                .map(|t| -10.0 + 4.0 * noise(77 + i * 999 + t))
+                .collect()
+        })
+        .collect();
+    let per = n / groups;
+    let ranges = (0..groups)
+        .map(|g| g * per..if g + 1 == groups { n } else { (g + 1) * per })
+        .collect();
+    ImportanceBatch::new(&log_q, &rewards, steps, ranges, device).unwrap()
+}
+
+fn log_pi(n: usize, steps: usize, device: &Device) -> Tensor<2> {
+    let v: Vec<f32> = (0..n * steps)
+        .map(|k| (-8.0 + 3.0 * noise(k)) as f32)
+        .collect();
+    Tensor::from_data(burn::tensor::TensorData::new(v, [steps, n]), device)
+}
+
+#[test]
+fn weights_sum_to_one_at_every_step_and_terrain() {
+    let device = Device::flex();
+    let (n, steps) = (12, 40);
+    let batch = importance(n, steps, 3, 0.0, &device);
+    let w = normalized_weights(log_pi(n, steps, &device), &batch).into_data();
+    let w = w.as_slice::<f32>().unwrap();
+    for t in 0..steps {
+        for g in &batch.groups {
+            let s: f32 = g.clone().map(|i| w[t * n + i]).sum();
+            assert!((s - 1.0).abs() < 1e-5, "step {t} group {g:?}: {s}");
+        }
+    }
+}
+
+#[test]
+fn a_constant_in_log_q_leaves_the_estimate_and_shifts_phi_by_the_regularizer_only() {
+    // Φ's log Z_t shifts by −c at every step and terrain; the estimate is unchanged.
+    let device = Device::flex();
+    let (n, steps, groups, c, wr) = (10, 30, 2, 5.0, 0.3);
+    let a = gps_objective(
+        log_pi(n, steps, &device),
+        &importance(n, steps, groups, 0.0, &device),
+        wr,
+    );
+    let b = gps_objective(
+        log_pi(n, steps, &device),
+        &importance(n, steps, groups, c, &device),
+        wr,
+    );
+    let (ea, eb) = (
+        a.estimate.into_scalar::<f64>(),
+        b.estimate.into_scalar::<f64>(),
+    );
+    assert!((ea - eb).abs() < 1e-4 * ea.abs(), "{ea} vs {eb}");
+    let (pa, pb) = (a.phi.into_scalar::<f64>(), b.phi.into_scalar::<f64>());
+    let expected = pa - wr * (steps * groups) as f64 * c;
+    assert!(
+        (pb - expected).abs() < 1e-4 * expected.abs(),
+        "{pb} vs {expected}"
+    );
+}
+
+#[test]
+fn with_one_sample_per_terrain_and_no_regularizer_phi_is_the_sum_of_rewards() {
+    let device = Device::flex();
+    let (n, steps) = (3, 25);
+    let batch = importance(n, steps, 3, 0.0, &device);
+    let phi = gps_objective(log_pi(n, steps, &device), &batch, 0.0)
+        .phi
+        .into_scalar::<f64>();
+    let rewards = batch.rewards.clone().sum().into_scalar::<f64>();
+    assert!(
+        (phi - rewards).abs() < 1e-4 * rewards.abs(),
+        "{phi} vs {rewards}"
+    );
+}
+
+/// Every trainable value's gradient, in visiting order.
+fn flat_gradient(net: &PolicyNet, grads: &GradientsParams) -> Vec<f64> {
+    struct Collect<'a>(&'a GradientsParams, Vec<f64>);
+    impl ModuleVisitor for Collect<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let g = self
+                .0
+                .get::<D>(param.id)
+                .expect("every parameter has a gradient");
+            self.1
+                .extend(g.into_data().convert::<f64>().try_to_vec::<f64>().unwrap());
+        }
+    }
+    let mut c = Collect(grads, Vec::new());
+    net.visit(&mut c);
+    c.1
+}
+
+/// Burn's gradient of `loss` against central differences on a spread of coordinates.
+fn check_gradient(
+    config: PolicyConfig,
+    loss: &dyn Fn(&PolicyNet) -> Tensor<1>,
+    device: &Device,
+    label: &str,
+) {
+    let base = config.init_net(device);
+    let n = InferencePolicy::flat_parameters(&base).len();
+    let values: Vec<f64> = (0..n).map(|k| 0.3 * noise(4242 + k)).collect();
+    let net = base.with_flat_parameters(&values, DType::F64);
+    let l = loss(&net);
+    let grads = GradientsParams::from_grads(l.backward(), &net);
+    let analytic = flat_gradient(&net, &grads);
+    assert_eq!(analytic.len(), n);
+    // Φ is a sum of thousands; this step keeps round-off (≈1e-16·|Φ|/ε) far below the tolerance.
+    let eps = 1e-5;
+    // A spread of coordinates, always including the first and last (the log-stds).
+    let coords: Vec<usize> = (0..14).map(|j| j * (n - 1) / 13).collect();
+    for &k in &coords {
+        let eval = |delta: f64| {
+            let mut v = values.clone();
+            v[k] += delta;
+            let perturbed = config.init_net(device).with_flat_parameters(&v, DType::F64);
+            loss(&perturbed).into_scalar::<f64>()
+        };
+        let fd = (eval(eps) - eval(-eps)) / (2.0 * eps);
+        let scale = fd.abs().max(analytic[k].abs()).max(1e-3);
+        assert!(
+            (fd - analytic[k]).abs() / scale < 1e-5,
+            "{label} {config:?} coordinate {k}: autodiff {} vs finite differences {fd}",
+            analytic[k]
+        );
+    }
+}
+
+fn f64_batch(
+    trajs: &[Trajectory],
+    steps: usize,
+    device: &Device,
+) -> (TrajectoryBatch, Normalization) {
+    let refs: Vec<&Trajectory> = trajs.iter().collect();
+    let norm = Normalization::fit(&refs).unwrap();
+    let mut batch = TrajectoryBatch::new(&refs, steps, &norm, device).unwrap();
+    batch.features = batch.features.cast(DType::F64);
+    batch.actions = batch.actions.cast(DType::F64);
+    (batch, norm)
+}
+
+#[test]
+fn autodiff_gradients_of_both_losses_match_finite_differences() {
+    let device = Device::flex().autodiff();
+    // 50 steps: the recurrent nets are differentiated through 50 time steps.
+    let (n, steps) = (4, 50);
+    let trajs = trajectories(n, steps);
+    let (batch, norm) = f64_batch(&trajs, steps, &device);
+    let mut imp = importance(n, steps, 2, 0.0, &device);
+    imp.log_q = imp.log_q.cast(DType::F64);
+    imp.rewards = imp.rewards.cast(DType::F64);
+    let jac = norm.log_jacobian();
+    for config in presets() {
+        for activation in [Activation::Softplus, Activation::Relu] {
+            let config = PolicyConfig {
+                activation,
+                ..config
+            };
+            let log_pi = |m: &PolicyNet| {
+                m.log_prob(batch.features.clone(), batch.actions.clone())
+                    .add_scalar(jac)
+            };
+            check_gradient(
+                config,
+                &|m| supervised_loss(log_pi(m)),
+                &device,
+                "supervised",
+            );
+            check_gradient(
+                config,
+                &|m| gps_objective(log_pi(m), &imp, 0.1).phi,
+                &device,
+                "GPS Φ",
+            );
+        }
+    }
+}
+
+#[test]
+fn lbfgs_fits_a_deep50_student_to_a_known_teacher() {
+    let device = Device::flex().autodiff();
+    let config = PolicyConfig::preset("deep50").unwrap();
+    let (n, steps) = (40, 50);
+    // The teacher: a fixed deep 50 net; the data: its mean actions plus its own noise.
+    let teacher_values: Vec<f64> = {
+        let k = config.weights_and_biases() + 6;
+        (0..k)
+            .map(|j| {
+                if j + 6 >= k {
+                    0.5f64.ln()
+                } else {
+                    0.35 * noise(9 + j)
+                }
+            })
+            .collect()
+    };
+    let teacher = config
+        .init_net(&device)
+        .with_flat_parameters(&teacher_values, DType::F32);
+    let mut trajs = trajectories(n, steps);
+    let policy = crate::policy::Policy {
+        config,
+        normalization: Normalization::identity(),
+        net: teacher.clone(),
+    };
+    let inference = InferencePolicy::new(&policy);
+    for (i, traj) in trajs.iter_mut().enumerate() {
+        let mut state = inference.initial_state();
+        for t in 0..steps {
+            let mean = inference.mean(&traj.features[t], &mut state);
+            let std = inference.torque_std();
+            for k in 0..6 {
+                // A Gaussian draw from two uniforms (Box–Muller).
+                let (a, b) = (
+                    0.5 + 0.5 * noise(5 + i * 7919 + t * 13 + k),
+                    0.5 + 0.5 * noise(11 + i * 104_729 + t * 17 + k),
+                );
+                let z = (-2.0 * a.max(1e-12).ln()).sqrt() * (std::f64::consts::TAU * b).cos();
+                traj.actions[t][k] = mean[k] + std[k] * z;
+            }
+        }
+    }
+    let refs: Vec<&Trajectory> = trajs.iter().collect();
+    let batch = TrajectoryBatch::new(&refs, steps, &Normalization::identity(), &device).unwrap();
+    let loss =
+        |m: &PolicyNet| supervised_loss(m.log_prob(batch.features.clone(), batch.actions.clone()));
+    let teacher_loss = loss(&teacher).into_scalar::<f64>();
+    let student = config.init_net(&device);
+    let optimizer = OptimizerConfig {
+        method: Method::Lbfgs,
+        iterations: 400,
+        history: 20,
+        ..OptimizerConfig::default()
+    };
+    let (_, report) = minimize(&optimizer, student, loss).unwrap();
+    eprintln!(
+        "student {} → {} ({} evaluations), teacher {teacher_loss}",
+        report.initial_loss, report.final_loss, report.evaluations
+    );
+    assert!(
+        report.final_loss <= teacher_loss + 0.01 * teacher_loss.abs(),
+        "student {} vs teacher {teacher_loss} (from {})",
+        report.final_loss,
+        report.initial_loss
+    );
+}
