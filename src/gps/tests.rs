@@ -283,3 +283,22 @@ fn lbfgs_fits_a_deep50_student_to_a_known_teacher() {
         report.initial_loss
     );
 }
+
+#[test]
+fn a_nan_objective_is_an_error_not_a_result() {
+    let device = Device::flex().autodiff();
+    let net = PolicyConfig::preset("deep20").unwrap().init_net(&device);
+    for method in [Method::Lbfgs, Method::Sgd, Method::Adam] {
+        let config = OptimizerConfig {
+            method,
+            iterations: 3,
+            ..OptimizerConfig::default()
+        };
+        let err = minimize(&config, net.clone(), |m| {
+            m.log_std.val().sum().mul_scalar(f64::NAN)
+        })
+        .err()
+        .unwrap_or_else(|| panic!("{method:?} accepted a NaN objective"));
+        assert!(format!("{err:#}").contains("not finite"), "{err:#}");
+    }
+}
