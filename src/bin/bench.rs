@@ -12,6 +12,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use clap::{Parser, Subcommand};
 use gps_biped::biped::ACTION_DIM;
+use gps_biped::gps::objective::loss_and_gradient_by_chunks;
 use gps_biped::gps::{ImportanceBatch, gps_objective};
 use gps_biped::policy::{
     Activation, Architecture, InferencePolicy, Normalization, Policy, PolicyConfig, TrajectoryBatch,
@@ -86,6 +87,9 @@ enum What {
         /// Flush denormal floats to zero (FTZ/DAZ) on every thread while timing.
         #[arg(long)]
         flush_denormals: bool,
+        /// Run the network on this many column chunks in parallel threads (1 = one graph).
+        #[arg(long, default_value_t = 1)]
+        chunks: usize,
     },
     /// Policy evaluations per second for rollouts: the nalgebra copy against the Burn
     /// module called on one state at a time.
@@ -429,7 +433,12 @@ fn gps(
     backend: gps_biped::backend::Backend,
     repeats: usize,
     flush_denormals: bool,
+    chunks: usize,
 ) -> Result<()> {
+    anyhow::ensure!(
+        (1..=n).contains(&chunks),
+        "--chunks must be between 1 and --trajectories"
+    );
     anyhow::ensure!(
         repeats > 0 && n >= terrains && terrains > 0 && steps > 0,
         "bad sizes"
@@ -437,19 +446,32 @@ fn gps(
     let flushed = flush_denormals && gps_biped::backend::flush_denormals_everywhere();
     let config = policy_config(arch, activation)?;
     let device = backend.autodiff_device()?;
+    device.seed(0);
     let net = config.init_net(&device);
     let (batch, importance) = synthetic(n, steps, terrains, &device)?;
+    let parts = batch.split(chunks);
     let mut seconds = Vec::new();
     let mut phi = 0.0;
     for r in 0..=repeats {
         let start = Instant::now();
-        let objective = gps_objective(
-            net.log_prob(batch.features.clone(), batch.actions.clone()),
-            &importance,
-            1e-2,
-        );
-        phi = objective.phi.clone().into_scalar::<f64>();
-        let grads = GradientsParams::from_grads(objective.phi.backward(), &net);
+        let grads = if chunks == 1 {
+            let objective = gps_objective(
+                net.log_prob(batch.features.clone(), batch.actions.clone()),
+                &importance,
+                1e-2,
+            );
+            phi = objective.phi.clone().into_scalar::<f64>();
+            GradientsParams::from_grads(objective.phi.backward(), &net)
+        } else {
+            let (value, grads) = loss_and_gradient_by_chunks(
+                &net,
+                &parts,
+                |m, c| m.log_prob(c.features.clone(), c.actions.clone()),
+                |log_pi| gps_objective(log_pi, &importance, 1e-2).phi,
+            );
+            phi = value;
+            grads
+        };
         let norm: f64 = grads
             .get::<1>(net.log_std.id)
             .map(|g| g.abs().sum().into_scalar::<f64>())
@@ -487,6 +509,7 @@ fn gps(
             "gflops": gflops,
             "threads": rayon::current_num_threads(),
             "flush_denormals": flushed,
+            "chunks": chunks,
         })
     );
     Ok(())
@@ -560,6 +583,7 @@ fn main() -> ExitCode {
             device,
             repeats,
             flush_denormals,
+            chunks,
         } => gps(
             &arch,
             activation,
@@ -569,6 +593,7 @@ fn main() -> ExitCode {
             device,
             repeats,
             flush_denormals,
+            chunks,
         ),
         What::Policy {
             arch,

@@ -106,7 +106,7 @@ fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let mut history = Vec::new();
     let report = |it: &gps_biped::ddp::Iteration| {
-        history.push(it.clone());
+        history.push(*it);
         println!(
             "iteration {:>3}: return {:>10.2}  noisy return {:>10.2} ({} walked)  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
             it.iteration,

@@ -7,7 +7,7 @@ pub mod optimizer;
 pub use objective::{
     ImportanceBatch, Objective, gps_objective, normalized_weights, supervised_loss,
 };
-pub use optimizer::{Method, OptimizeReport, OptimizerConfig, minimize};
+pub use optimizer::{Method, OptimizeReport, OptimizerConfig, minimize, minimize_with};
 pub mod config;
 pub mod samples;
 pub mod train;

@@ -137,3 +137,71 @@ pub fn gps_objective(log_pi: Tensor<2>, batch: &ImportanceBatch, w_r: f64) -> Ob
 pub fn supervised_loss(log_pi: Tensor<2>) -> Tensor<1> {
     log_pi.mean().neg()
 }
+
+/// A loss `f(log π)` of the log-likelihoods of every sample, and its gradient, with the
+/// network run on column chunks of the batch in parallel threads: each chunk's forward
+/// pass and backward pass run on their own thread, and only the cheap `f` sees all
+/// samples. Exactly the chain rule: `∇θ f = Σ_c J_cᵀ ∂f/∂(log π_c)`. Burn's autodiff
+/// runs a backward pass on one thread, and the elementwise work of the network's
+/// hidden layers dominates the cost, so this halves it on two cores.
+pub fn loss_and_gradient_by_chunks(
+    net: &crate::policy::PolicyNet,
+    chunks: &[crate::policy::TrajectoryBatch],
+    log_pi: impl Fn(&crate::policy::PolicyNet, &crate::policy::TrajectoryBatch) -> Tensor<2> + Sync,
+    loss: impl FnOnce(Tensor<2>) -> Tensor<1>,
+) -> (f64, burn::optim::GradientsParams) {
+    use burn::module::{Module, ModuleVisitor, Param};
+    use burn::optim::GradientsParams;
+    use rayon::prelude::*;
+
+    // Each chunk's log-likelihoods, with their graphs.
+    let parts: Vec<Tensor<2>> = chunks.par_iter().map(|c| log_pi(net, c)).collect();
+    // ∂f/∂(log π) through a small graph on a leaf holding all samples.
+    let leaf = Tensor::cat(parts.iter().map(|p| p.clone().detach()).collect(), 1).require_grad();
+    let value = loss(leaf.clone());
+    let loss_value = value.clone().into_scalar::<f64>();
+    let outer = value.backward();
+    let upstream = leaf.grad(&outer).expect("the loss depends on log π");
+    let [t_len, _] = upstream.dims();
+    let mut start = 0;
+    let weights: Vec<Tensor<2>> = parts
+        .iter()
+        .map(|p| {
+            let n = p.dims()[1];
+            let w = upstream.clone().slice([0..t_len, start..start + n]);
+            start += n;
+            w
+        })
+        .collect();
+    // Each chunk's vector-Jacobian product, in parallel.
+    let per_chunk: Vec<GradientsParams> = parts
+        .into_par_iter()
+        .zip(weights)
+        .map(|(p, w)| GradientsParams::from_grads((p * w.detach()).sum().backward(), net))
+        .collect();
+    // Sum the chunks' gradients parameter by parameter.
+    struct Sum<'a> {
+        parts: &'a [GradientsParams],
+        total: GradientsParams,
+    }
+    impl ModuleVisitor for Sum<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let mut acc: Option<Tensor<D>> = None;
+            for g in self.parts.iter().filter_map(|p| p.get::<D>(param.id)) {
+                acc = Some(match acc {
+                    Some(a) => a + g,
+                    None => g,
+                });
+            }
+            if let Some(a) = acc {
+                self.total.register(param.id, a);
+            }
+        }
+    }
+    let mut sum = Sum {
+        parts: &per_chunk,
+        total: GradientsParams::new(),
+    };
+    net.visit(&mut sum);
+    (loss_value, sum.total)
+}

@@ -80,14 +80,25 @@ pub fn minimize(
     net: PolicyNet,
     mut loss: impl FnMut(&PolicyNet) -> Tensor<1>,
 ) -> Result<(PolicyNet, OptimizeReport)> {
+    minimize_with(config, net, |m| {
+        let l = loss(m);
+        let value = l.clone().into_scalar::<f64>();
+        (value, GradientsParams::from_grads(l.backward(), m))
+    })
+}
+
+/// [`minimize`] for a loss that computes its own value and gradient (as
+/// [`super::objective::loss_and_gradient_by_chunks`] does).
+pub fn minimize_with(
+    config: &OptimizerConfig,
+    net: PolicyNet,
+    mut loss_and_gradient: impl FnMut(&PolicyNet) -> (f64, GradientsParams),
+) -> Result<(PolicyNet, OptimizeReport)> {
     config.validate()?;
     let mut evaluations = 0usize;
     let mut evaluate = |m: &PolicyNet| -> (f64, GradientsParams) {
         evaluations += 1;
-        let l = loss(m);
-        let value = l.clone().into_scalar::<f64>();
-        let grads = GradientsParams::from_grads(l.backward(), m);
-        (value, grads)
+        loss_and_gradient(m)
     };
     let (initial_loss, first_grads) = evaluate(&net);
     if !initial_loss.is_finite() {

@@ -98,6 +98,9 @@ pub fn policy_log_density(
     Ok(out)
 }
 
+/// One terrain's DDP distribution and the guiding samples drawn from it.
+pub type Guiding = (Arc<Terrain>, LinearGaussian, Vec<Trajectory>);
+
 /// All samples of a GPS run, terrain by terrain, with the policies that drew them.
 pub struct SampleSet {
     pub terrains: Vec<TerrainSamples>,

@@ -302,3 +302,50 @@ fn a_nan_objective_is_an_error_not_a_result() {
         assert!(format!("{err:#}").contains("not finite"), "{err:#}");
     }
 }
+
+#[test]
+fn the_chunked_gradient_is_the_whole_batch_gradient() {
+    use super::objective::loss_and_gradient_by_chunks;
+    let device = Device::flex().autodiff();
+    let (n, steps) = (6, 30);
+    let trajs = trajectories(n, steps);
+    let (batch, _) = f64_batch(&trajs, steps, &device);
+    let mut imp = importance(n, steps, 2, 0.0, &device);
+    imp.log_q = imp.log_q.cast(DType::F64);
+    imp.rewards = imp.rewards.cast(DType::F64);
+    for name in ["deep20", "rnn20"] {
+        let config = PolicyConfig::preset(name).unwrap();
+        let base = config.init_net(&device);
+        let values: Vec<f64> = (0..InferencePolicy::flat_parameters(&base).len())
+            .map(|k| 0.3 * noise(99 + k))
+            .collect();
+        let net = base.with_flat_parameters(&values, DType::F64);
+        let whole = gps_objective(
+            net.log_prob(batch.features.clone(), batch.actions.clone()),
+            &imp,
+            0.2,
+        )
+        .phi;
+        let value = whole.clone().into_scalar::<f64>();
+        let expected = flat_gradient(&net, &GradientsParams::from_grads(whole.backward(), &net));
+        for parts in [1, 2, 4] {
+            let (v, grads) = loss_and_gradient_by_chunks(
+                &net,
+                &batch.split(parts),
+                |m, c| m.log_prob(c.features.clone(), c.actions.clone()),
+                |log_pi| gps_objective(log_pi, &imp, 0.2).phi,
+            );
+            assert!(
+                (v - value).abs() < 1e-9 * value.abs(),
+                "{name} {parts}: {v} vs {value}"
+            );
+            let got = flat_gradient(&net, &grads);
+            for (k, (a, b)) in got.iter().zip(&expected).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+                    "{name} {parts} [{k}]: {a} vs {b}"
+                );
+            }
+        }
+    }
+}

@@ -19,8 +19,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::config::TrainConfig;
+use super::objective::loss_and_gradient_by_chunks;
 use super::objective::{ImportanceBatch, gps_objective, supervised_loss};
-use super::optimizer::{OptimizeReport, minimize};
+use super::optimizer::{OptimizeReport, minimize_with};
 use super::samples::SampleSet;
 use crate::ddp::biped::{cached_distribution, guiding_samples};
 use crate::ddp::cache;
@@ -535,9 +536,7 @@ fn fraction<'a>(samples: impl Iterator<Item = &'a Trajectory>) -> f64 {
 }
 
 /// DDP (from the cache when present) and its guiding samples on every training terrain.
-fn guiding_set(
-    setup: &Setup,
-) -> Result<Vec<(Arc<Terrain>, crate::ddp::LinearGaussian, Vec<Trajectory>)>> {
+fn guiding_set(setup: &Setup) -> Result<Vec<super::samples::Guiding>> {
     let pb = bar(setup.train.len() as u64, "DDP");
     let mut out = Vec::new();
     for terrain in &setup.train {
@@ -587,9 +586,10 @@ fn supervised_init(
     let batch = TrajectoryBatch::new(&samples, set.steps, &policy.normalization, &setup.device)?;
     let pb = bar(setup.config.init_optimizer.iterations as u64, "supervised");
     let norm = policy.normalization.clone();
-    let (net, report) = minimize(&setup.config.init_optimizer, policy.net, |m| {
+    let chunks = batch.split(rayon::current_num_threads());
+    let (net, report) = minimize_with(&setup.config.init_optimizer, policy.net, |m| {
         pb.inc(1);
-        supervised_loss(log_prob(m, &norm, &batch))
+        loss_and_gradient_by_chunks(m, &chunks, |m, c| log_prob(m, &norm, c), supervised_loss)
     })
     .context("supervised initialization")?;
     pb.finish_and_clear();
@@ -642,19 +642,24 @@ fn optimize_phi(
     // the same at every scale (LBFGS does not care).
     let scale = (set.steps * importance.groups.len()) as f64;
     let pb = bar(setup.config.optimizer.iterations as u64, "optimize Φ");
-    let (net, report) = minimize(&setup.config.optimizer, start.net.clone(), |m| {
+    let chunks = batch.split(rayon::current_num_threads());
+    let jacobian = norm.log_jacobian();
+    let (net, report) = minimize_with(&setup.config.optimizer, start.net.clone(), |m| {
         pb.inc(1);
-        let log_pi = m
-            .log_prob_with(
-                batch.features.clone(),
-                batch.actions.clone(),
-                Some(&fixed_log_std),
-            )
-            .add_scalar(norm.log_jacobian());
-        gps_objective(log_pi, &importance, wr)
-            .phi
-            .neg()
-            .div_scalar(scale)
+        loss_and_gradient_by_chunks(
+            m,
+            &chunks,
+            |m, c| {
+                m.log_prob_with(c.features.clone(), c.actions.clone(), Some(&fixed_log_std))
+                    .add_scalar(jacobian)
+            },
+            |log_pi| {
+                gps_objective(log_pi, &importance, wr)
+                    .phi
+                    .neg()
+                    .div_scalar(scale)
+            },
+        )
     })
     .context("optimizing the GPS objective")?;
     pb.finish_and_clear();

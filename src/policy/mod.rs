@@ -261,6 +261,25 @@ impl TrajectoryBatch {
     }
 }
 
+impl TrajectoryBatch {
+    /// The batch cut into `parts` runs of whole trajectories (columns), in order.
+    pub fn split(&self, parts: usize) -> Vec<TrajectoryBatch> {
+        let parts = parts.clamp(1, self.count);
+        (0..parts)
+            .map(|p| {
+                let start = p * self.count / parts;
+                let end = (p + 1) * self.count / parts;
+                TrajectoryBatch {
+                    features: self.features.clone().narrow(1, start, end - start),
+                    actions: self.actions.clone().narrow(1, start, end - start),
+                    steps: self.steps,
+                    count: end - start,
+                }
+            })
+            .collect()
+    }
+}
+
 /// A network with its configuration and normalization: everything needed to act.
 #[derive(Debug, Clone)]
 pub struct Policy {

@@ -90,7 +90,7 @@ impl PolicyNet {
                 // the backward pass of a slice writes a gradient the size of its source,
                 // which over T slices would cost O(T²).
                 for t in 0..t_len {
-                    let x_t = flat.clone().slice([t * n..(t + 1) * n]);
+                    let x_t = flat.clone().narrow(0, t * n, n);
                     state = self.act(self.hidden[0].forward(x_t) + u.forward(state));
                     states.push(state.clone());
                 }

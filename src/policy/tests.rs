@@ -139,7 +139,7 @@ fn log_likelihood_is_the_gaussian_density_written_out() {
     let mut total = 0.0;
     for (i, traj) in trajs.iter().enumerate() {
         let mut state = inference.initial_state();
-        for t in 0..steps {
+        for (t, logp_t) in logp[i].iter().enumerate() {
             let mean = inference.mean(&traj.features[t], &mut state);
             // log N(u; μ, diag σ²) in torque units, by hand.
             let by_hand: f64 = (0..ACTION_DIM)
@@ -149,9 +149,8 @@ fn log_likelihood_is_the_gaussian_density_written_out() {
                 })
                 .sum();
             assert!(
-                (logp[i][t] - by_hand).abs() < 1e-3 * (1.0 + by_hand.abs()),
-                "sample {i} step {t}: {} vs {by_hand}",
-                logp[i][t]
+                (logp_t - by_hand).abs() < 1e-3 * (1.0 + by_hand.abs()),
+                "sample {i} step {t}: {logp_t} vs {by_hand}"
             );
             total += by_hand;
         }
