@@ -7,7 +7,9 @@ pub mod optimizer;
 pub use objective::{
     ImportanceBatch, Objective, gps_objective, normalized_weights, supervised_loss,
 };
-pub use optimizer::{Method, OptimizeReport, OptimizerConfig, minimize, minimize_with};
+pub use optimizer::{
+    Method, OptimizeReport, OptimizerConfig, minimize, minimize_stochastic, minimize_with,
+};
 pub mod config;
 pub mod samples;
 pub mod train;

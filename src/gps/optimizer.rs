@@ -31,6 +31,9 @@ pub struct OptimizerConfig {
     pub momentum: f64,
     /// LBFGS memory.
     pub history: usize,
+    /// SGD/Adam: trajectories per step, drawn at random (0 = every sample every step).
+    /// Used by the supervised initialization.
+    pub minibatch: usize,
 }
 
 impl Default for OptimizerConfig {
@@ -41,6 +44,7 @@ impl Default for OptimizerConfig {
             learning_rate: 1e-3,
             momentum: 0.0,
             history: 20,
+            minibatch: 0,
         }
     }
 }
@@ -60,6 +64,10 @@ impl OptimizerConfig {
             "optimizer.momentum must be in [0, 1)"
         );
         ensure!(self.history >= 1, "optimizer.history must be at least 1");
+        ensure!(
+            self.minibatch == 0 || self.method != Method::Lbfgs,
+            "optimizer.minibatch needs method = \"sgd\" or \"adam\" (LBFGS wants the whole batch)"
+        );
         Ok(())
     }
 }
@@ -166,6 +174,49 @@ pub fn minimize_with(
             initial_loss,
             final_loss,
             evaluations,
+        },
+    ))
+}
+
+/// Stochastic gradient descent or Adam on minibatches: `batch_loss(net, step)` is the
+/// loss of the step's minibatch. Returns the final network (minibatch losses are too
+/// noisy to pick a best one by); the report's losses are the first and the mean of the
+/// last ten minibatches.
+pub fn minimize_stochastic(
+    config: &OptimizerConfig,
+    mut net: PolicyNet,
+    mut batch_loss: impl FnMut(&PolicyNet, usize) -> Tensor<1>,
+) -> Result<(PolicyNet, OptimizeReport)> {
+    config.validate()?;
+    let mut optim = match config.method {
+        Method::Sgd => SgdConfig::new()
+            .with_momentum((config.momentum > 0.0).then(|| {
+                MomentumConfig::new()
+                    .with_momentum(config.momentum)
+                    .with_dampening(0.0)
+            }))
+            .init(),
+        Method::Adam => AdamConfig::new().init(),
+        Method::Lbfgs => bail!("LBFGS does not take minibatches"),
+    };
+    let mut losses = Vec::with_capacity(config.iterations);
+    for step in 0..config.iterations {
+        let l = batch_loss(&net, step);
+        let value = l.clone().into_scalar::<f64>();
+        if !value.is_finite() {
+            bail!("the objective is not finite at step {step} of optimization ({value})");
+        }
+        losses.push(value);
+        let grads = GradientsParams::from_grads(l.backward(), &net);
+        net = optim.step(config.learning_rate, net, grads);
+    }
+    let tail = &losses[losses.len().saturating_sub(10)..];
+    Ok((
+        net,
+        OptimizeReport {
+            initial_loss: losses[0],
+            final_loss: tail.iter().sum::<f64>() / tail.len() as f64,
+            evaluations: losses.len(),
         },
     ))
 }

@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use super::config::TrainConfig;
 use super::objective::loss_and_gradient_by_chunks;
 use super::objective::{ImportanceBatch, gps_objective, supervised_loss};
-use super::optimizer::{OptimizeReport, minimize_with};
+use super::optimizer::{OptimizeReport, minimize_stochastic, minimize_with};
 use super::samples::SampleSet;
 use crate::ddp::biped::{cached_distribution, guiding_samples};
 use crate::ddp::cache;
@@ -586,12 +586,41 @@ fn supervised_init(
     let batch = TrajectoryBatch::new(&samples, set.steps, &policy.normalization, &setup.device)?;
     let pb = bar(setup.config.init_optimizer.iterations as u64, "supervised");
     let norm = policy.normalization.clone();
-    let chunks = batch.split(rayon::current_num_threads());
-    let (net, report) = minimize_with(&setup.config.init_optimizer, policy.net, |m| {
-        pb.inc(1);
-        loss_and_gradient_by_chunks(m, &chunks, |m, c| log_prob(m, &norm, c), supervised_loss)
-    })
-    .context("supervised initialization")?;
+    let config = &setup.config.init_optimizer;
+    let (net, report) = if config.minibatch > 0 {
+        // Random trajectories each step, from a generator of the run's seed.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(setup.config.seed ^ 0x1417);
+        let size = config.minibatch.min(batch.count);
+        let (net, mut report) = minimize_stochastic(config, policy.net, |m, _| {
+            pb.inc(1);
+            let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, batch.count, size)
+                .into_iter()
+                .map(|i| i as i64)
+                .collect();
+            let index = Tensor::<1, burn::tensor::Int>::from_data(
+                burn::tensor::TensorData::new(chosen, [size]),
+                &setup.device,
+            );
+            let mini = TrajectoryBatch {
+                features: batch.features.clone().select(1, index.clone()),
+                actions: batch.actions.clone().select(1, index),
+                steps: batch.steps,
+                count: size,
+            };
+            supervised_loss(log_prob(m, &norm, &mini))
+        })
+        .context("supervised initialization")?;
+        // The loss on every sample, for the logs.
+        report.final_loss = supervised_loss(log_prob(&net, &norm, &batch)).into_scalar::<f64>();
+        (net, report)
+    } else {
+        let chunks = batch.split(rayon::current_num_threads());
+        minimize_with(config, policy.net, |m| {
+            pb.inc(1);
+            loss_and_gradient_by_chunks(m, &chunks, |m, c| log_prob(m, &norm, c), supervised_loss)
+        })
+        .context("supervised initialization")?
+    };
     pb.finish_and_clear();
     policy.net = net;
     Ok((policy, report))
