@@ -191,7 +191,7 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     ] {
         assert!(json.get(key).is_some(), "missing {key}: {json}");
     }
-    assert_eq!(json["iterations"], 2);
+    assert_eq!(json["iterations"], 3);
     assert!(
         json["final_estimate"].as_f64().unwrap() > json["initial_estimate"].as_f64().unwrap(),
         "GPS should improve on the supervised initialization: {json}"
@@ -219,10 +219,10 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
         .filter(|s| s.1 == "gps/wr")
         .map(|s| s.0)
         .collect();
-    assert_eq!(steps, vec![0, 1, 2]);
+    assert_eq!(steps, vec![0, 1, 2, 3]);
     // The plain-text record holds the same numbers.
     let jsonl = std::fs::read_to_string(logdir.join("metrics.jsonl")).unwrap();
-    assert_eq!(jsonl.lines().count(), 3);
+    assert_eq!(jsonl.lines().count(), 4);
     let last: serde_json::Value = serde_json::from_str(jsonl.lines().last().unwrap()).unwrap();
     let tb_wr = scalars.iter().rfind(|s| s.1 == "gps/wr").unwrap().2;
     assert!(
