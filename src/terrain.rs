@@ -8,6 +8,7 @@
 //! `experiments/terrains/`, so they never change even if this generator does.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use anyhow::{Context, Result, bail, ensure};
 use rand::{RngExt, SeedableRng, rngs::StdRng};
@@ -273,6 +274,21 @@ pub fn resolve(name_or_path: &str) -> Result<Terrain> {
 /// Loads the fixed terrains of a set from `experiments/terrains/`.
 pub fn load_set(set: TerrainSet) -> Result<Vec<Terrain>> {
     set_names(set).iter().map(|n| resolve(n)).collect()
+}
+
+/// The terrains a command runs on: the named ones (fixed names or files) and the ones
+/// generated from seeds, or, when neither is given, a fixed set.
+pub fn select(names: &[String], seeds: &[u64], set: TerrainSet) -> Result<Vec<Arc<Terrain>>> {
+    let mut terrains: Vec<Terrain> = names.iter().map(|t| resolve(t)).collect::<Result<_>>()?;
+    terrains.extend(
+        seeds
+            .iter()
+            .map(|&s| Terrain::generate(format!("seed-{s}"), s, TerrainSpec::default())),
+    );
+    if terrains.is_empty() {
+        terrains = load_set(set)?;
+    }
+    Ok(terrains.into_iter().map(Arc::new).collect())
 }
 
 #[cfg(test)]

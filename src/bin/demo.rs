@@ -3,7 +3,6 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use clap::Parser;
@@ -13,7 +12,7 @@ use gps_biped::rollout::RolloutConfig;
 use gps_biped::simbicon::{Gait, Simbicon};
 use gps_biped::simulator::SimConfig;
 use gps_biped::task::FEATURE_DIM;
-use gps_biped::terrain::{self, Terrain, TerrainSet, TerrainSpec};
+use gps_biped::terrain::{self, Terrain, TerrainSet};
 
 #[derive(Parser, Debug)]
 #[command(about = "Run the SIMBICON demonstrator under the paper's evaluation protocol")]
@@ -52,20 +51,7 @@ fn run(args: Args) -> Result<()> {
         gps_biped::render::check_path(path)?;
     }
     let gait = Gait::load(&args.gait.clone().unwrap_or_else(Gait::default_path))?;
-    let mut terrains: Vec<Terrain> = args
-        .terrain
-        .iter()
-        .map(|t| terrain::resolve(t))
-        .collect::<Result<_>>()?;
-    terrains.extend(
-        args.terrain_seed
-            .iter()
-            .map(|&s| Terrain::generate(format!("seed-{s}"), s, TerrainSpec::default())),
-    );
-    if terrains.is_empty() {
-        terrains = terrain::load_set(args.set)?;
-    }
-    let terrains: Vec<Arc<Terrain>> = terrains.into_iter().map(Arc::new).collect();
+    let terrains = terrain::select(&args.terrain, &args.terrain_seed, args.set)?;
     let mut sim = SimConfig::default();
     if let Some(noise) = args.noise {
         sim.motor_noise = noise;

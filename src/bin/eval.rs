@@ -4,7 +4,6 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
 
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
@@ -14,7 +13,7 @@ use gps_biped::policy::{InferencePolicy, Policy, PolicyController};
 use gps_biped::render::{check_path, render};
 use gps_biped::rollout::RolloutConfig;
 use gps_biped::simulator::SimConfig;
-use gps_biped::terrain::{self, Terrain, TerrainSet, TerrainSpec};
+use gps_biped::terrain::{self, Terrain, TerrainSet};
 
 #[derive(Parser, Debug)]
 #[command(about = "Evaluate a trained policy on the fixed (or generated) terrains")]
@@ -57,20 +56,7 @@ fn run(args: Args) -> Result<()> {
     let policy = Policy::load(&args.model, &device)
         .with_context(|| format!("cannot load the policy {}", args.model.display()))?;
     let inference = InferencePolicy::new(&policy);
-    let mut terrains: Vec<Terrain> = args
-        .terrain
-        .iter()
-        .map(|t| terrain::resolve(t))
-        .collect::<Result<_>>()?;
-    terrains.extend(
-        args.terrain_seed
-            .iter()
-            .map(|&s| Terrain::generate(format!("seed-{s}"), s, TerrainSpec::default())),
-    );
-    if terrains.is_empty() {
-        terrains = terrain::load_set(args.set)?;
-    }
-    let terrains: Vec<Arc<Terrain>> = terrains.into_iter().map(Arc::new).collect();
+    let terrains = terrain::select(&args.terrain, &args.terrain_seed, args.set)?;
     let mut sim = SimConfig::default();
     if let Some(noise) = args.noise {
         sim.motor_noise = noise;

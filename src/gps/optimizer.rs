@@ -72,6 +72,21 @@ impl OptimizerConfig {
     }
 }
 
+/// Burn's SGD (with momentum when asked) or Adam.
+fn first_order(config: &OptimizerConfig) -> Result<burn::optim::ModuleOptimizer> {
+    Ok(match config.method {
+        Method::Sgd => SgdConfig::new()
+            .with_momentum((config.momentum > 0.0).then(|| {
+                MomentumConfig::new()
+                    .with_momentum(config.momentum)
+                    .with_dampening(0.0)
+            }))
+            .init(),
+        Method::Adam => AdamConfig::new().init(),
+        Method::Lbfgs => bail!("LBFGS is not a first-order optimizer"),
+    })
+}
+
 /// What an optimization did.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct OptimizeReport {
@@ -137,16 +152,7 @@ pub fn minimize_with(
             (net, value)
         }
         Method::Sgd | Method::Adam => {
-            let mut optim = match config.method {
-                Method::Sgd => SgdConfig::new()
-                    .with_momentum((config.momentum > 0.0).then(|| {
-                        MomentumConfig::new()
-                            .with_momentum(config.momentum)
-                            .with_dampening(0.0)
-                    }))
-                    .init(),
-                _ => AdamConfig::new().init(),
-            };
+            let mut optim = first_order(config)?;
             let mut net = net;
             let mut grads = first_grads;
             let mut best = (initial_loss, net.clone());
@@ -188,17 +194,7 @@ pub fn minimize_stochastic(
     mut batch_loss: impl FnMut(&PolicyNet, usize) -> Tensor<1>,
 ) -> Result<(PolicyNet, OptimizeReport)> {
     config.validate()?;
-    let mut optim = match config.method {
-        Method::Sgd => SgdConfig::new()
-            .with_momentum((config.momentum > 0.0).then(|| {
-                MomentumConfig::new()
-                    .with_momentum(config.momentum)
-                    .with_dampening(0.0)
-            }))
-            .init(),
-        Method::Adam => AdamConfig::new().init(),
-        Method::Lbfgs => bail!("LBFGS does not take minibatches"),
-    };
+    let mut optim = first_order(config)?;
     let mut losses = Vec::with_capacity(config.iterations);
     for step in 0..config.iterations {
         let l = batch_loss(&net, step);
