@@ -154,8 +154,21 @@ pub fn loss_and_gradient_by_chunks(
     use burn::optim::GradientsParams;
     use rayon::prelude::*;
 
+    // Each chunk gets its own copy of the network: the same parameter ids, fresh leaf
+    // tensors, so the chunks' graphs share no node and their backward passes can run at
+    // once (concurrent backward passes over shared nodes race in Burn's autodiff).
+    let values = crate::policy::InferencePolicy::flat_parameters(net);
+    let dtype = net.log_std.val().dtype();
+    let copies: Vec<crate::policy::PolicyNet> = chunks
+        .iter()
+        .map(|_| net.clone().with_flat_parameters(&values, dtype))
+        .collect();
     // Each chunk's log-likelihoods, with their graphs.
-    let parts: Vec<Tensor<2>> = chunks.par_iter().map(|c| log_pi(net, c)).collect();
+    let parts: Vec<Tensor<2>> = chunks
+        .par_iter()
+        .zip(&copies)
+        .map(|(c, copy)| log_pi(copy, c))
+        .collect();
     // ∂f/∂(log π) through a small graph on a leaf holding all samples.
     let leaf = Tensor::cat(parts.iter().map(|p| p.clone().detach()).collect(), 1).require_grad();
     let value = loss(leaf.clone());
@@ -177,7 +190,8 @@ pub fn loss_and_gradient_by_chunks(
     let per_chunk: Vec<GradientsParams> = parts
         .into_par_iter()
         .zip(weights)
-        .map(|(p, w)| GradientsParams::from_grads((p * w.detach()).sum().backward(), net))
+        .zip(&copies)
+        .map(|((p, w), copy)| GradientsParams::from_grads((p * w.detach()).sum().backward(), copy))
         .collect();
     // Sum the chunks' gradients parameter by parameter.
     struct Sum<'a> {
