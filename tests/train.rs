@@ -277,9 +277,12 @@ fn a_killed_run_resumes_to_the_same_result_as_an_uninterrupted_one() {
         let done = std::fs::read_to_string(&state)
             .ok()
             .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
-            .is_some_and(|v| v["completed"] == 1);
+            .is_some_and(|v| v["completed"].as_u64().unwrap_or(0) >= 1);
         if done {
             break;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("the run ended ({status}) before its first checkpoint");
         }
         assert!(
             start.elapsed() < Duration::from_secs(300),
@@ -287,6 +290,10 @@ fn a_killed_run_resumes_to_the_same_result_as_an_uninterrupted_one() {
         );
         std::thread::sleep(Duration::from_millis(5));
     }
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run finished before it could be killed"
+    );
     child.kill().unwrap();
     child.wait().unwrap();
     let out = train(&["--config", config.to_str().unwrap(), "--resume"]);
