@@ -54,9 +54,13 @@ pub struct Gains {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StateTargets {
-    /// How long the state lasts, s; absent: until the swing foot touches down.
-    #[serde(default)]
+    /// State 0 only, one of the two: how long it lasts, s (the published machine)…
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub duration: Option<f64>,
+    /// …or until the hip is this far ahead of the stance ankle, m: a switch on the
+    /// state, which a state-feedback policy can learn to imitate (it sees no clock).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hip_ahead: Option<f64>,
     /// Balance feedback gain on the hip's horizontal distance from the stance ankle.
     pub cd: f64,
     /// Balance feedback gain on the hip's horizontal velocity.
@@ -107,6 +111,15 @@ pub struct Gait {
     pub states: [StateTargets; 2],
     /// Shortest time in state 1 before a touchdown may end it, s.
     pub min_swing_time: f64,
+    /// A touchdown ends state 1 only once the swing ankle is at least this far ahead of
+    /// the stance ankle, m (absent: any touchdown after `min_swing_time` does).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub touchdown_ahead: Option<f64>,
+    /// Over the last `blend` metres before `hip_ahead`, state 0's targets and feedback
+    /// gains move smoothly to state 1's, so the switch is continuous in the state (no
+    /// effect with a timed state 0).
+    #[serde(default)]
+    pub blend: f64,
 }
 
 impl Gait {
@@ -142,16 +155,28 @@ impl Gait {
                 "gains.{name} must have finite, non-negative kp and kd"
             );
         }
-        let first = self.states[0].duration;
+        let first = &self.states[0];
+        match (first.duration, first.hip_ahead) {
+            (Some(d), None) => ensure!(
+                d > 0.0 && d.is_finite(),
+                "states[0].duration must be a positive number of seconds"
+            ),
+            (None, Some(d)) => ensure!(d.is_finite(), "states[0].hip_ahead must be finite"),
+            _ => anyhow::bail!("states[0] needs exactly one of duration and hip_ahead"),
+        }
         ensure!(
-            first.is_some_and(|d| d > 0.0 && d.is_finite()),
-            "states[0].duration must be a positive number of seconds"
-        );
-        ensure!(
-            self.states[1].duration.is_none(),
-            "states[1] ends at the swing foot's touchdown: it takes no duration"
+            self.states[1].duration.is_none() && self.states[1].hip_ahead.is_none(),
+            "states[1] ends at the swing foot's touchdown: it takes no duration or hip_ahead"
         );
         ensure!(self.min_swing_time >= 0.0, "min_swing_time must be ≥ 0");
+        ensure!(
+            self.touchdown_ahead.is_none_or(f64::is_finite),
+            "touchdown_ahead must be finite"
+        );
+        ensure!(
+            self.blend.is_finite() && self.blend >= 0.0,
+            "blend must be ≥ 0 (metres)"
+        );
         let sl = &self.slope;
         ensure!(
             [
@@ -205,14 +230,64 @@ impl Simbicon {
 
     fn advance(&mut self, obs: &Observation) {
         let elapsed = obs.time - self.entered;
-        let swing = self.stance().other() as usize;
-        let next = match (self.fsm % 2, self.gait.states[0].duration) {
-            (0, Some(d)) => elapsed + 1e-9 >= d,
-            _ => elapsed >= self.gait.min_swing_time && obs.foot_contact[swing],
+        let stance = self.stance();
+        let swing = stance.other() as usize;
+        let first = &self.gait.states[0];
+        let next = if self.fsm % 2 == 0 {
+            match (first.duration, first.hip_ahead) {
+                (Some(d), _) => elapsed + 1e-9 >= d,
+                (None, Some(ahead)) => {
+                    let skeleton = Skeleton::new(&obs.state[..NQ]);
+                    skeleton.hip[0] - skeleton.ankle[stance as usize][0] >= ahead
+                }
+                (None, None) => unreachable!("validated: state 0 has a way to end"),
+            }
+        } else {
+            let ahead = self.gait.touchdown_ahead.is_none_or(|ahead| {
+                let skeleton = Skeleton::new(&obs.state[..NQ]);
+                skeleton.ankle[swing][0] - skeleton.ankle[stance as usize][0] >= ahead
+            });
+            elapsed >= self.gait.min_swing_time && obs.foot_contact[swing] && ahead
         };
         if next {
             self.fsm = (self.fsm + 1) % 4;
             self.entered = obs.time;
+        }
+    }
+}
+
+impl StateTargets {
+    /// `(1 − s)·self + s·other`, field by field.
+    fn lerp(&self, other: &StateTargets, s: f64) -> StateTargets {
+        let mix = |a: f64, b: f64| a + s * (b - a);
+        StateTargets {
+            duration: self.duration,
+            hip_ahead: self.hip_ahead,
+            cd: mix(self.cd, other.cd),
+            cv: mix(self.cv, other.cv),
+            torso: mix(self.torso, other.torso),
+            swing_hip: mix(self.swing_hip, other.swing_hip),
+            swing_knee: mix(self.swing_knee, other.swing_knee),
+            swing_ankle: mix(self.swing_ankle, other.swing_ankle),
+            stance_knee: mix(self.stance_knee, other.stance_knee),
+            stance_ankle: mix(self.stance_ankle, other.stance_ankle),
+        }
+    }
+}
+
+impl Simbicon {
+    /// The current state's targets before slope and speed feedback; in state 0 with a
+    /// `blend`, a smoothstep from state 0's to state 1's as the hip nears `hip_ahead`.
+    fn targets(&self, skeleton: &Skeleton) -> StateTargets {
+        let [first, second] = &self.gait.states;
+        match (self.fsm % 2, first.hip_ahead) {
+            (0, Some(ahead)) if self.gait.blend > 0.0 => {
+                let d = skeleton.hip[0] - skeleton.ankle[self.stance() as usize][0];
+                let s = ((d - (ahead - self.gait.blend)) / self.gait.blend).clamp(0.0, 1.0);
+                first.lerp(second, s * s * (3.0 - 2.0 * s))
+            }
+            (0, _) => *first,
+            _ => *second,
         }
     }
 }
@@ -225,9 +300,18 @@ impl Controller for Simbicon {
 
     fn act(&mut self, obs: &Observation) -> Action {
         self.advance(obs);
+        self.torques(obs)
+    }
+}
+
+impl Simbicon {
+    /// The torques of the machine's current state for `obs`, without moving the machine
+    /// on: what DDP differentiates (a switch is an event of the trajectory, not part of
+    /// the feedback law around it).
+    pub fn torques(&self, obs: &Observation) -> Action {
         let s = obs.state;
         let skeleton = Skeleton::new(&s[..NQ]);
-        let mut targets = self.gait.states[self.fsm % 2];
+        let mut targets = self.targets(&skeleton);
         let slope = &self.gait.slope;
         let x = skeleton.hip[0];
         let alpha = if slope.look_ahead > 0.0 {
@@ -311,7 +395,18 @@ mod tests {
         assert!(err.contains("min_swing_tme"), "{err}");
         let mut g = gait;
         g.states[0].duration = None;
-        assert!(g.validate().is_err());
+        g.states[0].hip_ahead = None;
+        assert!(g.validate().is_err(), "state 0 needs a way to end");
+        g.states[0].duration = Some(0.2);
+        g.states[0].hip_ahead = Some(0.2);
+        assert!(
+            g.validate().is_err(),
+            "state 0 takes one way to end, not two"
+        );
+        g.states[0].hip_ahead = None;
+        assert!(g.validate().is_ok());
+        g.states[1].hip_ahead = Some(0.2);
+        assert!(g.validate().is_err(), "state 1 ends at touchdown");
         std::fs::remove_dir_all(&dir).ok();
     }
 
@@ -376,5 +471,126 @@ mod walking {
         // The machine alternated legs: both feet carried the walker.
         let steps_on = |leg: usize| t.foot_contacts.iter().filter(|c| c[leg]).count();
         assert!(steps_on(0) > 150 && steps_on(1) > 150);
+    }
+
+    /// A standing pose whose hip is `d` m ahead of the left (stance) ankle, found by
+    /// bisection on the left hip angle (`d` falls as the thigh swings forward).
+    fn pose_with_hip_ahead(d: f64) -> [f64; biped::STATE_DIM] {
+        let mut s = [0.0; biped::STATE_DIM];
+        s[biped::Y] = 1.2;
+        let hip = 3 + Leg::Left.joint(Joint::Hip);
+        let ahead = |s: &[f64; biped::STATE_DIM]| {
+            let k = Skeleton::new(&s[..NQ]);
+            k.hip[0] - k.ankle[Leg::Left as usize][0]
+        };
+        let (mut lo, mut hi) = (-1.0, 1.0);
+        for _ in 0..100 {
+            s[hip] = 0.5 * (lo + hi);
+            if ahead(&s) > d {
+                lo = s[hip]
+            } else {
+                hi = s[hip]
+            }
+        }
+        s[hip] = lo;
+        assert!((ahead(&s) - d).abs() < 1e-9 && ahead(&s) >= d);
+        s
+    }
+
+    fn state_switched(gait: Gait) -> Simbicon {
+        let terrain = Arc::new(Terrain::generate(
+            "flat start",
+            0,
+            crate::terrain::TerrainSpec::default(),
+        ));
+        Simbicon::new(gait, terrain)
+    }
+
+    #[test]
+    fn state_0_ends_exactly_when_the_hip_passes_hip_ahead_and_the_torques_do_not_jump() {
+        let gait = Gait::load(&Gait::default_path()).unwrap();
+        let ahead = gait.states[0]
+            .hip_ahead
+            .expect("the committed gait is state-switched");
+        assert!(gait.blend > 0.0);
+        let f = [0.0; crate::task::FEATURE_DIM];
+        let act = |d: f64, time: f64| {
+            let s = pose_with_hip_ahead(d);
+            let mut c = state_switched(gait);
+            let obs = Observation {
+                step: 0,
+                time,
+                state: &s,
+                features: &f,
+                foot_contact: [true, false],
+            };
+            let u = c.act(&obs);
+            (c.fsm_state(), u)
+        };
+        // No clock: however long the state has lasted, only the hip's position counts.
+        for time in [0.0, 0.2, 5.0] {
+            assert_eq!(act(ahead - 0.02, time).0, 0);
+            assert_eq!(act(ahead + 0.02, time).0, 1);
+        }
+        let (before, u0) = act(ahead - 1e-7, 0.0);
+        let (after, u1) = act(ahead + 1e-7, 0.0);
+        assert_eq!((before, after), (0, 1));
+        for (a, b) in u0.iter().zip(&u1) {
+            assert!(
+                (a - b).abs() < 1e-2,
+                "torques jump at the switch: {u0:?} vs {u1:?}"
+            );
+        }
+        // Without the blend, the same switch moves the swing knee's torque by its gain
+        // times the targets' difference.
+        let hard = Gait { blend: 0.0, ..gait };
+        let s = pose_with_hip_ahead(ahead - 1e-7);
+        let c = state_switched(hard);
+        let obs = Observation {
+            step: 0,
+            time: 0.0,
+            state: &s,
+            features: &f,
+            foot_contact: [true, false],
+        };
+        let knee = Leg::Right.joint(Joint::Knee);
+        let mut c1 = c.clone();
+        c1.fsm = 1;
+        let jump = c1.torques(&obs)[knee] - c.torques(&obs)[knee];
+        let expected = gait.gains.knee.kp * (gait.states[1].swing_knee - gait.states[0].swing_knee);
+        assert!(
+            (jump - expected).abs() < 1e-6 * expected.abs(),
+            "{jump} vs {expected}"
+        );
+    }
+
+    #[test]
+    fn the_blend_is_a_smoothstep_from_state_0_to_state_1() {
+        let gait = Gait::load(&Gait::default_path()).unwrap();
+        let ahead = gait.states[0].hip_ahead.unwrap();
+        let c = state_switched(gait);
+        let [s0, s1] = gait.states;
+        for (d, weight) in [
+            (ahead - 2.0 * gait.blend, 0.0),
+            (ahead - gait.blend, 0.0),
+            (ahead - 0.75 * gait.blend, 0.15625),
+            (ahead - 0.5 * gait.blend, 0.5),
+            (ahead - 1e-12, 1.0),
+        ] {
+            let s = pose_with_hip_ahead(d);
+            let t = c.targets(&Skeleton::new(&s[..NQ]));
+            for (name, got, a, b) in [
+                ("swing_hip", t.swing_hip, s0.swing_hip, s1.swing_hip),
+                ("swing_knee", t.swing_knee, s0.swing_knee, s1.swing_knee),
+                ("cd", t.cd, s0.cd, s1.cd),
+                ("torso", t.torso, s0.torso, s1.torso),
+            ] {
+                let want = a + weight * (b - a);
+                assert!(
+                    (got - want).abs() < 1e-6,
+                    "{name} at d = {d}: {got} vs {want}"
+                );
+            }
+        }
     }
 }

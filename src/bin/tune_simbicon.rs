@@ -53,16 +53,18 @@ fn params(g: &mut Gait) -> Vec<(&mut f64, f64, f64, f64)> {
         gains,
         slope,
         speed,
+        blend,
+        touchdown_ahead,
         ..
     } = g;
     let free = f64::INFINITY;
-    vec![
-        (
-            s0.duration.as_mut().expect("state 0 has a duration"),
-            0.03,
-            0.1,
-            0.5,
-        ),
+    let state_triggered = s0.hip_ahead.is_some();
+    let mut params = vec![
+        match (&mut s0.duration, &mut s0.hip_ahead) {
+            (Some(duration), _) => (duration, 0.03, 0.1, 0.5),
+            (None, Some(ahead)) => (ahead, 0.03, -0.1, 0.5),
+            (None, None) => unreachable!("a loaded gait has a way to end state 0"),
+        },
         (&mut s0.cv, 0.05, -free, free),
         (&mut s0.cd, 0.1, -free, free),
         (&mut s1.cd, 0.2, -free, free),
@@ -95,7 +97,16 @@ fn params(g: &mut Gait) -> Vec<(&mut f64, f64, f64, f64)> {
         (&mut slope.swing_knee, 0.2, -free, free),
         (&mut slope.stance_ankle, 0.1, -free, free),
         (&mut speed.torso, 0.05, -free, free),
-    ]
+    ];
+    if state_triggered {
+        // The state-triggered machine: how smooth the switch is, and when a touchdown
+        // counts.
+        params.push((blend, 0.02, 0.0, 0.3));
+        if let Some(ahead) = touchdown_ahead.as_mut() {
+            params.push((ahead, 0.02, -0.3, 0.5));
+        }
+    }
+    params
 }
 
 fn score(gait: &Gait, terrains: &[Arc<Terrain>], trials: usize) -> Result<(f64, f64, f64)> {

@@ -40,26 +40,27 @@ impl BaseFeedback {
     }
 }
 
-/// Records the controller's state before every decision, so its feedback can be
-/// differentiated afterwards with the state machine frozen.
+/// Records the controller's state after every decision's switch, so its feedback can
+/// be differentiated afterwards with the state machine frozen.
 struct Recording {
     inner: Simbicon,
-    before: Vec<Simbicon>,
+    after_switch: Vec<Simbicon>,
     observations: Vec<(State, [bool; 2], f64)>,
 }
 
 impl Controller for Recording {
     fn reset(&mut self) {
         self.inner.reset();
-        self.before.clear();
+        self.after_switch.clear();
         self.observations.clear();
     }
 
     fn act(&mut self, obs: &Observation) -> Action {
-        self.before.push(self.inner.clone());
+        let u = self.inner.act(obs);
+        self.after_switch.push(self.inner.clone());
         self.observations
             .push((*obs.state, obs.foot_contact, obs.time));
-        self.inner.act(obs)
+        u
     }
 }
 
@@ -175,13 +176,13 @@ impl BipedProblem {
     pub fn demonstration(&mut self, simbicon: Simbicon) -> Result<Rollout<Steps>> {
         let mut recording = Recording {
             inner: simbicon,
-            before: Vec::new(),
+            after_switch: Vec::new(),
             observations: Vec::new(),
         };
         self.base = None;
         let demo = self.rollout_controller(&mut recording)?;
         let gains = recording
-            .before
+            .after_switch
             .iter()
             .zip(&recording.observations)
             .enumerate()
@@ -198,7 +199,7 @@ impl BipedProblem {
                             features: &features,
                             foot_contact: *contact,
                         };
-                        Ok(Vector::from_column_slice(&controller.clone().act(&obs)))
+                        Ok(Vector::from_column_slice(&controller.torques(&obs)))
                     },
                     &x,
                     1e-6,

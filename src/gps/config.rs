@@ -66,6 +66,9 @@ pub struct GpsSettings {
     /// After a rejected iteration, draw on-policy samples from θ* (Algorithm 1's
     /// optional resampling).
     pub resample_best: bool,
+    /// Fit the supervised initialization to the guiding samples that walked only (a
+    /// fallen body's torques teach nothing); all of them when none walked.
+    pub init_successful_only: bool,
 }
 
 impl Default for GpsSettings {
@@ -83,6 +86,7 @@ impl Default for GpsSettings {
             adaptive_guiding: false,
             sample_initial: true,
             resample_best: true,
+            init_successful_only: true,
         }
     }
 }
@@ -212,6 +216,12 @@ impl TrainConfig {
         self.init_optimizer
             .validate()
             .context("in [init_optimizer]")?;
+        ensure!(
+            self.init_optimizer.minibatch_steps == 0
+                || self.policy.architecture != crate::policy::Architecture::Recurrent,
+            "in [init_optimizer]: minibatch_steps splits trajectories into independent steps, \
+             which a recurrent net cannot use (use minibatch, whole trajectories)"
+        );
         let g = &self.gps;
         ensure!(
             g.guiding_samples >= 2,

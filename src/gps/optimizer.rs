@@ -34,6 +34,13 @@ pub struct OptimizerConfig {
     /// SGD/Adam: trajectories per step, drawn at random (0 = every sample every step).
     /// Used by the supervised initialization.
     pub minibatch: usize,
+    /// SGD/Adam, feed-forward nets: time steps per step, drawn at random from every
+    /// sample (decorrelated, unlike whole trajectories); 0 = use `minibatch`. Used by
+    /// the supervised initialization.
+    pub minibatch_steps: usize,
+    /// SGD/Adam: the step size decays from `learning_rate` to this along a half cosine
+    /// (absent: constant).
+    pub final_learning_rate: Option<f64>,
 }
 
 impl Default for OptimizerConfig {
@@ -45,6 +52,8 @@ impl Default for OptimizerConfig {
             momentum: 0.0,
             history: 20,
             minibatch: 0,
+            minibatch_steps: 0,
+            final_learning_rate: None,
         }
     }
 }
@@ -68,7 +77,28 @@ impl OptimizerConfig {
             self.minibatch == 0 || self.method != Method::Lbfgs,
             "optimizer.minibatch needs method = \"sgd\" or \"adam\" (LBFGS wants the whole batch)"
         );
+        ensure!(
+            self.minibatch_steps == 0 || self.method != Method::Lbfgs,
+            "optimizer.minibatch_steps needs method = \"sgd\" or \"adam\" (LBFGS wants the whole batch)"
+        );
+        ensure!(
+            self.final_learning_rate
+                .is_none_or(|lr| lr.is_finite() && lr > 0.0),
+            "optimizer.final_learning_rate must be positive"
+        );
         Ok(())
+    }
+
+    /// The step size of step `step` (of `iterations`).
+    pub fn learning_rate_at(&self, step: usize) -> f64 {
+        match self.final_learning_rate {
+            None => self.learning_rate,
+            Some(last) => {
+                let progress = step as f64 / (self.iterations.max(2) - 1) as f64;
+                let cosine = 0.5 * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos());
+                last + (self.learning_rate - last) * cosine
+            }
+        }
     }
 }
 
@@ -156,8 +186,8 @@ pub fn minimize_with(
             let mut net = net;
             let mut grads = first_grads;
             let mut best = (initial_loss, net.clone());
-            for _ in 0..config.iterations {
-                net = optim.step(config.learning_rate, net, grads);
+            for step in 0..config.iterations {
+                net = optim.step(config.learning_rate_at(step), net, grads);
                 let (v, g) = evaluate(&net);
                 if !v.is_finite() {
                     eprintln!("warning: gradient descent diverged; keeping the best point");
@@ -204,7 +234,7 @@ pub fn minimize_stochastic(
         }
         losses.push(value);
         let grads = GradientsParams::from_grads(l.backward(), &net);
-        net = optim.step(config.learning_rate, net, grads);
+        net = optim.step(config.learning_rate_at(step), net, grads);
     }
     let tail = &losses[losses.len().saturating_sub(10)..];
     Ok((

@@ -304,6 +304,39 @@ fn a_nan_objective_is_an_error_not_a_result() {
 }
 
 #[test]
+fn the_step_size_follows_a_half_cosine_to_its_final_value() {
+    let config = OptimizerConfig {
+        method: Method::Adam,
+        iterations: 101,
+        learning_rate: 1e-2,
+        final_learning_rate: Some(1e-4),
+        ..OptimizerConfig::default()
+    };
+    let at = |k| config.learning_rate_at(k);
+    assert!((at(0) - 1e-2).abs() < 1e-15);
+    assert!((at(100) - 1e-4).abs() < 1e-15);
+    // Halfway, cos(π/2) = 0: the mean of the two ends.
+    assert!((at(50) - 0.5 * (1e-2 + 1e-4)).abs() < 1e-12);
+    // cos(π/4) = √½ at a quarter.
+    let quarter = 1e-4 + (1e-2 - 1e-4) * 0.5 * (1.0 + 0.5f64.sqrt());
+    assert!((at(25) - quarter).abs() < 1e-12);
+    assert!((1..=100).all(|k| at(k) < at(k - 1)));
+    let constant = OptimizerConfig {
+        final_learning_rate: None,
+        ..config
+    };
+    assert!((0..=100).all(|k| constant.learning_rate_at(k) == 1e-2));
+    assert!(
+        OptimizerConfig {
+            final_learning_rate: Some(-1.0),
+            ..config
+        }
+        .validate()
+        .is_err()
+    );
+}
+
+#[test]
 fn the_chunked_gradient_is_the_whole_batch_gradient() {
     use super::objective::loss_and_gradient_by_chunks;
     let device = Device::flex().autodiff();

@@ -273,9 +273,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         }
         None => {
             let t0 = Instant::now();
-            let samples: Vec<&Trajectory> =
-                set.terrains.iter().flat_map(|t| t.samples.iter()).collect();
-            let normalization = Normalization::fit(&samples)?;
+            let normalization = Normalization::fit(&init_samples(&setup, &set))?;
             let policy = Policy::new(setup.config.policy, normalization, &setup.device);
             let (policy, report) = supervised_init(&setup, policy, &set)?;
             let init_seconds = t0.elapsed().as_secs_f64();
@@ -576,18 +574,62 @@ fn log_prob(net: &PolicyNet, norm: &Normalization, batch: &TrajectoryBatch) -> T
         .add_scalar(norm.log_jacobian())
 }
 
+/// The samples the supervised initialization imitates, and its normalization is fitted
+/// to: the guiding samples, those that walked only if the config says so.
+fn init_samples<'a>(setup: &Setup, set: &'a SampleSet) -> Vec<&'a Trajectory> {
+    let all: Vec<&Trajectory> = set.terrains.iter().flat_map(|t| t.samples.iter()).collect();
+    let walked: Vec<&Trajectory> = all.iter().copied().filter(|t| t.outcome.success).collect();
+    if setup.config.gps.init_successful_only && !walked.is_empty() {
+        walked
+    } else {
+        all
+    }
+}
+
 /// Maximum likelihood of the guiding samples' actions.
 fn supervised_init(
     setup: &Setup,
     mut policy: Policy,
     set: &SampleSet,
 ) -> Result<(Policy, OptimizeReport)> {
-    let samples: Vec<&Trajectory> = set.terrains.iter().flat_map(|t| t.samples.iter()).collect();
+    let samples = init_samples(setup, set);
     let batch = TrajectoryBatch::new(&samples, set.steps, &policy.normalization, &setup.device)?;
     let pb = bar(setup.config.init_optimizer.iterations as u64, "supervised");
     let norm = policy.normalization.clone();
     let config = &setup.config.init_optimizer;
-    let (net, report) = if config.minibatch > 0 {
+    let (net, report) = if config.minibatch_steps > 0 {
+        // Random time steps of random samples each step: a feed-forward net's loss is a
+        // sum over independent steps.
+        let total = batch.steps * batch.count;
+        let flat = |x: &Tensor<3>| {
+            let [_, _, d] = x.dims();
+            x.clone().reshape([1, total, d])
+        };
+        let (features, actions) = (flat(&batch.features), flat(&batch.actions));
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(setup.config.seed ^ 0x1417);
+        let size = config.minibatch_steps.min(total);
+        let (net, mut report) = minimize_stochastic(config, policy.net, |m, _| {
+            pb.inc(1);
+            let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, total, size)
+                .into_iter()
+                .map(|i| i as i64)
+                .collect();
+            let index = Tensor::<1, burn::tensor::Int>::from_data(
+                burn::tensor::TensorData::new(chosen, [size]),
+                &setup.device,
+            );
+            let mini = TrajectoryBatch {
+                features: features.clone().select(1, index.clone()),
+                actions: actions.clone().select(1, index),
+                steps: 1,
+                count: size,
+            };
+            supervised_loss(log_prob(m, &norm, &mini))
+        })
+        .context("supervised initialization")?;
+        report.final_loss = supervised_loss(log_prob(&net, &norm, &batch)).into_scalar::<f64>();
+        (net, report)
+    } else if config.minibatch > 0 {
         // Random trajectories each step, from a generator of the run's seed.
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(setup.config.seed ^ 0x1417);
         let size = config.minibatch.min(batch.count);
