@@ -359,6 +359,15 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         .replace("hidden = 20", "hidden = 0");
     std::fs::write(&path, text).unwrap();
     fails_with(&train(&["--config", path.to_str().unwrap()]), "hidden");
+    // A recurrent net cannot be fitted on independent time steps.
+    let text = std::fs::read_to_string(root().join("experiments/rnn20.toml"))
+        .unwrap()
+        .replace("minibatch = 32", "minibatch_steps = 4096");
+    std::fs::write(&path, text).unwrap();
+    fails_with(
+        &train(&["--config", path.to_str().unwrap()]),
+        "minibatch_steps",
+    );
     // --describe works on every experiment.
     for name in ["deep50.toml", "rnn20", "shallow100-relu"] {
         let out = train(&["--config", name, "--describe"]);

@@ -109,6 +109,9 @@ pub struct TrainConfig {
     pub optimizer: OptimizerConfig,
     /// The optimizer of the supervised initialization.
     pub init_optimizer: OptimizerConfig,
+    /// DAgger rounds after the supervised fit (none by default).
+    #[serde(default)]
+    pub dagger: super::dagger::DaggerSettings,
     /// Control steps per trial (the paper's 700).
     #[serde(default = "default_steps")]
     pub steps: usize,
@@ -216,6 +219,12 @@ impl TrainConfig {
         self.init_optimizer
             .validate()
             .context("in [init_optimizer]")?;
+        self.dagger.validate()?;
+        ensure!(
+            self.dagger.rounds == 0
+                || self.policy.architecture != crate::policy::Architecture::Recurrent,
+            "[dagger] needs a feed-forward net: its corrections are fitted as independent steps"
+        );
         ensure!(
             self.init_optimizer.minibatch_steps == 0
                 || self.policy.architecture != crate::policy::Architecture::Recurrent,

@@ -11,6 +11,7 @@ pub use optimizer::{
     Method, OptimizeReport, OptimizerConfig, minimize, minimize_stochastic, minimize_with,
 };
 pub mod config;
+pub mod dagger;
 pub mod samples;
 pub mod train;
 

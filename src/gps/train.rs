@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use super::config::TrainConfig;
 use super::objective::loss_and_gradient_by_chunks;
 use super::objective::{ImportanceBatch, gps_objective, supervised_loss};
-use super::optimizer::{OptimizeReport, minimize_stochastic, minimize_with};
+use super::optimizer::{OptimizeReport, OptimizerConfig, minimize_stochastic, minimize_with};
 use super::samples::SampleSet;
 use crate::ddp::biped::{cached_distribution, guiding_samples};
 use crate::ddp::cache;
@@ -275,7 +275,12 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
             let t0 = Instant::now();
             let normalization = Normalization::fit(&init_samples(&setup, &set))?;
             let policy = Policy::new(setup.config.policy, normalization, &setup.device);
-            let (policy, report) = supervised_init(&setup, policy, &set)?;
+            let (mut policy, mut report) = supervised_init(&setup, policy, &set)?;
+            if setup.config.dagger.rounds > 0 {
+                let first = report.initial_loss;
+                (policy, report) = dagger(&setup, policy, &set)?;
+                report.initial_loss = first;
+            }
             let init_seconds = t0.elapsed().as_secs_f64();
             policy.save(&setup.checkpoint("init"))?;
             policy.save_weights(&setup.checkpoint("best"))?;
@@ -574,6 +579,94 @@ fn log_prob(net: &PolicyNet, norm: &Normalization, batch: &TrajectoryBatch) -> T
         .add_scalar(norm.log_jacobian())
 }
 
+/// Adam or SGD on `minibatch_steps` random steps of `steps` (a [`TrajectoryBatch::steps_of`]
+/// batch) per step; the report's final loss is on every step.
+fn fit_steps(
+    setup: &Setup,
+    net: PolicyNet,
+    norm: &Normalization,
+    steps: &TrajectoryBatch,
+    config: &OptimizerConfig,
+    seed: u64,
+    pb: &ProgressBar,
+) -> Result<(PolicyNet, OptimizeReport)> {
+    let total = steps.count;
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x1417);
+    let size = config.minibatch_steps.min(total);
+    let (net, mut report) = minimize_stochastic(config, net, |m, _| {
+        pb.inc(1);
+        let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, total, size)
+            .into_iter()
+            .map(|i| i as i64)
+            .collect();
+        let index = Tensor::<1, burn::tensor::Int>::from_data(
+            burn::tensor::TensorData::new(chosen, [size]),
+            &setup.device,
+        );
+        let mini = TrajectoryBatch {
+            features: steps.features.clone().select(1, index.clone()),
+            actions: steps.actions.clone().select(1, index),
+            steps: 1,
+            count: size,
+        };
+        supervised_loss(log_prob(m, norm, &mini))
+    })?;
+    report.final_loss = supervised_loss(log_prob(&net, norm, steps)).into_scalar::<f64>();
+    Ok((net, report))
+}
+
+/// DAgger rounds after the first fit (`[dagger]`): the network's own trials, relabeled
+/// by SIMBICON, join the guiding samples that walked, and the network is refitted.
+fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy, OptimizeReport)> {
+    let settings = &setup.config.dagger;
+    let mut corrections: Vec<Trajectory> = Vec::new();
+    let mut last = None;
+    let rollout = RolloutConfig {
+        stop_at_failure: true,
+        ..setup.rollout
+    };
+    for round in 1..=settings.rounds {
+        let inference = InferencePolicy::new(&snapshot(&policy, &setup.eval_device));
+        let seed =
+            setup.config.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (0xda99e5 + round as u64);
+        let (new, walked) = super::dagger::corrections(
+            &inference,
+            &setup.train,
+            setup.gait,
+            &setup.sim,
+            &rollout,
+            settings.trials,
+            seed,
+        );
+        corrections.extend(new);
+        let mut data = init_samples(setup, set);
+        data.extend(corrections.iter());
+        let steps = TrajectoryBatch::steps_of(&data, &policy.normalization, &setup.device)?;
+        let pb = bar(settings.optimizer.iterations as u64, "dagger");
+        let (net, report) = fit_steps(
+            setup,
+            policy.net,
+            &policy.normalization,
+            &steps,
+            &settings.optimizer,
+            seed,
+            &pb,
+        )
+        .with_context(|| format!("DAgger round {round}"))?;
+        pb.finish_and_clear();
+        policy.net = net;
+        println!(
+            "DAgger round {round}: the network walked {:.0}% of its {} trials before this refit; {} corrected steps in all; loss {:.3}",
+            100.0 * walked,
+            settings.trials * setup.train.len(),
+            corrections.iter().map(|t| t.len()).sum::<usize>(),
+            report.final_loss
+        );
+        last = Some(report);
+    }
+    Ok((policy, last.expect("called with at least one round")))
+}
+
 /// The samples the supervised initialization imitates, and its normalization is fitted
 /// to: the guiding samples, those that walked only if the config says so.
 fn init_samples<'a>(setup: &Setup, set: &'a SampleSet) -> Vec<&'a Trajectory> {
@@ -598,37 +691,17 @@ fn supervised_init(
     let norm = policy.normalization.clone();
     let config = &setup.config.init_optimizer;
     let (net, report) = if config.minibatch_steps > 0 {
-        // Random time steps of random samples each step: a feed-forward net's loss is a
-        // sum over independent steps.
-        let total = batch.steps * batch.count;
-        let flat = |x: &Tensor<3>| {
-            let [_, _, d] = x.dims();
-            x.clone().reshape([1, total, d])
-        };
-        let (features, actions) = (flat(&batch.features), flat(&batch.actions));
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(setup.config.seed ^ 0x1417);
-        let size = config.minibatch_steps.min(total);
-        let (net, mut report) = minimize_stochastic(config, policy.net, |m, _| {
-            pb.inc(1);
-            let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, total, size)
-                .into_iter()
-                .map(|i| i as i64)
-                .collect();
-            let index = Tensor::<1, burn::tensor::Int>::from_data(
-                burn::tensor::TensorData::new(chosen, [size]),
-                &setup.device,
-            );
-            let mini = TrajectoryBatch {
-                features: features.clone().select(1, index.clone()),
-                actions: actions.clone().select(1, index),
-                steps: 1,
-                count: size,
-            };
-            supervised_loss(log_prob(m, &norm, &mini))
-        })
-        .context("supervised initialization")?;
-        report.final_loss = supervised_loss(log_prob(&net, &norm, &batch)).into_scalar::<f64>();
-        (net, report)
+        let steps = TrajectoryBatch::steps_of(&samples, &norm, &setup.device)?;
+        let fitted = fit_steps(
+            setup,
+            policy.net,
+            &norm,
+            &steps,
+            config,
+            setup.config.seed,
+            &pb,
+        );
+        fitted.context("supervised initialization")?
     } else if config.minibatch > 0 {
         // Random trajectories each step, from a generator of the run's seed.
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(setup.config.seed ^ 0x1417);

@@ -262,6 +262,36 @@ impl TrajectoryBatch {
 }
 
 impl TrajectoryBatch {
+    /// Every step of `trajectories` (of any lengths) as a batch of one-step
+    /// trajectories, `[1, Σ len, ·]`: for feed-forward nets, whose loss is a sum over
+    /// independent steps.
+    pub fn steps_of(
+        trajectories: &[&Trajectory],
+        norm: &Normalization,
+        device: &Device,
+    ) -> Result<Self> {
+        let n: usize = trajectories.iter().map(|t| t.len()).sum();
+        ensure!(n > 0, "a batch needs at least one step");
+        let mut x = vec![0f32; n * FEATURE_DIM];
+        let mut u = vec![0f32; n * ACTION_DIM];
+        let steps = trajectories
+            .iter()
+            .flat_map(|t| t.features.iter().zip(&t.actions));
+        for (row, (features, action)) in steps.enumerate() {
+            norm.normalize_features(features, &mut x[row * FEATURE_DIM..(row + 1) * FEATURE_DIM]);
+            norm.normalize_action(
+                &action[..ACTION_DIM],
+                &mut u[row * ACTION_DIM..(row + 1) * ACTION_DIM],
+            );
+        }
+        Ok(Self {
+            features: Tensor::from_data(TensorData::new(x, [1, n, FEATURE_DIM]), device),
+            actions: Tensor::from_data(TensorData::new(u, [1, n, ACTION_DIM]), device),
+            steps: 1,
+            count: n,
+        })
+    }
+
     /// The batch cut into `parts` runs of whole trajectories (columns), in order.
     pub fn split(&self, parts: usize) -> Vec<TrajectoryBatch> {
         let parts = parts.clamp(1, self.count);
