@@ -233,7 +233,7 @@ impl Simbicon {
         let stance = self.stance();
         let swing = stance.other() as usize;
         let first = &self.gait.states[0];
-        let next = if self.fsm % 2 == 0 {
+        let next = if self.fsm.is_multiple_of(2) {
             match (first.duration, first.hip_ahead) {
                 (Some(d), _) => elapsed + 1e-9 >= d,
                 (None, Some(ahead)) => {

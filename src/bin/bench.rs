@@ -418,6 +418,7 @@ fn synthetic(
         actions: Tensor::from_data(TensorData::new(u, [steps, n, ACTION_DIM]), device),
         steps,
         count: n,
+        mask: None,
     };
     let importance = ImportanceBatch::new(&log_q, &rewards, steps, groups, device)?;
     Ok((batch, importance))

@@ -66,6 +66,12 @@ pub struct GpsSettings {
     /// After a rejected iteration, draw on-policy samples from θ* (Algorithm 1's
     /// optional resampling).
     pub resample_best: bool,
+    /// The policy's torque noise during GPS, N·m on every joint (absent: the noise the
+    /// supervised fit learned). On-policy samples are drawn with it and Φ holds it
+    /// fixed; the fitted noise is the imitation's residual, tens of N·m, and samples
+    /// that noisy say little about the policy's mean, which is what is evaluated.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub policy_std: Option<f64>,
     /// Fit the supervised initialization to the guiding samples that walked only (a
     /// fallen body's torques teach nothing); all of them when none walked.
     pub init_successful_only: bool,
@@ -87,6 +93,7 @@ impl Default for GpsSettings {
             sample_initial: true,
             resample_best: true,
             init_successful_only: true,
+            policy_std: None,
         }
     }
 }
@@ -221,9 +228,14 @@ impl TrainConfig {
             .context("in [init_optimizer]")?;
         self.dagger.validate()?;
         ensure!(
-            self.dagger.rounds == 0
+            self.gps.policy_std.is_none_or(|s| s.is_finite() && s > 0.0),
+            "gps.policy_std must be a positive number of N·m"
+        );
+        ensure!(
+            self.dagger.optimizer.minibatch_steps == 0
                 || self.policy.architecture != crate::policy::Architecture::Recurrent,
-            "[dagger] needs a feed-forward net: its corrections are fitted as independent steps"
+            "in [dagger.optimizer]: minibatch_steps splits trajectories into independent \
+             steps, which a recurrent net cannot use (set minibatch_steps = 0 and minibatch)"
         );
         ensure!(
             self.init_optimizer.minibatch_steps == 0

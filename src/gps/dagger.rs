@@ -60,9 +60,9 @@ impl DaggerSettings {
         anyhow::ensure!(self.trials >= 1, "dagger.trials must be at least 1");
         self.optimizer.validate().context("in [dagger.optimizer]")?;
         anyhow::ensure!(
-            self.rounds == 0 || self.optimizer.minibatch_steps > 0,
-            "dagger.optimizer.minibatch_steps must be set: the corrections are cut at each \
-             fall, so they are fitted as independent time steps"
+            self.rounds == 0 || self.optimizer.minibatch_steps > 0 || self.optimizer.minibatch > 0,
+            "dagger.optimizer needs minibatch_steps (feed-forward nets) or minibatch \
+             (whole trajectories, which recurrent nets need)"
         );
         Ok(())
     }

@@ -138,6 +138,14 @@ pub fn supervised_loss(log_pi: Tensor<2>) -> Tensor<1> {
     log_pi.mean().neg()
 }
 
+/// [`supervised_loss`] over the steps `mask` keeps (`[T, N]`, 1 or 0; `None`: all).
+pub fn masked_supervised_loss(log_pi: Tensor<2>, mask: Option<&Tensor<2>>) -> Tensor<1> {
+    match mask {
+        None => supervised_loss(log_pi),
+        Some(m) => (log_pi * m.clone()).sum().div(m.clone().sum()).neg(),
+    }
+}
+
 /// A loss `f(log π)` of the log-likelihoods of every sample, and its gradient, with the
 /// network run on column chunks of the batch in parallel threads: each chunk's forward
 /// pass and backward pass run on their own thread, and only the cheap `f` sees all

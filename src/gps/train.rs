@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::TrainConfig;
 use super::objective::loss_and_gradient_by_chunks;
-use super::objective::{ImportanceBatch, gps_objective, supervised_loss};
+use super::objective::{ImportanceBatch, gps_objective, masked_supervised_loss, supervised_loss};
 use super::optimizer::{OptimizeReport, OptimizerConfig, minimize_stochastic, minimize_with};
 use super::samples::SampleSet;
 use crate::ddp::biped::{cached_distribution, guiding_samples};
@@ -280,6 +280,9 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
                 let first = report.initial_loss;
                 (policy, report) = dagger(&setup, policy, &set)?;
                 report.initial_loss = first;
+            }
+            if let Some(std) = setup.config.gps.policy_std {
+                policy.set_torque_std(std, &setup.device);
             }
             let init_seconds = t0.elapsed().as_secs_f64();
             policy.save(&setup.checkpoint("init"))?;
@@ -603,15 +606,41 @@ fn fit_steps(
             burn::tensor::TensorData::new(chosen, [size]),
             &setup.device,
         );
-        let mini = TrajectoryBatch {
-            features: steps.features.clone().select(1, index.clone()),
-            actions: steps.actions.clone().select(1, index),
-            steps: 1,
-            count: size,
-        };
-        supervised_loss(log_prob(m, norm, &mini))
+        supervised_loss(log_prob(m, norm, &steps.columns(index)))
     })?;
     report.final_loss = supervised_loss(log_prob(&net, norm, steps)).into_scalar::<f64>();
+    Ok((net, report))
+}
+
+/// Adam or SGD on `minibatch` random whole trajectories of `batch` per step (what a
+/// recurrent net needs); padded steps (the batch's mask) count for nothing. The
+/// report's final loss is on every real step.
+fn fit_trajectories(
+    setup: &Setup,
+    net: PolicyNet,
+    norm: &Normalization,
+    batch: &TrajectoryBatch,
+    config: &OptimizerConfig,
+    seed: u64,
+    pb: &ProgressBar,
+) -> Result<(PolicyNet, OptimizeReport)> {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x1417);
+    let size = config.minibatch.min(batch.count);
+    let (net, mut report) = minimize_stochastic(config, net, |m, _| {
+        pb.inc(1);
+        let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, batch.count, size)
+            .into_iter()
+            .map(|i| i as i64)
+            .collect();
+        let index = Tensor::<1, burn::tensor::Int>::from_data(
+            burn::tensor::TensorData::new(chosen, [size]),
+            &setup.device,
+        );
+        let mini = batch.columns(index);
+        masked_supervised_loss(log_prob(m, norm, &mini), mini.mask.as_ref())
+    })?;
+    report.final_loss = masked_supervised_loss(log_prob(&net, norm, batch), batch.mask.as_ref())
+        .into_scalar::<f64>();
     Ok((net, report))
 }
 
@@ -641,18 +670,16 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
         corrections.extend(new);
         let mut data = init_samples(setup, set);
         data.extend(corrections.iter());
-        let steps = TrajectoryBatch::steps_of(&data, &policy.normalization, &setup.device)?;
         let pb = bar(settings.optimizer.iterations as u64, "dagger");
-        let (net, report) = fit_steps(
-            setup,
-            policy.net,
-            &policy.normalization,
-            &steps,
-            &settings.optimizer,
-            seed,
-            &pb,
-        )
-        .with_context(|| format!("DAgger round {round}"))?;
+        let (norm, optimizer) = (&policy.normalization, &settings.optimizer);
+        let fitted = if optimizer.minibatch_steps > 0 {
+            let steps = TrajectoryBatch::steps_of(&data, norm, &setup.device)?;
+            fit_steps(setup, policy.net, norm, &steps, optimizer, seed, &pb)
+        } else {
+            let batch = TrajectoryBatch::padded(&data, set.steps, norm, &setup.device)?;
+            fit_trajectories(setup, policy.net, norm, &batch, optimizer, seed, &pb)
+        };
+        let (net, report) = fitted.with_context(|| format!("DAgger round {round}"))?;
         pb.finish_and_clear();
         policy.net = net;
         println!(
@@ -703,31 +730,16 @@ fn supervised_init(
         );
         fitted.context("supervised initialization")?
     } else if config.minibatch > 0 {
-        // Random trajectories each step, from a generator of the run's seed.
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(setup.config.seed ^ 0x1417);
-        let size = config.minibatch.min(batch.count);
-        let (net, mut report) = minimize_stochastic(config, policy.net, |m, _| {
-            pb.inc(1);
-            let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, batch.count, size)
-                .into_iter()
-                .map(|i| i as i64)
-                .collect();
-            let index = Tensor::<1, burn::tensor::Int>::from_data(
-                burn::tensor::TensorData::new(chosen, [size]),
-                &setup.device,
-            );
-            let mini = TrajectoryBatch {
-                features: batch.features.clone().select(1, index.clone()),
-                actions: batch.actions.clone().select(1, index),
-                steps: batch.steps,
-                count: size,
-            };
-            supervised_loss(log_prob(m, &norm, &mini))
-        })
-        .context("supervised initialization")?;
-        // The loss on every sample, for the logs.
-        report.final_loss = supervised_loss(log_prob(&net, &norm, &batch)).into_scalar::<f64>();
-        (net, report)
+        let fitted = fit_trajectories(
+            setup,
+            policy.net,
+            &norm,
+            &batch,
+            config,
+            setup.config.seed,
+            &pb,
+        );
+        fitted.context("supervised initialization")?
     } else {
         let chunks = batch.split(rayon::current_num_threads());
         minimize_with(config, policy.net, |m| {

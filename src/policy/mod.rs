@@ -218,9 +218,13 @@ pub struct TrajectoryBatch {
     pub actions: Tensor<3>,
     pub steps: usize,
     pub count: usize,
+    /// `[T, N]`, 1 where a step is real and 0 past a shorter trajectory's end; `None`
+    /// when every trajectory is whole.
+    pub mask: Option<Tensor<2>>,
 }
 
 impl TrajectoryBatch {
+    /// `steps` steps of every trajectory; each must have at least that many.
     pub fn new(
         trajectories: &[&Trajectory],
         steps: usize,
@@ -257,7 +261,59 @@ impl TrajectoryBatch {
             actions: Tensor::from_data(TensorData::new(u, [steps, n, ACTION_DIM]), device),
             steps,
             count: n,
+            mask: None,
         })
+    }
+
+    /// Like [`Self::new`], but a trajectory may be shorter than `steps` (a trial cut
+    /// where it fell): it is padded with zeros, and [`Self::mask`] says which steps
+    /// are real. A recurrent net runs through the padding, but only after the real
+    /// steps, so they are unaffected.
+    pub fn padded(
+        trajectories: &[&Trajectory],
+        steps: usize,
+        norm: &Normalization,
+        device: &Device,
+    ) -> Result<Self> {
+        let n = trajectories.len();
+        ensure!(n > 0, "a batch needs at least one trajectory");
+        let mut x = vec![0f32; steps * n * FEATURE_DIM];
+        let mut u = vec![0f32; steps * n * ACTION_DIM];
+        let mut m = vec![0f32; steps * n];
+        for (i, traj) in trajectories.iter().enumerate() {
+            for t in 0..steps.min(traj.len()) {
+                let row = t * n + i;
+                norm.normalize_features(
+                    &traj.features[t],
+                    &mut x[row * FEATURE_DIM..(row + 1) * FEATURE_DIM],
+                );
+                norm.normalize_action(
+                    &traj.actions[t][..ACTION_DIM],
+                    &mut u[row * ACTION_DIM..(row + 1) * ACTION_DIM],
+                );
+                m[row] = 1.0;
+            }
+        }
+        let whole = trajectories.iter().all(|t| t.len() >= steps);
+        Ok(Self {
+            features: Tensor::from_data(TensorData::new(x, [steps, n, FEATURE_DIM]), device),
+            actions: Tensor::from_data(TensorData::new(u, [steps, n, ACTION_DIM]), device),
+            steps,
+            count: n,
+            mask: (!whole).then(|| Tensor::from_data(TensorData::new(m, [steps, n]), device)),
+        })
+    }
+
+    /// The trajectories (columns) at `index`, in that order.
+    pub fn columns(&self, index: Tensor<1, burn::tensor::Int>) -> Self {
+        let count = index.dims()[0];
+        Self {
+            features: self.features.clone().select(1, index.clone()),
+            actions: self.actions.clone().select(1, index.clone()),
+            steps: self.steps,
+            count,
+            mask: self.mask.clone().map(|m| m.select(1, index)),
+        }
     }
 }
 
@@ -289,6 +345,7 @@ impl TrajectoryBatch {
             actions: Tensor::from_data(TensorData::new(u, [1, n, ACTION_DIM]), device),
             steps: 1,
             count: n,
+            mask: None,
         })
     }
 
@@ -304,6 +361,7 @@ impl TrajectoryBatch {
                     actions: self.actions.clone().narrow(1, start, end - start),
                     steps: self.steps,
                     count: end - start,
+                    mask: self.mask.clone().map(|m| m.narrow(1, start, end - start)),
                 }
             })
             .collect()
@@ -338,6 +396,15 @@ impl Policy {
 
     /// `log π(u_t | x_{1:t})` in torque units for every step of every trajectory of the
     /// batch: `[T, N]`.
+    /// Sets the output noise to `std` N·m on every torque.
+    pub fn set_torque_std(&mut self, std: f64, device: &Device) {
+        let values: Vec<f32> = (0..ACTION_DIM)
+            .map(|k| (std / self.normalization.action_std[k]).ln() as f32)
+            .collect();
+        let log_std = Tensor::from_data(TensorData::new(values, [ACTION_DIM]), device);
+        self.net.log_std = burn::module::Param::from_tensor(log_std);
+    }
+
     pub fn log_prob(&self, batch: &TrajectoryBatch) -> Tensor<2> {
         self.net
             .log_prob(batch.features.clone(), batch.actions.clone())

@@ -230,3 +230,73 @@ fn f64_networks_compute_in_f64() {
     );
     assert_eq!(net.forward(x).dtype(), DType::F64);
 }
+
+#[test]
+fn a_set_torque_noise_is_the_noise_the_policy_acts_with() {
+    let device = Device::flex();
+    let mut norm = Normalization::identity();
+    norm.action_std = vec![50.0, 80.0, 5.0, 50.0, 80.0, 5.0];
+    let mut policy = Policy::new(PolicyConfig::preset("deep20").unwrap(), norm, &device);
+    policy.set_torque_std(10.0, &device);
+    for std in InferencePolicy::new(&policy).torque_std() {
+        assert!((std - 10.0).abs() < 1e-4, "{std}");
+    }
+}
+
+#[test]
+fn padding_a_cut_trajectory_changes_no_real_step_of_a_recurrent_net() {
+    // A recurrent net is causal: log π of the first L steps of a trajectory is the
+    // same whether it is padded to T steps or cut to L.
+    use crate::gps::objective::masked_supervised_loss;
+    let device = Device::flex();
+    let net = PolicyConfig::preset("rnn20").unwrap().init_net(&device);
+    let norm = Normalization::identity();
+    let whole = trajectories(3, 40);
+    let mut cut = whole[1].clone();
+    cut.features.truncate(25);
+    cut.actions.truncate(25);
+    let refs = [&whole[0], &cut, &whole[2]];
+    let padded = TrajectoryBatch::padded(&refs, 40, &norm, &device).unwrap();
+    let mask = padded.mask.clone().expect("one trajectory is short");
+    let log_pi = net.log_prob(padded.features.clone(), padded.actions.clone());
+    let alone = TrajectoryBatch::new(&[&cut], 25, &norm, &device).unwrap();
+    let cut_log_pi = net.log_prob(alone.features, alone.actions);
+    let padded_values = log_pi
+        .clone()
+        .into_data()
+        .convert::<f64>()
+        .try_to_vec::<f64>()
+        .unwrap();
+    let cut_values = cut_log_pi
+        .into_data()
+        .convert::<f64>()
+        .try_to_vec::<f64>()
+        .unwrap();
+    for t in 0..25 {
+        let (a, b) = (padded_values[t * 3 + 1], cut_values[t]);
+        assert!(
+            (a - b).abs() < 1e-5 * b.abs().max(1.0),
+            "step {t}: {a} vs {b}"
+        );
+    }
+    // The masked loss is the mean over the 40 + 25 + 40 real steps.
+    let mask_values = mask
+        .clone()
+        .into_data()
+        .convert::<f64>()
+        .try_to_vec::<f64>()
+        .unwrap();
+    assert_eq!(mask_values.iter().sum::<f64>(), 105.0);
+    let real: f64 = padded_values
+        .iter()
+        .zip(&mask_values)
+        .map(|(v, m)| v * m)
+        .sum::<f64>()
+        / 105.0;
+    let loss = masked_supervised_loss(log_pi, Some(&mask)).into_scalar::<f64>();
+    assert!(
+        (loss + real).abs() < 1e-4 * real.abs(),
+        "{loss} vs {}",
+        -real
+    );
+}
