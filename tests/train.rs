@@ -423,3 +423,35 @@ fn a_corrupt_checkpoint_stops_a_resume_and_leaves_the_files_alone() {
     assert_eq!(std::fs::read(models.join("init.bpk")).unwrap(), init);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn dagger_rounds_run_for_feed_forward_and_recurrent_nets() {
+    for (name, arch, optimizer) in [
+        ("ff", "deep", "minibatch_steps = 512"),
+        ("rnn", "recurrent", "minibatch = 4"),
+    ] {
+        let dir = scratch(&format!("dagger-{name}"));
+        let extra = format!(
+            "dagger = {{ rounds = 2, trials = 2, optimizer = {{ method = \"adam\", iterations = 20, {optimizer} }} }}"
+        );
+        let config = smoke_config(&dir, &extra);
+        let text = std::fs::read_to_string(&config).unwrap().replace(
+            "architecture = \"deep\"",
+            &format!("architecture = \"{arch}\""),
+        );
+        std::fs::write(&config, text).unwrap();
+        let out = train(&["--config", config.to_str().unwrap(), "--iterations", "0"]);
+        ok(&out);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        for round in 1..=2 {
+            assert!(
+                stdout.contains(&format!("DAgger round {round}:")),
+                "{name}: no round {round} in\n{stdout}"
+            );
+        }
+        let json = last_json(&out);
+        assert_eq!(json["iterations"], 0, "{json}");
+        assert!(json["initial_estimate"].as_f64().unwrap().is_finite());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
