@@ -426,13 +426,13 @@ fn a_corrupt_checkpoint_stops_a_resume_and_leaves_the_files_alone() {
 
 #[test]
 fn dagger_rounds_run_for_feed_forward_and_recurrent_nets() {
-    for (name, arch, optimizer) in [
-        ("ff", "deep", "minibatch_steps = 512"),
-        ("rnn", "recurrent", "minibatch = 4"),
+    for (name, arch, optimizer, keep_best) in [
+        ("ff", "deep", "minibatch_steps = 512", false),
+        ("rnn", "recurrent", "minibatch = 4", true),
     ] {
         let dir = scratch(&format!("dagger-{name}"));
         let extra = format!(
-            "dagger = {{ rounds = 2, trials = 2, optimizer = {{ method = \"adam\", iterations = 20, {optimizer} }} }}"
+            "dagger = {{ rounds = 2, trials = 2, keep_best = {keep_best}, optimizer = {{ method = \"adam\", iterations = 20, {optimizer} }} }}"
         );
         let config = smoke_config(&dir, &extra);
         let text = std::fs::read_to_string(&config).unwrap().replace(
@@ -449,6 +449,7 @@ fn dagger_rounds_run_for_feed_forward_and_recurrent_nets() {
                 "{name}: no round {round} in\n{stdout}"
             );
         }
+        assert_eq!(stdout.contains("DAgger keeps"), keep_best, "{stdout}");
         let json = last_json(&out);
         assert_eq!(json["iterations"], 0, "{json}");
         assert!(json["initial_estimate"].as_f64().unwrap().is_finite());

@@ -36,6 +36,10 @@ pub struct DaggerSettings {
     /// The refit after each round, from the current network (feed-forward nets:
     /// `minibatch_steps` random steps of the aggregated data).
     pub optimizer: OptimizerConfig,
+    /// Return the network of the round whose trials walked most often (the last
+    /// network's are run too), rather than the last one. The trials are on the
+    /// training terrains with DAgger's own seeds, never the evaluation's.
+    pub keep_best: bool,
 }
 
 impl Default for DaggerSettings {
@@ -51,6 +55,7 @@ impl Default for DaggerSettings {
                 minibatch_steps: 4096,
                 ..OptimizerConfig::default()
             },
+            keep_best: false,
         }
     }
 }

@@ -654,11 +654,12 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
         stop_at_failure: true,
         ..setup.rollout
     };
-    for round in 1..=settings.rounds {
-        let inference = InferencePolicy::new(&snapshot(&policy, &setup.eval_device));
-        let seed =
-            setup.config.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (0xda99e5 + round as u64);
-        let (new, walked) = super::dagger::corrections(
+    let seed_of = |round: usize| {
+        setup.config.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (0xda99e5 + round as u64)
+    };
+    let run = |policy: &Policy, seed: u64| {
+        let inference = InferencePolicy::new(&snapshot(policy, &setup.eval_device));
+        super::dagger::corrections(
             &inference,
             &setup.train,
             setup.gait,
@@ -666,7 +667,16 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
             &rollout,
             settings.trials,
             seed,
-        );
+        )
+    };
+    // (how often the network's trials walked, the round that fitted it, the network)
+    let mut best: Option<(f64, usize, PolicyNet)> = None;
+    for round in 1..=settings.rounds {
+        let seed = seed_of(round);
+        let (new, walked) = run(&policy, seed);
+        if best.as_ref().is_none_or(|b| walked > b.0) {
+            best = Some((walked, round - 1, policy.net.clone()));
+        }
         corrections.extend(new);
         let mut data = init_samples(setup, set);
         data.extend(corrections.iter());
@@ -690,6 +700,23 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
             report.final_loss
         );
         last = Some(report);
+    }
+    if settings.keep_best {
+        let (_, walked) = run(&policy, seed_of(settings.rounds + 1));
+        let (rate, round, net) = best.expect("called with at least one round");
+        if rate > walked {
+            println!(
+                "DAgger keeps the network fitted in round {round} (its trials walked {:.0}%, the last one's {:.0}%)",
+                100.0 * rate,
+                100.0 * walked
+            );
+            policy.net = net;
+        } else {
+            println!(
+                "DAgger keeps the last network (its trials walked {:.0}%)",
+                100.0 * walked
+            );
+        }
     }
     Ok((policy, last.expect("called with at least one round")))
 }
