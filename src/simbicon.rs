@@ -382,6 +382,21 @@ impl Simbicon {
 mod tests {
     use super::*;
 
+    /// The observation of `state` at `time`, the left foot on the ground.
+    pub(super) fn left_stance<'a>(
+        state: &'a biped::State,
+        features: &'a crate::task::Features,
+        time: f64,
+    ) -> Observation<'a> {
+        Observation {
+            step: 0,
+            time,
+            state,
+            features,
+            foot_contact: [true, false],
+        }
+    }
+
     #[test]
     fn committed_gait_loads_and_bad_gaits_are_rejected() {
         let gait = Gait::load(&Gait::default_path()).unwrap();
@@ -426,14 +441,7 @@ mod tests {
         // At the target speed on the flat run-up, no slope or speed feedback acts.
         s[NQ + biped::X] = gait.speed.target;
         let f = [0.0; crate::task::FEATURE_DIM];
-        let obs = Observation {
-            step: 0,
-            time: 0.0,
-            state: &s,
-            features: &f,
-            foot_contact: [true, false],
-        };
-        let u = c.act(&obs);
+        let u = c.act(&left_stance(&s, &f, 0.0));
         let torso = gait.gains.torso.torque(gait.states[0].torso, 0.1, 0.0);
         let sum = u[Leg::Left.joint(Joint::Hip)] + u[Leg::Right.joint(Joint::Hip)];
         assert!(
@@ -445,6 +453,7 @@ mod tests {
 
 #[cfg(test)]
 mod walking {
+    use super::tests::left_stance;
     use super::*;
     use crate::rollout::{RolloutConfig, run_trial};
     use crate::simulator::SimConfig;
@@ -517,14 +526,7 @@ mod walking {
         let act = |d: f64, time: f64| {
             let s = pose_with_hip_ahead(d);
             let mut c = state_switched(gait);
-            let obs = Observation {
-                step: 0,
-                time,
-                state: &s,
-                features: &f,
-                foot_contact: [true, false],
-            };
-            let u = c.act(&obs);
+            let u = c.act(&left_stance(&s, &f, time));
             (c.fsm_state(), u)
         };
         // No clock: however long the state has lasted, only the hip's position counts.
@@ -546,13 +548,7 @@ mod walking {
         let hard = Gait { blend: 0.0, ..gait };
         let s = pose_with_hip_ahead(ahead - 1e-7);
         let c = state_switched(hard);
-        let obs = Observation {
-            step: 0,
-            time: 0.0,
-            state: &s,
-            features: &f,
-            foot_contact: [true, false],
-        };
+        let obs = left_stance(&s, &f, 0.0);
         let knee = Leg::Right.joint(Joint::Knee);
         let mut c1 = c.clone();
         c1.fsm = 1;

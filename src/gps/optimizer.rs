@@ -3,7 +3,6 @@
 //! descent with optional momentum for ReLU nets, and Adam.
 
 use anyhow::{Result, bail, ensure};
-use burn::grad_clipping::GradientClippingConfig;
 use burn::optim::{
     AdamConfig, GradientsParams, LBFGSConfig, LineSearchFn, SgdConfig, momentum::MomentumConfig,
 };
@@ -42,10 +41,6 @@ pub struct OptimizerConfig {
     /// SGD/Adam: the step size decays from `learning_rate` to this along a half cosine
     /// (absent: constant).
     pub final_learning_rate: Option<f64>,
-    /// SGD/Adam: each parameter tensor's gradient is scaled down to at most this norm
-    /// (absent: no clipping). Backpropagation through 700 steps of a recurrent net can
-    /// blow up on one unlucky minibatch.
-    pub clip_gradient_norm: Option<f64>,
 }
 
 impl Default for OptimizerConfig {
@@ -59,7 +54,6 @@ impl Default for OptimizerConfig {
             minibatch: 0,
             minibatch_steps: 0,
             final_learning_rate: None,
-            clip_gradient_norm: None,
         }
     }
 }
@@ -88,11 +82,6 @@ impl OptimizerConfig {
             "optimizer.minibatch_steps needs method = \"sgd\" or \"adam\" (LBFGS wants the whole batch)"
         );
         ensure!(
-            self.clip_gradient_norm
-                .is_none_or(|c| c.is_finite() && c > 0.0),
-            "optimizer.clip_gradient_norm must be positive"
-        );
-        ensure!(
             self.final_learning_rate
                 .is_none_or(|lr| lr.is_finite() && lr > 0.0),
             "optimizer.final_learning_rate must be positive"
@@ -115,9 +104,6 @@ impl OptimizerConfig {
 
 /// Burn's SGD (with momentum when asked) or Adam.
 fn first_order(config: &OptimizerConfig) -> Result<burn::optim::ModuleOptimizer> {
-    let clip = config
-        .clip_gradient_norm
-        .map(|c| GradientClippingConfig::Norm(c as f32));
     Ok(match config.method {
         Method::Sgd => SgdConfig::new()
             .with_momentum((config.momentum > 0.0).then(|| {
@@ -125,9 +111,8 @@ fn first_order(config: &OptimizerConfig) -> Result<burn::optim::ModuleOptimizer>
                     .with_momentum(config.momentum)
                     .with_dampening(0.0)
             }))
-            .with_gradient_clipping(clip)
             .init(),
-        Method::Adam => AdamConfig::new().with_grad_clipping(clip).init(),
+        Method::Adam => AdamConfig::new().init(),
         Method::Lbfgs => bail!("LBFGS is not a first-order optimizer"),
     })
 }

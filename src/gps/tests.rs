@@ -382,35 +382,3 @@ fn the_chunked_gradient_is_the_whole_batch_gradient() {
         }
     }
 }
-
-#[test]
-fn a_clipped_gradient_step_moves_each_parameter_tensor_at_most_lr_times_the_clip() {
-    use super::optimizer::minimize_stochastic;
-    let device = Device::flex().autodiff();
-    let net = PolicyConfig::preset("deep20").unwrap().init_net(&device);
-    let before = InferencePolicy::flat_parameters(&net);
-    let config = OptimizerConfig {
-        method: Method::Sgd,
-        iterations: 1,
-        learning_rate: 1.0,
-        clip_gradient_norm: Some(1e-3),
-        ..OptimizerConfig::default()
-    };
-    // A loss with a huge gradient on every weight.
-    let x = Tensor::<3>::ones([2, 3, crate::task::FEATURE_DIM], &device);
-    let (net, _) = minimize_stochastic(&config, net, |m, _| {
-        m.forward(x.clone()).sum().mul_scalar(1e6)
-    })
-    .unwrap();
-    let after = InferencePolicy::flat_parameters(&net);
-    let moved: f64 = before
-        .iter()
-        .zip(&after)
-        .map(|(a, b)| (a - b).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    // 6 tensors with a gradient (3 weights, 3 biases; log σ gets none here), each
-    // moved by at most 1e-3.
-    assert!(moved > 1e-4, "the step did nothing: {moved}");
-    assert!(moved <= 1e-3 * 6f64.sqrt() * 1.001, "moved {moved}");
-}

@@ -582,50 +582,23 @@ fn log_prob(net: &PolicyNet, norm: &Normalization, batch: &TrajectoryBatch) -> T
         .add_scalar(norm.log_jacobian())
 }
 
-/// Adam or SGD on `minibatch_steps` random steps of `steps` (a [`TrajectoryBatch::steps_of`]
-/// batch) per step; the report's final loss is on every step.
-fn fit_steps(
-    setup: &Setup,
-    net: PolicyNet,
-    norm: &Normalization,
-    steps: &TrajectoryBatch,
-    config: &OptimizerConfig,
-    seed: u64,
-    pb: &ProgressBar,
-) -> Result<(PolicyNet, OptimizeReport)> {
-    let total = steps.count;
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x1417);
-    let size = config.minibatch_steps.min(total);
-    let (net, mut report) = minimize_stochastic(config, net, |m, _| {
-        pb.inc(1);
-        let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, total, size)
-            .into_iter()
-            .map(|i| i as i64)
-            .collect();
-        let index = Tensor::<1, burn::tensor::Int>::from_data(
-            burn::tensor::TensorData::new(chosen, [size]),
-            &setup.device,
-        );
-        supervised_loss(log_prob(m, norm, &steps.columns(index)))
-    })?;
-    report.final_loss = supervised_loss(log_prob(&net, norm, steps)).into_scalar::<f64>();
-    Ok((net, report))
-}
-
-/// Adam or SGD on `minibatch` random whole trajectories of `batch` per step (what a
-/// recurrent net needs); padded steps (the batch's mask) count for nothing. The
+/// Adam or SGD on `size` random columns of `batch` per step: time steps of a
+/// [`TrajectoryBatch::steps_of`] batch (feed-forward nets) or whole trajectories
+/// (recurrent nets need them); padded steps (the batch's mask) count for nothing. The
 /// report's final loss is on every real step.
-fn fit_trajectories(
+#[allow(clippy::too_many_arguments)]
+fn fit_minibatches(
     setup: &Setup,
     net: PolicyNet,
     norm: &Normalization,
     batch: &TrajectoryBatch,
+    size: usize,
     config: &OptimizerConfig,
     seed: u64,
     pb: &ProgressBar,
 ) -> Result<(PolicyNet, OptimizeReport)> {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x1417);
-    let size = config.minibatch.min(batch.count);
+    let size = size.min(batch.count);
     let (net, mut report) = minimize_stochastic(config, net, |m, _| {
         pb.inc(1);
         let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, batch.count, size)
@@ -674,7 +647,7 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
     for round in 1..=settings.rounds {
         let seed = seed_of(round);
         let (new, walked) = run(&policy, seed);
-        if best.as_ref().is_none_or(|b| walked > b.0) {
+        if settings.keep_best && best.as_ref().is_none_or(|b| walked > b.0) {
             best = Some((walked, round - 1, policy.net.clone()));
         }
         corrections.extend(new);
@@ -682,13 +655,14 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
         data.extend(corrections.iter());
         let pb = bar(settings.optimizer.iterations as u64, "dagger");
         let (norm, optimizer) = (&policy.normalization, &settings.optimizer);
-        let fitted = if optimizer.minibatch_steps > 0 {
+        let (batch, size) = if optimizer.minibatch_steps > 0 {
             let steps = TrajectoryBatch::steps_of(&data, norm, &setup.device)?;
-            fit_steps(setup, policy.net, norm, &steps, optimizer, seed, &pb)
+            (steps, optimizer.minibatch_steps)
         } else {
             let batch = TrajectoryBatch::padded(&data, set.steps, norm, &setup.device)?;
-            fit_trajectories(setup, policy.net, norm, &batch, optimizer, seed, &pb)
+            (batch, optimizer.minibatch)
         };
+        let fitted = fit_minibatches(setup, policy.net, norm, &batch, size, optimizer, seed, &pb);
         let (net, report) = fitted.with_context(|| format!("DAgger round {round}"))?;
         pb.finish_and_clear();
         policy.net = net;
@@ -740,40 +714,34 @@ fn supervised_init(
     set: &SampleSet,
 ) -> Result<(Policy, OptimizeReport)> {
     let samples = init_samples(setup, set);
-    let batch = TrajectoryBatch::new(&samples, set.steps, &policy.normalization, &setup.device)?;
     let pb = bar(setup.config.init_optimizer.iterations as u64, "supervised");
     let norm = policy.normalization.clone();
     let config = &setup.config.init_optimizer;
+    let seed = setup.config.seed;
     let (net, report) = if config.minibatch_steps > 0 {
         let steps = TrajectoryBatch::steps_of(&samples, &norm, &setup.device)?;
-        let fitted = fit_steps(
-            setup,
-            policy.net,
-            &norm,
-            &steps,
-            config,
-            setup.config.seed,
-            &pb,
-        );
-        fitted.context("supervised initialization")?
-    } else if config.minibatch > 0 {
-        let fitted = fit_trajectories(
-            setup,
-            policy.net,
-            &norm,
-            &batch,
-            config,
-            setup.config.seed,
-            &pb,
-        );
-        fitted.context("supervised initialization")?
+        let size = config.minibatch_steps;
+        fit_minibatches(setup, policy.net, &norm, &steps, size, config, seed, &pb)
+            .context("supervised initialization")?
     } else {
-        let chunks = batch.split(rayon::current_num_threads());
-        minimize_with(config, policy.net, |m| {
-            pb.inc(1);
-            loss_and_gradient_by_chunks(m, &chunks, |m, c| log_prob(m, &norm, c), supervised_loss)
-        })
-        .context("supervised initialization")?
+        let batch = TrajectoryBatch::new(&samples, set.steps, &norm, &setup.device)?;
+        if config.minibatch > 0 {
+            let size = config.minibatch;
+            fit_minibatches(setup, policy.net, &norm, &batch, size, config, seed, &pb)
+                .context("supervised initialization")?
+        } else {
+            let chunks = batch.split(rayon::current_num_threads());
+            minimize_with(config, policy.net, |m| {
+                pb.inc(1);
+                loss_and_gradient_by_chunks(
+                    m,
+                    &chunks,
+                    |m, c| log_prob(m, &norm, c),
+                    supervised_loss,
+                )
+            })
+            .context("supervised initialization")?
+        }
     };
     pb.finish_and_clear();
     policy.net = net;

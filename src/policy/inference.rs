@@ -39,7 +39,7 @@ impl Dense {
     }
 }
 
-fn tensor_values<const D: usize>(t: &Tensor<D>) -> Vec<f64> {
+pub(crate) fn tensor_values<const D: usize>(t: &Tensor<D>) -> Vec<f64> {
     t.clone()
         .into_data()
         .convert::<f64>()

@@ -231,8 +231,6 @@ impl TrajectoryBatch {
         norm: &Normalization,
         device: &Device,
     ) -> Result<Self> {
-        let n = trajectories.len();
-        ensure!(n > 0, "a batch needs at least one trajectory");
         for t in trajectories {
             ensure!(
                 t.len() >= steps,
@@ -241,28 +239,7 @@ impl TrajectoryBatch {
                 t.len()
             );
         }
-        let mut x = vec![0f32; steps * n * FEATURE_DIM];
-        let mut u = vec![0f32; steps * n * ACTION_DIM];
-        for t in 0..steps {
-            for (i, traj) in trajectories.iter().enumerate() {
-                let row = t * n + i;
-                norm.normalize_features(
-                    &traj.features[t],
-                    &mut x[row * FEATURE_DIM..(row + 1) * FEATURE_DIM],
-                );
-                norm.normalize_action(
-                    &traj.actions[t][..ACTION_DIM],
-                    &mut u[row * ACTION_DIM..(row + 1) * ACTION_DIM],
-                );
-            }
-        }
-        Ok(Self {
-            features: Tensor::from_data(TensorData::new(x, [steps, n, FEATURE_DIM]), device),
-            actions: Tensor::from_data(TensorData::new(u, [steps, n, ACTION_DIM]), device),
-            steps,
-            count: n,
-            mask: None,
-        })
+        Self::padded(trajectories, steps, norm, device)
     }
 
     /// Like [`Self::new`], but a trajectory may be shorter than `steps` (a trial cut

@@ -261,17 +261,8 @@ fn padding_a_cut_trajectory_changes_no_real_step_of_a_recurrent_net() {
     let log_pi = net.log_prob(padded.features.clone(), padded.actions.clone());
     let alone = TrajectoryBatch::new(&[&cut], 25, &norm, &device).unwrap();
     let cut_log_pi = net.log_prob(alone.features, alone.actions);
-    let padded_values = log_pi
-        .clone()
-        .into_data()
-        .convert::<f64>()
-        .try_to_vec::<f64>()
-        .unwrap();
-    let cut_values = cut_log_pi
-        .into_data()
-        .convert::<f64>()
-        .try_to_vec::<f64>()
-        .unwrap();
+    let padded_values = inference::tensor_values(&log_pi);
+    let cut_values = inference::tensor_values(&cut_log_pi);
     for t in 0..25 {
         let (a, b) = (padded_values[t * 3 + 1], cut_values[t]);
         assert!(
@@ -280,12 +271,7 @@ fn padding_a_cut_trajectory_changes_no_real_step_of_a_recurrent_net() {
         );
     }
     // The masked loss is the mean over the 40 + 25 + 40 real steps.
-    let mask_values = mask
-        .clone()
-        .into_data()
-        .convert::<f64>()
-        .try_to_vec::<f64>()
-        .unwrap();
+    let mask_values = inference::tensor_values(&mask);
     assert_eq!(mask_values.iter().sum::<f64>(), 105.0);
     let real: f64 = padded_values
         .iter()
