@@ -12,18 +12,6 @@ use crate::simulator::SimConfig;
 use crate::task::Failure;
 use crate::terrain::Terrain;
 
-/// The motor-noise seed of trial `trial` on terrain `name`: fixed, so every
-/// evaluation of every controller sees the same noise on the same trial.
-pub fn trial_seed(base: u64, name: &str, trial: usize) -> u64 {
-    // FNV-1a over the name, then mixed with the base seed and the trial index.
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in name.bytes() {
-        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-    }
-    h ^ base.wrapping_mul(0x9e37_79b9_7f4a_7c15)
-        ^ (trial as u64).wrapping_mul(0xbf58_476d_1ce4_e5b9)
-}
-
 /// Results on one terrain.
 #[derive(Debug, Clone, Serialize)]
 pub struct TerrainReport {
@@ -33,8 +21,18 @@ pub struct TerrainReport {
     /// Mean forward speed over the successful trials, m/s (0 if none).
     pub mean_speed: f64,
     pub mean_return: f64,
-    /// The first failure of each failed trial, with the step it happened at.
-    pub failures: Vec<(Failure, usize)>,
+    /// Each failed trial: its number, why (the first failure) and when.
+    pub failures: Vec<FailedTrial>,
+}
+
+/// A trial that failed, and how.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FailedTrial {
+    pub trial: usize,
+    pub reason: Failure,
+    pub step: usize,
+    /// Seconds into the trial.
+    pub time: f64,
 }
 
 /// Results over a set of terrains.
@@ -107,7 +105,7 @@ impl Report {
             let failures: Vec<String> = t
                 .failures
                 .iter()
-                .map(|(f, s)| format!("{f:?}@{s}"))
+                .map(|f| format!("{:?}@{}", f.reason, f.step))
                 .collect();
             out += &format!(
                 "{:<12} {:>5}/{:<3} {:>10.3} {:>11.1}  {}\n",
@@ -159,7 +157,7 @@ where
                 sim,
                 &mut controller,
                 rollout,
-                trial_seed(base_seed, &terrain.name, k),
+                crate::seeds::evaluation_trial(base_seed, &terrain.name, k),
             )
         })
         .collect::<Result<_>>()?;
@@ -180,7 +178,18 @@ where
                 },
                 mean_return: mine.iter().map(Trajectory::total_reward).sum::<f64>()
                     / trials.max(1) as f64,
-                failures: mine.iter().filter_map(|x| x.outcome.failure).collect(),
+                failures: mine
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(trial, x)| {
+                        x.outcome.failure.map(|(reason, step)| FailedTrial {
+                            trial,
+                            reason,
+                            step,
+                            time: step as f64 * x.control_dt,
+                        })
+                    })
+                    .collect(),
             }
         })
         .collect();
@@ -188,22 +197,4 @@ where
         Report::new(per_terrain, &trajectories, terrains),
         trajectories,
     ))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn trial_seeds_are_fixed_and_distinct() {
-        let mut seeds: Vec<u64> = ["train-00", "train-01", "test-00"]
-            .iter()
-            .flat_map(|n| (0..5).map(move |k| trial_seed(0, n, k)))
-            .collect();
-        assert_eq!(trial_seed(0, "train-00", 3), seeds[3]);
-        seeds.sort();
-        seeds.dedup();
-        assert_eq!(seeds.len(), 15);
-        assert_ne!(trial_seed(1, "train-00", 0), trial_seed(0, "train-00", 0));
-    }
 }

@@ -9,6 +9,7 @@
 pub mod backend;
 pub mod biped;
 pub mod cli;
+pub mod data;
 pub mod ddp;
 pub mod evaluation;
 pub mod fpu;
@@ -17,6 +18,7 @@ pub mod io;
 pub mod policy;
 pub mod render;
 pub mod rollout;
+pub mod seeds;
 pub mod simbicon;
 pub mod simulator;
 pub mod task;

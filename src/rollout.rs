@@ -164,13 +164,7 @@ pub fn rollout_observed(
         if traj.outcome.failure.is_none() {
             let failure = config
                 .success
-                .fall(&state, info.body_contact, &terrain)
-                .or_else(|| {
-                    config
-                        .success
-                        .stalled(&traj.states, dt)
-                        .then_some(Failure::NoProgress)
-                });
+                .failure(&traj.states, info.body_contact, &terrain, dt);
             if let Some(f) = failure {
                 traj.outcome.failure = Some((f, step + 1));
                 if config.stop_at_failure {

@@ -134,11 +134,14 @@ impl Gait {
         Ok(gait)
     }
 
-    /// The committed gait, `experiments/simbicon.toml`.
-    pub fn default_path() -> std::path::PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("experiments")
-            .join("simbicon.toml")
+    /// The committed gait, `simbicon.toml` in the data directory (`experiments/`).
+    pub fn default_path() -> Result<std::path::PathBuf> {
+        crate::data::path("simbicon.toml")
+    }
+
+    /// The committed gait, loaded.
+    pub fn committed() -> Result<Self> {
+        Self::load(&Self::default_path()?)
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -399,8 +402,8 @@ mod tests {
 
     #[test]
     fn committed_gait_loads_and_bad_gaits_are_rejected() {
-        let gait = Gait::load(&Gait::default_path()).unwrap();
-        let text = std::fs::read_to_string(Gait::default_path()).unwrap();
+        let gait = Gait::committed().unwrap();
+        let text = std::fs::read_to_string(Gait::default_path().unwrap()).unwrap();
         let bad = text.replacen("min_swing_time", "min_swing_tme", 1);
         let dir = std::env::temp_dir().join(format!("gait-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -429,7 +432,7 @@ mod tests {
     fn torso_servo_acts_through_the_stance_hip_only() {
         // Upright body at rest, targets chosen so that only the torso term is non-zero
         // at the hips: the two hip torques must sum to minus the torso torque.
-        let gait = Gait::load(&Gait::default_path()).unwrap();
+        let gait = Gait::committed().unwrap();
         let terrain = Arc::new(Terrain::generate(
             "flat start",
             0,
@@ -461,7 +464,7 @@ mod walking {
     #[test]
     fn the_committed_gait_walks_a_training_terrain_at_the_target_speed() {
         let terrain = Arc::new(crate::terrain::resolve("train-00").unwrap());
-        let gait = Gait::load(&Gait::default_path()).unwrap();
+        let gait = Gait::committed().unwrap();
         let mut c = Simbicon::new(gait, terrain.clone());
         let t = run_trial(
             &terrain,
@@ -517,7 +520,7 @@ mod walking {
 
     #[test]
     fn state_0_ends_exactly_when_the_hip_passes_hip_ahead_and_the_torques_do_not_jump() {
-        let gait = Gait::load(&Gait::default_path()).unwrap();
+        let gait = Gait::committed().unwrap();
         let ahead = gait.states[0]
             .hip_ahead
             .expect("the committed gait is state-switched");
@@ -562,7 +565,7 @@ mod walking {
 
     #[test]
     fn the_blend_is_a_smoothstep_from_state_0_to_state_1() {
-        let gait = Gait::load(&Gait::default_path()).unwrap();
+        let gait = Gait::committed().unwrap();
         let ahead = gait.states[0].hip_ahead.unwrap();
         let c = state_switched(gait);
         let [s0, s1] = gait.states;

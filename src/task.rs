@@ -179,6 +179,37 @@ impl SuccessCriterion {
         let t = states.len() - 1;
         t >= window && states[t][biped::X] - states[t - window][biped::X] < self.min_progress
     }
+
+    /// The failure, if any, at the last of `states` (reached by a step with
+    /// `body_contact`): a fall, or too little progress over the last window. What every
+    /// rollout checks after every step.
+    pub fn failure(
+        &self,
+        states: &[State],
+        body_contact: bool,
+        terrain: &Terrain,
+        dt: f64,
+    ) -> Option<Failure> {
+        let state = states.last().expect("at least the start state");
+        self.fall(state, body_contact, terrain)
+            .or_else(|| self.stalled(states, dt).then_some(Failure::NoProgress))
+    }
+
+    /// The first failure of a recorded trial and the step it happened at:
+    /// `body_contacts[t]` says whether step `t` (from `states[t]` to `states[t + 1]`)
+    /// touched the ground with anything but a foot.
+    pub fn judge(
+        &self,
+        states: &[State],
+        body_contacts: &[bool],
+        terrain: &Terrain,
+        dt: f64,
+    ) -> Option<(Failure, usize)> {
+        (1..states.len()).find_map(|t| {
+            self.failure(&states[..=t], body_contacts[t - 1], terrain, dt)
+                .map(|f| (f, t))
+        })
+    }
 }
 
 /// The state every trial starts from: the demonstrator's jog, caught mid-stride on
@@ -205,7 +236,91 @@ pub const ZERO_ACTION: Action = [0.0; ACTION_DIM];
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::terrain::TerrainSpec;
+    use crate::terrain::{Segment, TerrainSpec};
+
+    /// Flat ground at height 0 from x = −2 m to 21.5 m.
+    fn flat() -> Terrain {
+        let segments = vec![
+            Segment {
+                length: 1.0,
+                slope_deg: 0.0,
+            };
+            20
+        ];
+        Terrain::from_parts("flat".into(), 0, 1.5, segments).unwrap()
+    }
+
+    /// An upright walker whose trunk centre is at (`x(t)`, `y(t)`), tilted `angle(t)`,
+    /// at every step of a 3 s trial, and no body contact.
+    fn trial(
+        x: impl Fn(f64) -> f64,
+        y: impl Fn(f64) -> f64,
+        angle: impl Fn(f64) -> f64,
+    ) -> (Vec<State>, Vec<bool>) {
+        let dt = 0.01;
+        let states: Vec<State> = (0..=300)
+            .map(|t| {
+                let time = t as f64 * dt;
+                let mut s = [0.0; STATE_DIM];
+                s[biped::X] = x(time);
+                s[biped::Y] = y(time);
+                s[biped::ANGLE] = angle(time);
+                s
+            })
+            .collect();
+        let contacts = vec![false; states.len() - 1];
+        (states, contacts)
+    }
+
+    #[test]
+    fn each_branch_of_the_success_criterion_on_hand_made_trials() {
+        let (terrain, c, dt) = (flat(), SuccessCriterion::default(), 0.01);
+        // Upright, hip 0.86 m above the ground, 1 m/s: a success.
+        let walk = trial(|t| t, |_| 1.1, |_| 0.0);
+        assert_eq!(c.judge(&walk.0, &walk.1, &terrain, dt), None);
+        // A knee touches the ground at step 120.
+        let mut contact = walk.clone();
+        contact.1[119] = true;
+        assert_eq!(
+            c.judge(&contact.0, &contact.1, &terrain, dt),
+            Some((Failure::BodyContact, 120))
+        );
+        // The trunk tilts from 0.3 rad to 1.2 rad (past the 1 rad limit) after 1.505 s.
+        let tilt = trial(|t| t, |_| 1.1, |t| if t > 1.505 { 1.2 } else { 0.3 });
+        assert_eq!(
+            c.judge(&tilt.0, &tilt.1, &terrain, dt),
+            Some((Failure::TrunkTilt, 151))
+        );
+        // The hip sinks below 0.5 m: trunk centre at 1.1 − 0.19 t, the hip 0.24 m below
+        // it, so after t = 0.36 / 0.19 = 1.895 s.
+        let sink = trial(|t| t, |t| 1.1 - 0.19 * t, |_| 0.0);
+        let (failure, step) = c.judge(&sink.0, &sink.1, &terrain, dt).unwrap();
+        assert_eq!(failure, Failure::HipTooLow);
+        assert_eq!(step, 190, "{}", hip_height(&sink.0[step], &terrain));
+        // 0.25 m/s: each 1 s window advances 0.25 < 0.3 m, first judged at 1 s.
+        let slow = trial(|t| 0.25 * t, |_| 1.1, |_| 0.0);
+        assert_eq!(
+            c.judge(&slow.0, &slow.1, &terrain, dt),
+            Some((Failure::NoProgress, 100))
+        );
+        // Stopping after 2 s of walking is caught one window later.
+        let stop = trial(|t| t.min(2.0), |_| 1.1, |_| 0.0);
+        let (failure, step) = c.judge(&stop.0, &stop.1, &terrain, dt).unwrap();
+        assert_eq!(failure, Failure::NoProgress);
+        assert!((270..=272).contains(&step), "{step}");
+        // Standing still, tilted and low: the tilt is named first, before the hip, and
+        // the fall before the stall; body contact before any of them.
+        let mut all = trial(|_| 0.0, |_| 0.5, |_| 1.5);
+        assert_eq!(
+            c.judge(&all.0, &all.1, &terrain, dt),
+            Some((Failure::TrunkTilt, 1))
+        );
+        all.1[0] = true;
+        assert_eq!(
+            c.judge(&all.0, &all.1, &terrain, dt),
+            Some((Failure::BodyContact, 1))
+        );
+    }
 
     #[test]
     fn reward_matches_the_paper_formula_by_hand() {

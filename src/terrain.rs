@@ -211,29 +211,37 @@ impl Terrain {
 #[serde(rename_all = "lowercase")]
 pub enum TerrainSet {
     Train,
+    /// Held out from training like the test set, but for choosing settings: every choice
+    /// made by looking at results is made on the training or validation terrains, and
+    /// the test terrains only report.
+    Val,
     Test,
     All,
 }
 
-/// The number of fixed terrains in each of the training and test sets.
+/// The number of fixed terrains in each of the training, validation and test sets.
 pub const SET_SIZE: usize = 10;
 
-/// The directory of the committed terrains, `experiments/terrains/`.
-pub fn terrain_dir() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("experiments")
-        .join("terrains")
+/// The directory of the committed terrains, `terrains/` in the data directory
+/// (`experiments/terrains/`).
+pub fn terrain_dir() -> Result<std::path::PathBuf> {
+    crate::data::path("terrains")
 }
 
-/// The names of the fixed terrains of a set: `train-00` … `train-09`, `test-00` … `test-09`.
+/// The names of the fixed terrains of a set: `train-00` … `train-09`, `val-00` …
+/// `val-09`, `test-00` … `test-09`.
 pub fn set_names(set: TerrainSet) -> Vec<String> {
     fn names(prefix: &'static str) -> impl Iterator<Item = String> {
         (0..SET_SIZE).map(move |i| format!("{prefix}-{i:02}"))
     }
     match set {
         TerrainSet::Train => names("train").collect(),
+        TerrainSet::Val => names("val").collect(),
         TerrainSet::Test => names("test").collect(),
-        TerrainSet::All => names("train").chain(names("test")).collect(),
+        TerrainSet::All => names("train")
+            .chain(names("val"))
+            .chain(names("test"))
+            .collect(),
     }
 }
 
@@ -248,6 +256,7 @@ pub fn fixed_seed(name: &str) -> Result<u64> {
     let base = match prefix {
         "train" => 1000,
         "test" => 2000,
+        "val" => 3000,
         _ => bail!("unknown terrain name '{name}'"),
     };
     ensure!((index as usize) < SET_SIZE, "unknown terrain name '{name}'");
@@ -261,11 +270,11 @@ pub fn resolve(name_or_path: &str) -> Result<Terrain> {
     if path.extension().is_some_and(|e| e == "json") || path.components().count() > 1 {
         return Terrain::load(path);
     }
-    let file = terrain_dir().join(format!("{name_or_path}.json"));
+    let file = terrain_dir()?.join(format!("{name_or_path}.json"));
     if !file.exists() {
         bail!(
             "unknown terrain '{name_or_path}': not a file, and not one of the fixed terrains \
-             train-00..train-09, test-00..test-09"
+             train-00..train-09, val-00..val-09, test-00..test-09"
         );
     }
     Terrain::load(&file)

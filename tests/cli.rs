@@ -97,7 +97,7 @@ fn unknown_terrain_and_bad_terrain_file_fail_clearly() {
 fn committed_terrains_obey_the_rules() {
     use gps_biped::terrain::{self, TerrainSet};
     let all = terrain::load_set(TerrainSet::All).unwrap();
-    assert_eq!(all.len(), 20);
+    assert_eq!(all.len(), 30);
     for t in &all {
         // Loading checks the segment and slope rules.
         assert_eq!(t.seed, terrain::fixed_seed(&t.name).unwrap());
@@ -111,7 +111,7 @@ fn committed_terrains_obey_the_rules() {
 }
 
 #[test]
-fn ddp_improves_on_the_demonstration_and_reports_json() {
+fn ddp_samples_beat_the_demonstrator_under_noise_it_never_scored_with() {
     let dir = std::env::temp_dir().join(format!("ddp-cli-{}", std::process::id()));
     let run_ddp = || {
         Command::new(env!("CARGO_BIN_EXE_ddp"))
@@ -123,7 +123,7 @@ fn ddp_improves_on_the_demonstration_and_reports_json() {
                 "--iterations",
                 "2",
             ])
-            .args(["--samples", "4", "--cache-dir", dir.to_str().unwrap()])
+            .args(["--samples", "8", "--cache-dir", dir.to_str().unwrap()])
             .output()
             .unwrap()
     };
@@ -146,13 +146,20 @@ fn ddp_improves_on_the_demonstration_and_reports_json() {
     ] {
         assert!(!json[key].is_null(), "{key} missing: {json}");
     }
+    // The line search only guarantees DDP beats the demonstration on its own scoring
+    // noise. Out of sample: the distribution's 8 samples and SIMBICON, each driven
+    // through the same 8 fresh motor-noise draws, scored by the rollout's own reward.
     let (demo, ddp) = (
-        json["demo_return"].as_f64().unwrap(),
-        json["ddp_return"].as_f64().unwrap(),
+        json["demo_sample_mean_return"].as_f64().unwrap(),
+        json["sample_mean_return"].as_f64().unwrap(),
     );
     assert!(
-        ddp >= demo,
-        "DDP never makes the demonstration worse: {ddp} vs {demo}"
+        ddp > demo + 0.2 * demo.abs(),
+        "DDP's samples should clearly beat SIMBICON under the same held-out noise: {ddp} vs {demo}"
+    );
+    assert!(
+        json["sample_success_rate"].as_f64().unwrap()
+            >= json["demo_sample_success_rate"].as_f64().unwrap()
     );
     assert_eq!(json["cached"], false);
     // The second run finds the distribution in the cache and reproduces the result.
@@ -161,4 +168,130 @@ fn ddp_improves_on_the_demonstration_and_reports_json() {
     assert_eq!(json2["ddp_return"], json["ddp_return"]);
     assert_eq!(json2["sample_mean_return"], json["sample_mean_return"]);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+fn eval(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_eval"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn the_committed_deep50_walks_exactly_its_published_test_trials() {
+    // The reference model of the README (48 / 50 on the test terrains), evaluated by
+    // the paper's protocol with the fixed evaluation seeds.
+    let out = eval(&[
+        "--model",
+        "models/reference/deep50/best.bpk",
+        "--set",
+        "test",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json = last_json(&out);
+    let successes: Vec<u64> = json["per_terrain"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["successes"].as_u64().unwrap())
+        .collect();
+    assert_eq!(successes, [4, 5, 5, 5, 5, 5, 4, 5, 5, 5]);
+    assert_eq!(json["success_rate"], 0.96);
+    // What the evaluation was, and each failure's reason and time.
+    assert_eq!(json["seed"], 0);
+    assert_eq!(json["motor_noise"], 10.0);
+    assert_eq!(json["steps"], 700);
+    let failure = &json["per_terrain"][0]["failures"][0];
+    assert_eq!(failure["reason"], "no_progress");
+    assert_eq!(failure["step"], 640);
+    assert!((failure["time"].as_f64().unwrap() - 6.4).abs() < 1e-9);
+    assert_eq!(
+        json["trained_on"]["train_terrains"]
+            .as_array()
+            .unwrap()
+            .len(),
+        10
+    );
+}
+
+#[test]
+fn no_committed_model_lies_where_a_committed_config_writes() {
+    let committed = Command::new("git")
+        .args(["ls-files", "models"])
+        .output()
+        .expect("git lists the committed models");
+    assert!(committed.status.success());
+    let files = String::from_utf8_lossy(&committed.stdout).into_owned();
+    let model_dirs: std::collections::BTreeSet<std::path::PathBuf> = files
+        .lines()
+        .filter(|f| f.ends_with(".bpk"))
+        .map(|f| std::path::Path::new(f).parent().unwrap().to_path_buf())
+        .collect();
+    assert!(model_dirs.contains(std::path::Path::new("models/reference/deep50")));
+    let mut configs = 0;
+    for entry in std::fs::read_dir("experiments").unwrap().flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !name.ends_with(".toml") || name.starts_with("simbicon") {
+            continue;
+        }
+        let (config, _) =
+            gps_biped::gps::TrainConfig::load(entry.path().to_str().unwrap()).unwrap();
+        let target = config.models_dir.join(&config.name);
+        for dir in &model_dirs {
+            assert!(
+                !dir.starts_with(&target) && !target.starts_with(dir),
+                "{name} writes to {} where the committed model {} lies",
+                target.display(),
+                dir.display()
+            );
+        }
+        configs += 1;
+    }
+    assert!(configs >= 13, "{configs}");
+}
+
+#[test]
+fn the_data_directory_is_found_at_run_time_and_its_absence_is_explained() {
+    let elsewhere = std::env::temp_dir().join(format!("gps-data-{}", std::process::id()));
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    let data = std::env::current_dir().unwrap().join("experiments");
+    let run = |extra: &[&str], env: Option<&std::path::Path>| {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_demo"));
+        command
+            .current_dir(&elsewhere)
+            .args(["--terrain", "train-00", "--trials", "1", "--steps", "20"])
+            .args(extra)
+            .env_remove("GPS_BIPED_DATA_DIR");
+        if let Some(dir) = env {
+            command.env("GPS_BIPED_DATA_DIR", dir);
+        }
+        command.output().unwrap()
+    };
+    let out = run(&[], None);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("looked in") && stderr.contains(elsewhere.to_str().unwrap()),
+        "{stderr}"
+    );
+    let out = run(&["--data-dir", data.to_str().unwrap()], None);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = run(&[], Some(&data));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = run(&["--data-dir", elsewhere.to_str().unwrap()], None);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a data directory"));
+    std::fs::remove_dir_all(&elsewhere).ok();
 }

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -184,6 +184,7 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
         "train_terrains",
         "iterations",
         "train_success",
+        "val_success",
         "test_success",
         "seconds",
         "checkpoint",
@@ -207,6 +208,7 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
         "gps/accepted",
         "gps/samples",
         "eval/train_success",
+        "eval/val_success",
         "eval/test_success",
         "init/supervised_loss",
         "time/optimize_seconds",
@@ -252,87 +254,354 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     assert_eq!(eval["per_terrain"][0]["name"], "test-00");
     assert!(eval["success_rate"].as_f64().is_some() && eval["mean_return"].as_f64().is_some());
     assert!(png.metadata().unwrap().len() > 1000);
+    // `--set train` is the run's own training terrains, as policy.json records them.
+    let out = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .args([
+            "--model", model, "--set", "train", "--trials", "1", "--steps", "50",
+        ])
+        .output()
+        .unwrap();
+    ok(&out);
+    let eval = last_json(&out);
+    assert_eq!(eval["terrains"], 1);
+    assert_eq!(eval["per_terrain"][0]["name"], "train-00");
+    assert_eq!(eval["trained_on"]["run"], "smoke");
+    // The run's result, written atomically beside its checkpoints.
+    let result: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("models/smoke/result.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(result["final_estimate"], json["final_estimate"]);
     std::fs::remove_dir_all(&dir).ok();
 }
 
-#[test]
-fn a_killed_run_resumes_to_the_same_result_as_an_uninterrupted_one() {
-    let whole = scratch("whole");
-    let out = train(&["--config", smoke_config(&whole, "").to_str().unwrap()]);
-    ok(&out);
-    let expected = last_json(&out);
-
-    let parted = scratch("parted");
-    let config = smoke_config(&parted, "");
-    let state = parted.join("models/smoke/state.json");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_train"))
-        .args(["--config", config.to_str().unwrap()])
+/// `train` with extra environment variables, its standard error read line by line.
+fn spawn_train(args: &[&str], env: &[(&str, &str)]) -> std::process::Child {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_train"));
+    command
+        .args(args)
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    // Kill it once the first iteration is checkpointed, in the middle of the second.
-    let start = Instant::now();
-    loop {
-        let done = std::fs::read_to_string(&state)
-            .ok()
-            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
-            .is_some_and(|v| v["completed"].as_u64().unwrap_or(0) >= 1);
-        if done {
-            break;
-        }
-        if let Some(status) = child.try_wait().unwrap() {
-            panic!("the run ended ({status}) before its first checkpoint");
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(300),
-            "the run never checkpointed"
-        );
-        std::thread::sleep(Duration::from_millis(5));
+        .stderr(Stdio::piped());
+    for (k, v) in env {
+        command.env(k, v);
     }
-    assert!(
-        child.try_wait().unwrap().is_none(),
-        "the run finished before it could be killed"
-    );
-    child.kill().unwrap();
-    child.wait().unwrap();
-    let out = train(&["--config", config.to_str().unwrap(), "--resume"]);
+    command.spawn().unwrap()
+}
+
+/// Every kill point of a whole run, in order (`GPS_BIPED_KILL_POINTS=list`), and the
+/// run's final JSON.
+fn kill_points(args: &[&str]) -> (Vec<String>, serde_json::Value) {
+    let out = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(args)
+        .env("GPS_BIPED_KILL_POINTS", "list")
+        .output()
+        .unwrap();
     ok(&out);
-    let resumed = last_json(&out);
-    for key in [
-        "train_success",
-        "test_success",
-        "final_estimate",
-        "initial_estimate",
-        "best_iteration",
-        "iterations",
-    ] {
-        assert_eq!(
-            resumed[key], expected[key],
-            "{key}: {resumed} vs {expected}"
-        );
-    }
-    // Every iteration's numbers match too (Φ, estimates, w_r, decisions, successes).
-    let history = |dir: &Path| {
-        let state: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(dir.join("models/smoke/state.json")).unwrap(),
-        )
-        .unwrap();
-        let mut h = state["history"].clone();
-        for it in h.as_array_mut().unwrap() {
-            for key in ["optimize_seconds", "sample_seconds", "eval_seconds"] {
-                it.as_object_mut().unwrap().remove(key);
+    let points = String::from_utf8_lossy(&out.stderr)
+        .lines()
+        .filter_map(|l| l.strip_prefix("kill-point "))
+        .map(|l| l.split_once(' ').unwrap().1.to_string())
+        .collect();
+    (points, last_json(&out))
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+/// Runs `train` until its `n`-th kill point, then SIGKILLs it there.
+fn kill_at(args: &[&str], n: usize) -> String {
+    use std::io::BufRead;
+    let mut child = spawn_train(args, &[("GPS_BIPED_KILL_AT", &n.to_string())]);
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if line.starts_with("kill-point ") && line.ends_with("waiting for SIGKILL") {
+                tx.send(line).ok();
+                return;
             }
         }
-        (h, state["sampled"].clone())
+    });
+    let line = match rx.recv_timeout(Duration::from_secs(600)) {
+        Ok(line) => line,
+        Err(_) => {
+            let status = child.try_wait().unwrap();
+            child.kill().ok();
+            panic!("kill point {n} never came (the run: {status:?})");
+        }
     };
-    assert_eq!(history(&parted), history(&whole));
-    // A finished run refuses to be overwritten without --resume.
-    let out = train(&["--config", config.to_str().unwrap()]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--resume"));
-    std::fs::remove_dir_all(&whole).ok();
-    std::fs::remove_dir_all(&parted).ok();
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "stopped at {line}, then exited"
+    );
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    line
+}
+
+/// The parts of a run that must not depend on how often it was interrupted: the final
+/// JSON without timings and paths, and the state's history, sampled policies and
+/// logged numbers without timings.
+fn outcome(json: &serde_json::Value, models: &Path) -> serde_json::Value {
+    let mut json = json.clone();
+    for key in ["seconds", "checkpoint", "logdir"] {
+        json.as_object_mut().unwrap().remove(key);
+    }
+    let mut state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(models.join("state.json")).unwrap()).unwrap();
+    for it in state["history"].as_array_mut().unwrap() {
+        for key in ["optimize_seconds", "sample_seconds", "eval_seconds"] {
+            it.as_object_mut().unwrap().remove(key);
+        }
+    }
+    for m in state["metrics"].as_array_mut().unwrap() {
+        m["values"]
+            .as_object_mut()
+            .unwrap()
+            .retain(|k, _| !k.starts_with("time/"));
+    }
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(models.join("result.json")).unwrap())
+            .unwrap();
+    assert_eq!(result["train_success"], json["train_success"]);
+    serde_json::json!({
+        "summary": json,
+        "history": state["history"],
+        "sampled": state["sampled"],
+        "metrics": state["metrics"],
+        "best_checkpoint": state["best_checkpoint"],
+    })
+}
+
+/// The logs hold every step 0..=iterations exactly once, in one event file and in
+/// `metrics.jsonl`, and the two agree.
+fn check_logs(logdir: &Path, iterations: i64) {
+    let events: Vec<PathBuf> = std::fs::read_dir(logdir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("events.out.tfevents")
+        })
+        .collect();
+    assert_eq!(events.len(), 1, "{events:?}");
+    let scalars = read_scalars(&events[0]);
+    let steps: Vec<i64> = scalars
+        .iter()
+        .filter(|s| s.1 == "gps/wr")
+        .map(|s| s.0)
+        .collect();
+    assert_eq!(steps, (0..=iterations).collect::<Vec<_>>());
+    let jsonl = std::fs::read_to_string(logdir.join("metrics.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = jsonl
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let steps: Vec<i64> = lines.iter().map(|l| l["step"].as_i64().unwrap()).collect();
+    assert_eq!(steps, (0..=iterations).collect::<Vec<_>>());
+    for (line, step) in lines.iter().zip(0..) {
+        let tb = scalars
+            .iter()
+            .find(|s| s.0 == step && s.1 == "gps/wr")
+            .unwrap()
+            .2;
+        let v = line["gps/wr"].as_f64().unwrap();
+        assert!(
+            (v - f64::from(tb)).abs() <= 1e-6 * v.abs(),
+            "step {step}: {v} vs {tb}"
+        );
+    }
+}
+
+#[test]
+fn a_run_killed_at_any_of_many_instants_resumes_to_the_uninterrupted_result() {
+    let base = scratch("kill");
+    let cold_cache = |name: &str| base.join(format!("cache-{name}"));
+    let warm_cache = base.join("cache-warm");
+    let args_for = |dir: &Path, cache: &Path| -> Vec<String> {
+        let config = smoke_config(dir, "");
+        vec![
+            "--config".into(),
+            config.to_str().unwrap().into(),
+            "--cache-dir".into(),
+            cache.to_str().unwrap().into(),
+        ]
+    };
+
+    // The uninterrupted run, with DDP computed (its kill points include DDP's) …
+    let whole = base.join("whole");
+    std::fs::create_dir_all(&whole).unwrap();
+    let args = args_for(&whole, &warm_cache);
+    let (cold_points, expected_json) = kill_points(&strs(&args));
+    let expected = outcome(&expected_json, &whole.join("models/smoke"));
+    check_logs(&whole.join("runs/smoke"), 3);
+    // … and again with DDP from the cache: the same result.
+    let again = base.join("again");
+    std::fs::create_dir_all(&again).unwrap();
+    let args = args_for(&again, &warm_cache);
+    let (warm_points, json) = kill_points(&strs(&args));
+    assert_eq!(outcome(&json, &again.join("models/smoke")), expected);
+
+    // Instants spread over the whole run: the n-th point with a label.
+    let nth = |points: &[String], label: &str, which: f64| -> usize {
+        let at: Vec<usize> = (0..points.len())
+            .filter(|&i| points[i].contains(label))
+            .collect();
+        assert!(!at.is_empty(), "no kill point '{label}' in {points:?}");
+        at[((at.len() - 1) as f64 * which).round() as usize] + 1
+    };
+    let mut instants: Vec<(&str, usize)> = vec![
+        ("cold", nth(&cold_points, "DDP iteration", 0.0)),
+        ("cold", nth(&cold_points, "DDP iteration", 1.0)),
+    ];
+    for (label, which) in [
+        ("supervised", 0.5),
+        ("write init.bpk: before the rename", 0.0),
+        ("write policy.json: renamed", 0.0),
+        ("evaluate on the validation terrains", 0.0),
+        ("write state.json: before the rename", 0.0),
+        ("write state.json: renamed", 0.0),
+        ("sampling", 0.1),
+        ("optimize Φ", 0.5),
+        ("write iter-002.bpk: renamed", 0.0),
+        ("sampling", 0.7),
+        ("write best.bpk: before the rename", 0.6),
+        ("metrics.jsonl appended", 0.5),
+        ("write state.json: renamed", 1.0),
+        ("evaluate on the test terrains", 1.0),
+        ("write result.json: before the rename", 0.0),
+    ] {
+        instants.push(("warm", nth(&warm_points, label, which)));
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for (i, (cache, n)) in instants.iter().enumerate() {
+        let dir = base.join(format!("kill-{i:02}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cache = if *cache == "cold" {
+            cold_cache(&i.to_string())
+        } else {
+            warm_cache.clone()
+        };
+        let args = args_for(&dir, &cache);
+        let line = kill_at(&strs(&args), *n);
+        seen.insert(
+            line.split_once(' ')
+                .unwrap()
+                .1
+                .split_once(' ')
+                .unwrap()
+                .1
+                .to_string(),
+        );
+        let mut resume = args.clone();
+        resume.push("--resume".into());
+        let out = train(&strs(&resume));
+        ok(&out);
+        assert_eq!(
+            outcome(&last_json(&out), &dir.join("models/smoke")),
+            expected,
+            "killed at {line}"
+        );
+        check_logs(&dir.join("runs/smoke"), 3);
+    }
+    assert!(
+        seen.len() >= 10,
+        "only {} distinct instants: {seen:?}",
+        seen.len()
+    );
+    std::fs::remove_dir_all(&base).ok();
+}
+
+/// Every file under `dir` with its bytes.
+fn snapshot_files(dir: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).unwrap().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                out.insert(path.clone(), std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_resume_refuses_a_changed_config_naming_its_keys_and_may_extend_the_iterations() {
+    let dir = scratch("changed");
+    let config = smoke_config(&dir, "");
+    let out = train(&["--config", config.to_str().unwrap(), "--iterations", "1"]);
+    ok(&out);
+    let before = snapshot_files(&dir);
+    let text = std::fs::read_to_string(&config)
+        .unwrap()
+        .replace("wr_initial = 1.0", "wr_initial = 2.0")
+        .replace("hidden = 20", "hidden = 21");
+    let changed = dir.join("changed.toml");
+    std::fs::write(&changed, text).unwrap();
+    let before_changed = snapshot_files(&dir);
+    let out = train(&["--config", changed.to_str().unwrap(), "--resume"]);
+    fails_with(&out, "gps.wr_initial (1.0 → 2.0)");
+    fails_with(&out, "policy.hidden (20 → 21)");
+    assert_eq!(
+        snapshot_files(&dir),
+        before_changed,
+        "a refused resume changed files"
+    );
+    // Another seed or device is refused the same way.
+    let out = train(&[
+        "--config",
+        config.to_str().unwrap(),
+        "--resume",
+        "--seed",
+        "5",
+    ]);
+    fails_with(&out, "seed (0 → 5)");
+    // More iterations extend the run: iteration 2 follows the committed one.
+    std::fs::remove_file(&changed).unwrap();
+    assert_eq!(snapshot_files(&dir), before);
+    let out = train(&[
+        "--config",
+        config.to_str().unwrap(),
+        "--resume",
+        "--iterations",
+        "2",
+    ]);
+    ok(&out);
+    assert_eq!(last_json(&out)["iterations"], 2);
+    check_logs(&dir.join("runs/smoke"), 2);
+    // … and fewer would undo some.
+    let out = train(&[
+        "--config",
+        config.to_str().unwrap(),
+        "--resume",
+        "--iterations",
+        "1",
+    ]);
+    fails_with(&out, "would undo");
+    // Resuming nothing is an error; so is a new run where logs of another one lie.
+    let other = smoke_config(&dir.join("other"), "");
+    fails_with(
+        &train(&["--config", other.to_str().unwrap(), "--resume"]),
+        "no run",
+    );
+    std::fs::create_dir_all(dir.join("other/runs/smoke")).unwrap();
+    std::fs::write(dir.join("other/runs/smoke/metrics.jsonl"), "{}\n").unwrap();
+    fails_with(
+        &train(&["--config", other.to_str().unwrap()]),
+        "holds the logs of an earlier run",
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 fn fails_with(out: &Output, needle: &str) {
@@ -398,15 +667,17 @@ fn a_corrupt_checkpoint_stops_a_resume_and_leaves_the_files_alone() {
     let out = train(&["--config", config.to_str().unwrap(), "--iterations", "1"]);
     ok(&out);
     let models = dir.join("models/smoke");
-    // NaN weights in the best checkpoint: rejected, and nothing is rewritten.
-    let init = std::fs::read(models.join("init.bpk")).unwrap();
-    let mut bad = init.clone();
+    // NaN weights in the checkpoint the state names as θ*: rejected, nothing rewritten.
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(models.join("state.json")).unwrap()).unwrap();
+    let name = format!("{}.bpk", state["best_checkpoint"].as_str().unwrap());
+    let mut bad = std::fs::read(models.join(&name)).unwrap();
     let n = bad.len();
     for b in &mut bad[n - 64..] {
         *b = 0xff;
     }
-    std::fs::write(models.join("best.bpk"), &bad).unwrap();
-    let state_before = std::fs::read(models.join("state.json")).unwrap();
+    std::fs::write(models.join(&name), &bad).unwrap();
+    let before = snapshot_files(&dir);
     let out = train(&[
         "--config",
         config.to_str().unwrap(),
@@ -414,13 +685,8 @@ fn a_corrupt_checkpoint_stops_a_resume_and_leaves_the_files_alone() {
         "--iterations",
         "2",
     ]);
-    fails_with(&out, "best.bpk");
-    assert_eq!(std::fs::read(models.join("best.bpk")).unwrap(), bad);
-    assert_eq!(
-        std::fs::read(models.join("state.json")).unwrap(),
-        state_before
-    );
-    assert_eq!(std::fs::read(models.join("init.bpk")).unwrap(), init);
+    fails_with(&out, &name);
+    assert_eq!(snapshot_files(&dir), before);
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -18,6 +18,7 @@ use gps_biped::policy::{
     Activation, Architecture, InferencePolicy, Normalization, Policy, PolicyConfig, TrajectoryBatch,
 };
 use gps_biped::rollout::{RolloutConfig, run_trial};
+use gps_biped::seeds;
 use gps_biped::simbicon::{Gait, Simbicon};
 use gps_biped::simulator::SimConfig;
 use gps_biped::task::FEATURE_DIM;
@@ -26,6 +27,8 @@ use gps_biped::terrain;
 #[derive(Parser, Debug)]
 #[command(about = "Benchmarks of the simulator and the learning code")]
 struct Args {
+    #[command(flatten)]
+    data: gps_biped::cli::DataDir,
     #[command(subcommand)]
     what: What,
 }
@@ -121,7 +124,7 @@ fn demonstration(
 )> {
     use gps_biped::ddp::biped::{BipedProblem, DdpSettings};
     let terrain = Arc::new(terrain::resolve(terrain)?);
-    let gait = Gait::load(&Gait::default_path())?;
+    let gait = Gait::committed()?;
     let rollout = RolloutConfig::default();
     let mut problem = BipedProblem::new(
         terrain.clone(),
@@ -175,8 +178,9 @@ fn dynamics(terrain: &str, train: usize, test: usize, window: usize) -> Result<(
                 })
                 .collect()
         };
-    let train_dev = deviations(&problem.noisy_rollouts(&law, train, 1000)?);
-    let test_dev = deviations(&problem.noisy_rollouts(&law, test, 5000)?);
+    let fit = |index| seeds::stream(seeds::DDP_SEED, seeds::Purpose::DdpDynamicsFit, index);
+    let train_dev = deviations(&problem.noisy_rollouts(&law, train, fit(0))?);
+    let test_dev = deviations(&problem.noisy_rollouts(&law, test, fit(1))?);
     let error = |predict: &dyn Fn(usize, &Vector, &Vector) -> Vector| -> f64 {
         let (mut err, mut size) = (0.0, 0.0);
         for tr in &test_dev {
@@ -307,7 +311,7 @@ fn sim(
     anyhow::ensure!(trials > 0, "--trials must be at least 1");
     let flushed = flush_denormals && gps_biped::fpu::flush_denormals();
     let terrain = Arc::new(terrain::resolve(terrain)?);
-    let gait = Gait::load(&Gait::default_path())?;
+    let gait = Gait::committed()?;
     let mut config = SimConfig::default();
     config.substeps = substeps.unwrap_or(config.substeps);
     config.solver_iterations = solver_iterations.unwrap_or(config.solver_iterations);
@@ -560,7 +564,11 @@ fn policy(arch: &str, calls: usize, backend: gps_biped::backend::Backend) -> Res
 }
 
 fn main() -> ExitCode {
-    let result = match Args::parse().what {
+    let args = Args::parse();
+    if let Err(e) = args.data.apply() {
+        return gps_biped::cli::finish(Err(e));
+    }
+    let result = match args.what {
         What::Sim {
             terrain,
             trials,

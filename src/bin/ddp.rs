@@ -15,6 +15,7 @@ use gps_biped::ddp::biped::{
 use gps_biped::ddp::cache;
 use gps_biped::render::{check_path, render};
 use gps_biped::rollout::{RolloutConfig, Trajectory};
+use gps_biped::seeds;
 use gps_biped::simbicon::Gait;
 use gps_biped::simulator::SimConfig;
 use gps_biped::terrain::{self, Terrain};
@@ -22,6 +23,8 @@ use gps_biped::terrain::{self, Terrain};
 #[derive(Parser, Debug)]
 #[command(about = "DDP from a SIMBICON demonstration, and guiding samples from its distribution")]
 struct Args {
+    #[command(flatten)]
+    data: gps_biped::cli::DataDir,
     /// A fixed terrain's name (train-03) or a terrain file.
     #[arg(long, default_value = "train-00")]
     terrain: String,
@@ -76,12 +79,13 @@ enum Dynamics {
 }
 
 fn run(args: Args) -> Result<()> {
+    args.data.apply()?;
     if let Some(p) = &args.render {
         check_path(p)?;
     }
     ensure!(args.steps > 0, "--steps must be at least 1");
     let terrain = Arc::new(terrain::resolve(&args.terrain)?);
-    let gait = Gait::load(&Gait::default_path())?;
+    let gait = Gait::committed()?;
     let sim = SimConfig::default();
     let rollout = RolloutConfig {
         steps: args.steps,
@@ -158,13 +162,33 @@ fn run(args: Args) -> Result<()> {
         }
     };
     let mean = mean_trajectory(&dist, &terrain, &sim, &rollout)?;
-    let samples = guiding_samples(&dist, &terrain, &sim, &rollout, args.samples, args.seed)?;
+    let stream = seeds::stream(args.seed, seeds::Purpose::GuidingSamples, 0);
+    let samples = guiding_samples(&dist, &terrain, &sim, &rollout, args.samples, stream)?;
     let successes = samples.iter().filter(|t| t.outcome.success).count();
     let mean_return =
         samples.iter().map(Trajectory::total_reward).sum::<f64>() / samples.len().max(1) as f64;
     println!(
         "samples: {successes}/{} succeed, mean return {mean_return:.1}",
         samples.len()
+    );
+    // SIMBICON under the same motor noise as the samples (noise DDP never scored with):
+    // what DDP's distribution is compared against out of sample.
+    let demo_trials: Vec<Trajectory> = (0..args.samples)
+        .map(|k| {
+            let mut simbicon = gps_biped::simbicon::Simbicon::new(gait, terrain.clone());
+            let seed = seeds::trial(stream, &terrain.name, k);
+            gps_biped::rollout::run_trial(&terrain, &sim, &mut simbicon, &rollout, seed)
+        })
+        .collect::<Result<_>>()?;
+    let demo_successes = demo_trials.iter().filter(|t| t.outcome.success).count();
+    let demo_mean_return = demo_trials
+        .iter()
+        .map(Trajectory::total_reward)
+        .sum::<f64>()
+        / demo_trials.len().max(1) as f64;
+    println!(
+        "SIMBICON under the same noise: {demo_successes}/{} succeed, mean return {demo_mean_return:.1}",
+        demo_trials.len()
     );
     if let Some(path) = &args.render {
         let mut shown: Vec<&Trajectory> = vec![&mean];
@@ -182,6 +206,8 @@ fn run(args: Args) -> Result<()> {
         "samples": samples.len(),
         "sample_success_rate": successes as f64 / samples.len().max(1) as f64,
         "sample_mean_return": mean_return,
+        "demo_sample_success_rate": demo_successes as f64 / demo_trials.len().max(1) as f64,
+        "demo_sample_mean_return": demo_mean_return,
         "seconds_per_iteration": if history.is_empty() { 0.0 } else { history.iter().map(|i| i.seconds).sum::<f64>() / history.len() as f64 },
         "seconds": seconds,
         "temperature": args.temperature,

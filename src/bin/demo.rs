@@ -17,6 +17,8 @@ use gps_biped::terrain::{self, Terrain, TerrainSet};
 #[derive(Parser, Debug)]
 #[command(about = "Run the SIMBICON demonstrator under the paper's evaluation protocol")]
 struct Args {
+    #[command(flatten)]
+    data: gps_biped::cli::DataDir,
     /// Which fixed terrains to run on (ignored when --terrain or --terrain-seed is given).
     #[arg(long, value_enum, default_value = "all")]
     set: TerrainSet,
@@ -47,10 +49,14 @@ struct Args {
 }
 
 fn run(args: Args) -> Result<()> {
+    args.data.apply()?;
     if let Some(path) = &args.render {
         gps_biped::render::check_path(path)?;
     }
-    let gait = Gait::load(&args.gait.clone().unwrap_or_else(Gait::default_path))?;
+    let gait = Gait::load(&match &args.gait {
+        Some(path) => path.clone(),
+        None => Gait::default_path()?,
+    })?;
     let terrains = terrain::select(&args.terrain, &args.terrain_seed, args.set)?;
     let mut sim = SimConfig::default();
     if let Some(noise) = args.noise {

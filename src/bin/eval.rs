@@ -9,7 +9,7 @@ use anyhow::{Context, Result, ensure};
 use clap::Parser;
 use gps_biped::backend::Backend;
 use gps_biped::evaluation::evaluate;
-use gps_biped::policy::{InferencePolicy, Policy, PolicyController};
+use gps_biped::policy::{InferencePolicy, Policy, PolicyController, PolicyMeta};
 use gps_biped::render::{check_path, render};
 use gps_biped::rollout::RolloutConfig;
 use gps_biped::simulator::SimConfig;
@@ -18,10 +18,13 @@ use gps_biped::terrain::{self, Terrain, TerrainSet};
 #[derive(Parser, Debug)]
 #[command(about = "Evaluate a trained policy on the fixed (or generated) terrains")]
 struct Args {
+    #[command(flatten)]
+    data: gps_biped::cli::DataDir,
     /// A checkpoint (models/<run>/best.bpk), with policy.json beside it.
     #[arg(long)]
     model: PathBuf,
-    /// Which fixed terrains (ignored when --terrain or --terrain-seed is given).
+    /// Which fixed terrains (ignored when --terrain or --terrain-seed is given); `train`
+    /// is the policy's own training terrains, as its policy.json records them.
     #[arg(long, value_enum, default_value = "test")]
     set: TerrainSet,
     /// Noisy trials per terrain (the paper's 5).
@@ -48,6 +51,7 @@ struct Args {
 }
 
 fn run(args: Args) -> Result<()> {
+    args.data.apply()?;
     if let Some(path) = &args.render {
         check_path(path)?;
     }
@@ -55,8 +59,24 @@ fn run(args: Args) -> Result<()> {
     let device = Backend::DEFAULT.device()?;
     let policy = Policy::load(&args.model, &device)
         .with_context(|| format!("cannot load the policy {}", args.model.display()))?;
+    let trained = PolicyMeta::load(&args.model)?.trained;
     let inference = InferencePolicy::new(&policy);
-    let terrains = terrain::select(&args.terrain, &args.terrain_seed, args.set)?;
+    let terrains = match (&trained, args.set) {
+        (Some(run), TerrainSet::Train)
+            if args.terrain.is_empty() && args.terrain_seed.is_empty() =>
+        {
+            terrain::select(&run.train_terrains, &[], args.set)?
+        }
+        (None, TerrainSet::Train) => {
+            eprintln!(
+                "note: {} does not record its training terrains; evaluating all {} fixed training terrains",
+                Policy::meta_path(&args.model).display(),
+                terrain::SET_SIZE
+            );
+            terrain::select(&args.terrain, &args.terrain_seed, args.set)?
+        }
+        _ => terrain::select(&args.terrain, &args.terrain_seed, args.set)?,
+    };
     let mut sim = SimConfig::default();
     if let Some(noise) = args.noise {
         sim.motor_noise = noise;
@@ -84,7 +104,16 @@ fn run(args: Args) -> Result<()> {
     let per_terrain: Vec<_> = report
         .per_terrain
         .iter()
-        .map(|t| serde_json::json!({"name": t.name, "successes": t.successes, "trials": t.trials}))
+        .map(|t| {
+            serde_json::json!({
+                "name": t.name,
+                "successes": t.successes,
+                "trials": t.trials,
+                "mean_speed": t.mean_speed,
+                "mean_return": t.mean_return,
+                "failures": t.failures,
+            })
+        })
         .collect();
     println!(
         "{}",
@@ -100,6 +129,10 @@ fn run(args: Args) -> Result<()> {
             "mean_speed": report.mean_speed,
             "mean_head_height": report.mean_head_height,
             "terrains": terrains.len(),
+            "seed": args.seed,
+            "motor_noise": sim.motor_noise,
+            "steps": args.steps,
+            "trained_on": trained,
         })
     );
     Ok(())

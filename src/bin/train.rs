@@ -1,6 +1,7 @@
 //! Guided policy search from a TOML config: `train --config deep50.toml`.
 //! Prints progress, writes TensorBoard curves to `runs/<name>/` and checkpoints to
-//! `models/<name>/`, and ends with, as its last line, a JSON summary.
+//! `models/<name>/`, and ends with, as its last line, a JSON summary (also written to
+//! `models/<name>/result.json`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -13,13 +14,16 @@ use gps_biped::gps::{TerrainChoice, TrainConfig, TrainOptions, train};
 #[derive(Parser, Debug)]
 #[command(about = "Train a neural network policy for the biped with guided policy search")]
 struct Args {
+    #[command(flatten)]
+    data: gps_biped::cli::DataDir,
     /// A config file, or the name of one in experiments/ (deep50.toml, smoke, ...).
     #[arg(long)]
     config: String,
     /// Print the network (architecture, parameter counts) and exit.
     #[arg(long)]
     describe: bool,
-    /// Continue the run in models/<name>/ from its last complete iteration.
+    /// Continue the run in models/<name>/ from its last committed state (only
+    /// --iterations may differ from the run's config).
     #[arg(long)]
     resume: bool,
     /// Train on the first N fixed training terrains.
@@ -43,6 +47,7 @@ struct Args {
 }
 
 fn run(args: Args) -> Result<()> {
+    args.data.apply()?;
     let (mut config, path) = TrainConfig::load(&args.config)?;
     if let Some(n) = args.train_terrains {
         config.train_terrains = TerrainChoice::Count(n);
@@ -94,25 +99,10 @@ fn run(args: Args) -> Result<()> {
             cache_dir: args.cache_dir,
         },
     )?;
-    println!("training terrains:\n{}", summary.train_report.table());
-    println!("test terrains:\n{}", summary.test_report.table());
-    println!(
-        "{}",
-        serde_json::json!({
-            "run": summary.run,
-            "architecture": summary.architecture,
-            "train_terrains": summary.train_terrains,
-            "iterations": summary.iterations,
-            "train_success": summary.train_success,
-            "test_success": summary.test_success,
-            "initial_estimate": summary.initial_estimate,
-            "final_estimate": summary.final_estimate,
-            "best_iteration": summary.best_iteration,
-            "seconds": summary.seconds,
-            "checkpoint": summary.checkpoint,
-            "logdir": summary.logdir,
-        })
-    );
+    println!("training terrains:\n{}", summary.reports.train.table());
+    println!("validation terrains:\n{}", summary.reports.val.table());
+    println!("test terrains:\n{}", summary.reports.test.table());
+    println!("{}", summary.json());
     Ok(())
 }
 

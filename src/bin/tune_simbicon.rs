@@ -19,6 +19,8 @@ use rand_distr::StandardNormal;
 #[derive(Parser, Debug)]
 #[command(about = "Tune the SIMBICON gait on generated terrains")]
 struct Args {
+    #[command(flatten)]
+    data: gps_biped::cli::DataDir,
     /// Starting gait.
     #[arg(long)]
     gait: Option<PathBuf>,
@@ -147,7 +149,11 @@ fn score(gait: &Gait, terrains: &[Arc<Terrain>], trials: usize) -> Result<(f64, 
 }
 
 fn run(args: Args) -> Result<()> {
-    let mut best = Gait::load(&args.gait.clone().unwrap_or_else(Gait::default_path))?;
+    args.data.apply()?;
+    let mut best = Gait::load(&match &args.gait {
+        Some(path) => path.clone(),
+        None => Gait::default_path()?,
+    })?;
     let terrains: Vec<Arc<Terrain>> = (0..args.terrains)
         .map(|k| {
             Arc::new(Terrain::generate(

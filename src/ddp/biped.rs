@@ -21,6 +21,7 @@ use super::{
 };
 use crate::biped::{ACTION_DIM, Action, NQ, STATE_DIM, State};
 use crate::rollout::{Controller, Observation, RolloutConfig, rollout_observed};
+use crate::seeds::{self, Purpose};
 use crate::simbicon::Simbicon;
 use crate::simulator::{SimConfig, Simulator, Snapshot};
 use crate::task::{self, RewardConfig};
@@ -238,12 +239,12 @@ impl BipedProblem {
     }
 
     /// Trials of a feedback law (on top of the base feedback) under the problem's motor
-    /// noise, seeds `base_seed`, `base_seed + 1`, …, in parallel.
+    /// noise, trial `k` seeded with [`seeds::indexed`]`(stream, k)`, in parallel.
     pub fn noisy_rollouts(
         &self,
         policy: &Feedback,
         count: usize,
-        base_seed: u64,
+        stream: u64,
     ) -> Result<Vec<crate::rollout::Trajectory>> {
         let sim = SimConfig {
             motor_noise: self.motor_noise,
@@ -266,7 +267,7 @@ impl BipedProblem {
                     &sim,
                     &mut controller,
                     &config,
-                    base_seed + k as u64,
+                    seeds::indexed(stream, k as u64),
                 )
             })
             .collect()
@@ -363,7 +364,11 @@ impl Problem for BipedProblem {
             });
         }
         let returns: Vec<(f64, bool)> = self
-            .noisy_rollouts(policy, self.robust_trials, 0xdd9 + 1000 * round as u64)?
+            .noisy_rollouts(
+                policy,
+                self.robust_trials,
+                seeds::stream(seeds::DDP_SEED, Purpose::DdpScoring, round as u64),
+            )?
             .iter()
             .map(|t| (t.total_reward(), t.outcome.success))
             .collect();
@@ -480,7 +485,8 @@ impl BipedProblem {
             gains: &zeros_gain,
             alpha: 0.0,
         };
-        let trajs = self.noisy_rollouts(&law, count, 0x15_0000)?;
+        let stream = seeds::stream(seeds::DDP_SEED, Purpose::DdpDynamicsFit, 0);
+        let trajs = self.noisy_rollouts(&law, count, stream)?;
         let dim = n + m + 1;
         let mut gram = vec![Matrix::zeros(dim, dim); h];
         let mut cross = vec![Matrix::zeros(dim, n); h];
@@ -531,7 +537,7 @@ impl BipedProblem {
 
 /// Bumped whenever the code that computes a distribution changes, so cached
 /// distributions from older code are never reused.
-pub const ALGORITHM_VERSION: u32 = 8;
+pub const ALGORITHM_VERSION: u32 = 9;
 
 /// Everything that determines a terrain's distribution besides the terrain, the gait
 /// and the simulator: what the cache is keyed on, with them.
@@ -640,21 +646,21 @@ pub fn cached_distribution(
 }
 
 /// Draws guiding samples from a distribution under motor noise, in parallel; sample
-/// `k` uses its own seeds for the motor noise and for the distribution's draws.
+/// `k` is trial `k` of `stream` (its motor noise and the distribution's draws).
 pub fn guiding_samples(
     dist: &super::LinearGaussian,
     terrain: &Arc<Terrain>,
     sim: &SimConfig,
     rollout: &RolloutConfig,
     count: usize,
-    base_seed: u64,
+    stream: u64,
 ) -> Result<Vec<crate::rollout::Trajectory>> {
     (0..count)
         .into_par_iter()
         .map(|k| {
-            let seed = crate::evaluation::trial_seed(base_seed, &terrain.name, k);
+            let seed = seeds::trial(stream, &terrain.name, k);
             let mut controller =
-                super::LinearGaussianController::new(dist, true, seed ^ 0x5eed_5eed);
+                super::LinearGaussianController::new(dist, true, seeds::controller(seed));
             crate::rollout::run_trial(terrain, sim, &mut controller, rollout, seed)
         })
         .collect()

@@ -9,12 +9,10 @@ use serde::Serialize;
 
 use super::LinearGaussian;
 
-/// The directory of the cache, `runs/cache/ddp/` (git-ignored).
+/// The directory of the cache, `runs/cache/ddp/` under the working directory (beside
+/// the runs' logs; git-ignored).
 pub fn default_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("runs")
-        .join("cache")
-        .join("ddp")
+    Path::new("runs").join("cache").join("ddp")
 }
 
 /// A stable 64-bit key for any serializable settings (FNV-1a over their JSON).

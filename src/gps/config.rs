@@ -107,7 +107,11 @@ pub struct TrainConfig {
     pub policy: PolicyConfig,
     /// Training terrains: a count of the fixed ones (`train-00` …) or a list.
     pub train_terrains: TerrainChoice,
-    /// Held-out terrains evaluated after every iteration (a set name or a list).
+    /// Validation terrains, evaluated after every iteration: where settings are chosen
+    /// by looking at results.
+    #[serde(default = "default_val_terrains")]
+    pub val_terrains: Vec<String>,
+    /// Held-out test terrains, evaluated after every iteration and only reported.
     #[serde(default = "default_test_terrains")]
     pub test_terrains: Vec<String>,
     #[serde(default)]
@@ -143,8 +147,11 @@ pub struct TrainConfig {
     pub models_dir: PathBuf,
 }
 
+fn default_val_terrains() -> Vec<String> {
+    crate::terrain::set_names(crate::terrain::TerrainSet::Val)
+}
 fn default_test_terrains() -> Vec<String> {
-    (0..10).map(|i| format!("test-{i:02}")).collect()
+    crate::terrain::set_names(crate::terrain::TerrainSet::Test)
 }
 fn default_steps() -> usize {
     700
@@ -188,12 +195,51 @@ impl TrainConfig {
         Ok((Self::parse(&text, &path.display().to_string())?, path))
     }
 
+    /// The keys (dotted paths, `gps.iterations`) whose values differ between two
+    /// configs, in order.
+    pub fn differing_keys(&self, other: &Self) -> Result<Vec<String>> {
+        fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+            use serde_json::Value::Object;
+            match (a, b) {
+                (Object(x), Object(y)) => {
+                    let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+                    keys.sort();
+                    keys.dedup();
+                    let null = serde_json::Value::Null;
+                    for k in keys {
+                        let sub = if path.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{path}.{k}")
+                        };
+                        walk(
+                            &sub,
+                            x.get(k).unwrap_or(&null),
+                            y.get(k).unwrap_or(&null),
+                            out,
+                        );
+                    }
+                }
+                _ if a != b => out.push(path.to_string()),
+                _ => {}
+            }
+        }
+        let mut out = Vec::new();
+        walk(
+            "",
+            &serde_json::to_value(self)?,
+            &serde_json::to_value(other)?,
+            &mut out,
+        );
+        Ok(out)
+    }
+
     pub fn resolve(name: &str) -> Result<PathBuf> {
         let direct = PathBuf::from(name);
         if direct.is_file() {
             return Ok(direct);
         }
-        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+        let experiments = crate::data::dir()?;
         for candidate in [
             experiments.join(name),
             experiments.join(format!("{name}.toml")),
@@ -221,6 +267,7 @@ impl TrainConfig {
         );
         self.policy.validate().context("in [policy]")?;
         self.train_terrains.names()?;
+        ensure!(!self.val_terrains.is_empty(), "val_terrains is empty");
         ensure!(!self.test_terrains.is_empty(), "test_terrains is empty");
         self.optimizer.validate().context("in [optimizer]")?;
         self.init_optimizer

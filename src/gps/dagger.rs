@@ -17,9 +17,9 @@ use serde::{Deserialize, Serialize};
 
 use super::optimizer::OptimizerConfig;
 use crate::biped::Action;
-use crate::evaluation::trial_seed;
 use crate::policy::{InferencePolicy, PolicyController};
 use crate::rollout::{Controller, Observation, RolloutConfig, Trajectory, run_trial};
+use crate::seeds;
 use crate::simbicon::{Gait, Simbicon};
 use crate::simulator::SimConfig;
 use crate::terrain::Terrain;
@@ -104,7 +104,7 @@ pub fn corrections(
     sim: &SimConfig,
     rollout: &RolloutConfig,
     trials: usize,
-    base_seed: u64,
+    stream: u64,
 ) -> (Vec<Trajectory>, f64) {
     let jobs: Vec<(usize, usize)> = (0..terrains.len())
         .flat_map(|t| (0..trials).map(move |k| (t, k)))
@@ -113,7 +113,7 @@ pub fn corrections(
         .par_iter()
         .map(|&(t, k)| {
             let terrain = &terrains[t];
-            let seed = trial_seed(base_seed, &terrain.name, k);
+            let seed = seeds::trial(stream, &terrain.name, k);
             let mut controller = Relabel {
                 learner: PolicyController::new(policy, false, 0),
                 expert: Simbicon::new(gait, terrain.clone()),
@@ -151,7 +151,7 @@ mod tests {
         // Whatever drives, the label of each step is SIMBICON's torque for that step's
         // observation: replaying the recorded states through a fresh SIMBICON gives the
         // labels back exactly.
-        let gait = Gait::load(&Gait::default_path()).unwrap();
+        let gait = Gait::committed().unwrap();
         let terrain = Arc::new(crate::terrain::resolve("train-00").unwrap());
         let device = Device::flex();
         let policy = Policy::new(

@@ -1,5 +1,7 @@
 //! Guided policy search: the importance-sampled objective, the optimizers, the sample
-//! set with its mixture sampling density, and the training loop.
+//! set with its mixture sampling density, and the training loop (Algorithm 1) in its
+//! parts: the run's setup, the samples, the initialization, one GPS iteration, the run
+//! state on disk, and the logs.
 
 pub mod objective;
 pub mod optimizer;
@@ -12,11 +14,18 @@ pub use optimizer::{
 };
 pub mod config;
 pub mod dagger;
+pub mod init;
+pub mod iteration;
+pub mod logger;
+pub mod run_state;
 pub mod samples;
+pub mod sampling;
+pub mod setup;
 pub mod train;
 
 pub use config::{GpsSettings, TerrainChoice, TrainConfig};
-pub use train::{Summary, TrainOptions, train};
+pub use setup::TrainOptions;
+pub use train::{Summary, train};
 
 #[cfg(test)]
 mod tests;

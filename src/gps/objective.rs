@@ -88,19 +88,22 @@ fn log_ratios(log_pi: Tensor<2>, log_q: Tensor<2>) -> Tensor<2> {
     log_pi.cumsum(0) - log_q
 }
 
-/// The normalized weights `w_t^i` (`[T, N]`), summing to one over each terrain's
-/// samples at every step.
+/// One terrain's normalized weights `w_t^i = ρ_t^i / Z_t` and `log Z_t`, from its
+/// `log ρ` (`[T, n]`): what [`gps_objective`] weighs the rewards with.
+fn terrain_weights(log_rho: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+    let log_z = log_sum_exp(log_rho.clone(), 1);
+    ((log_rho - log_z.clone()).exp(), log_z)
+}
+
+/// The normalized weights `w_t^i` (`[T, N]`) the objective uses, summing to one over
+/// each terrain's samples at every step.
 pub fn normalized_weights(log_pi: Tensor<2>, batch: &ImportanceBatch) -> Tensor<2> {
     let log_rho = log_ratios(log_pi, batch.log_q.clone());
     let [t_len, _] = log_rho.dims();
     let parts = batch
         .groups
         .iter()
-        .map(|g| {
-            let lr = log_rho.clone().slice([0..t_len, g.clone()]);
-            let log_z = log_sum_exp(lr.clone(), 1);
-            (lr - log_z).exp()
-        })
+        .map(|g| terrain_weights(log_rho.clone().slice([0..t_len, g.clone()])).0)
         .collect();
     Tensor::cat(parts, 1)
 }
@@ -114,8 +117,7 @@ pub fn gps_objective(log_pi: Tensor<2>, batch: &ImportanceBatch, w_r: f64) -> Ob
     for g in &batch.groups {
         let lr = log_rho.clone().slice([0..t_len, g.clone()]);
         let r = batch.rewards.clone().slice([0..t_len, g.clone()]);
-        let log_z = log_sum_exp(lr.clone(), 1);
-        let w = (lr - log_z.clone()).exp();
+        let (w, log_z) = terrain_weights(lr);
         let e = (w * r).sum();
         let z = log_z.sum();
         estimate = Some(match estimate {

@@ -8,6 +8,7 @@ use burn::tensor::{DType, Device, Tensor};
 
 use super::objective::{ImportanceBatch, gps_objective, normalized_weights, supervised_loss};
 use super::optimizer::{Method, OptimizerConfig, minimize};
+use super::samples::SampleSet;
 use crate::policy::tests::{noise, presets, trajectories};
 use crate::policy::{
     Activation, InferencePolicy, Normalization, PolicyConfig, PolicyNet, TrajectoryBatch,
@@ -379,6 +380,153 @@ fn the_chunked_gradient_is_the_whole_batch_gradient() {
                     "{name} {parts} [{k}]: {a} vs {b}"
                 );
             }
+        }
+    }
+}
+
+/// `log Σ exp`, written plainly in f64.
+fn plain_log_sum_exp(values: &[f64]) -> f64 {
+    let m = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    m + values.iter().map(|v| (v - m).exp()).sum::<f64>().ln()
+}
+
+#[test]
+fn the_objective_equals_importance_weights_computed_by_hand() {
+    // The production path (gps_objective) against the estimator written out in f64:
+    // ρ_t^i = exp(Σ_{s≤t} log π_s^i − log q_t^i), w_t^i = ρ_t^i / Σ_j ρ_t^j per terrain,
+    // estimate = Σ_terrains Σ_t Σ_i w_t^i r_t^i, Φ = estimate + w_r Σ_terrains Σ_t log Z_t.
+    let device = Device::flex();
+    let (n, steps, groups, wr) = (12, 40, 3, 0.25);
+    let batch = importance(n, steps, groups, 0.0, &device);
+    let pi = log_pi(n, steps, &device);
+    let read = |t: Tensor<2>| t.into_data().convert::<f64>().try_to_vec::<f64>().unwrap();
+    let (log_pi_v, log_q_v, rewards_v) = (
+        read(pi.clone()),
+        read(batch.log_q.clone()),
+        read(batch.rewards.clone()),
+    );
+    let at = |v: &[f64], t: usize, i: usize| v[t * n + i];
+    let (mut estimate, mut regularizer) = (0.0, 0.0);
+    for g in &batch.groups {
+        let mut cum = vec![0.0; n];
+        for t in 0..steps {
+            let log_rho: Vec<f64> = g
+                .clone()
+                .map(|i| {
+                    cum[i] += at(&log_pi_v, t, i);
+                    cum[i] - at(&log_q_v, t, i)
+                })
+                .collect();
+            let log_z = plain_log_sum_exp(&log_rho);
+            regularizer += log_z;
+            for (j, i) in g.clone().enumerate() {
+                estimate += (log_rho[j] - log_z).exp() * at(&rewards_v, t, i);
+            }
+        }
+    }
+    let objective = gps_objective(pi.clone(), &batch, wr);
+    let (e, phi) = (
+        objective.estimate.into_scalar::<f64>(),
+        objective.phi.into_scalar::<f64>(),
+    );
+    assert!(
+        (e - estimate).abs() < 1e-4 * estimate.abs(),
+        "{e} vs {estimate}"
+    );
+    let expected = estimate + wr * regularizer;
+    assert!(
+        (phi - expected).abs() < 1e-4 * expected.abs(),
+        "{phi} vs {expected}"
+    );
+    // The weights differ from uniform, so the check above is not the plain mean.
+    let w = read(normalized_weights(pi, &batch));
+    let spread =
+        w.iter().copied().fold(0.0f64, f64::max) - w.iter().copied().fold(1.0f64, f64::min);
+    assert!(spread > 0.1, "{spread}");
+}
+
+#[test]
+fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
+    use crate::ddp::LinearGaussian;
+    use crate::policy::tests::random_policy;
+    use crate::terrain::{Terrain, TerrainSpec};
+    use std::sync::Arc;
+
+    let device = Device::flex();
+    let steps = 12;
+    let terrain = Arc::new(Terrain::generate("t", 1, TerrainSpec::default()));
+    let mut trajs = trajectories(6, steps);
+    for t in &mut trajs {
+        t.terrain = "t".into();
+    }
+    // DDP's source: a Gaussian around fixed torques with known diagonal spreads.
+    let sigma = [30.0, 25.0, 20.0, 35.0, 15.0, 40.0];
+    let means: Vec<Vec<f64>> = (0..steps)
+        .map(|t| (0..6).map(|k| 10.0 * noise(900 + 6 * t + k)).collect())
+        .collect();
+    let ddp = LinearGaussian {
+        state_dim: crate::biped::STATE_DIM,
+        action_dim: 6,
+        states: vec![vec![0.0; crate::biped::STATE_DIM]; steps],
+        actions: means.clone(),
+        gains: vec![vec![0.0; 6 * crate::biped::STATE_DIM]; steps],
+        cov_chol: (0..steps)
+            .map(|_| {
+                let mut l = vec![0.0; 36];
+                for k in 0..6 {
+                    l[k * 7] = sigma[k];
+                }
+                l
+            })
+            .collect(),
+    };
+    let gaussian = |u: &[f64], mean: &[f64], std: &[f64]| -> f64 {
+        (0..6)
+            .map(|k| {
+                let z = (u[k] - mean[k]) / std[k];
+                -0.5 * z * z - std[k].ln() - 0.5 * (2.0 * std::f64::consts::PI).ln()
+            })
+            .sum()
+    };
+    // Two policies join with 2 and 1 samples: counts 3, 2, 1.
+    let config = PolicyConfig {
+        architecture: crate::policy::Architecture::Deep,
+        hidden: 8,
+        activation: Activation::Softplus,
+        init_log_std: 0.0,
+    };
+    let policies = [
+        random_policy(config, &device, 1),
+        random_policy(config, &device, 2),
+    ];
+    let mut set = SampleSet::new(vec![(terrain, ddp, trajs[..3].to_vec())], steps);
+    set.add_policy(policies[0].clone(), vec![trajs[3..5].to_vec()], &device)
+        .unwrap();
+    set.add_policy(policies[1].clone(), vec![trajs[5..].to_vec()], &device)
+        .unwrap();
+    assert_eq!(set.terrains[0].counts, vec![3, 2, 1]);
+
+    // Each source's log density of each step, by hand: DDP's Gaussian, and each policy's
+    // Gaussian around its nalgebra copy's mean.
+    let inference: Vec<InferencePolicy> = policies.iter().map(InferencePolicy::new).collect();
+    let counts = [3.0, 2.0, 1.0];
+    for (i, traj) in set.terrains[0].samples.iter().enumerate() {
+        let mut cum = [0.0f64; 3];
+        let log_q = set.terrains[0].log_q(i);
+        for t in 0..steps {
+            let u = &traj.actions[t];
+            cum[0] += gaussian(u, &means[t], &sigma);
+            for (j, p) in inference.iter().enumerate() {
+                let mean = p.mean(&traj.features[t], &mut p.initial_state());
+                cum[j + 1] += gaussian(u, &mean, &p.torque_std());
+            }
+            let terms: Vec<f64> = (0..3).map(|j| cum[j] + (counts[j] / 6.0f64).ln()).collect();
+            let expected = plain_log_sum_exp(&terms);
+            assert!(
+                (log_q[t] - expected).abs() < 1e-3 * expected.abs().max(1.0),
+                "sample {i} step {t}: {} vs {expected}",
+                log_q[t]
+            );
         }
     }
 }

@@ -359,6 +359,34 @@ pub struct Policy {
 pub struct PolicyMeta {
     pub config: PolicyConfig,
     pub normalization: Normalization,
+    /// The run that trained it (absent for a policy saved outside `train`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained: Option<TrainedOn>,
+}
+
+/// What `policy.json` records of the run that trained a policy, so that `eval --set
+/// train` scores it on its own training terrains.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainedOn {
+    pub run: String,
+    pub train_terrains: Vec<String>,
+    pub seed: u64,
+}
+
+impl PolicyMeta {
+    /// Reads the `policy.json` beside a weights file.
+    pub fn load(weights: &Path) -> Result<Self> {
+        let meta_path = Policy::meta_path(weights);
+        let meta: PolicyMeta = serde_json::from_str(
+            &std::fs::read_to_string(&meta_path)
+                .with_context(|| format!("cannot read {}", meta_path.display()))?,
+        )
+        .with_context(|| format!("{} is not a policy description", meta_path.display()))?;
+        meta.config.validate()?;
+        meta.normalization.validate()?;
+        Ok(meta)
+    }
 }
 
 impl Policy {
@@ -409,9 +437,15 @@ impl Policy {
     /// Writes the description (once per run) beside `weights`, then the weights, both
     /// atomically.
     pub fn save(&self, weights: &Path) -> Result<()> {
+        self.save_trained(weights, None)
+    }
+
+    /// [`Policy::save`], with the run that trained the policy in its description.
+    pub fn save_trained(&self, weights: &Path, trained: Option<TrainedOn>) -> Result<()> {
         let meta = PolicyMeta {
             config: self.config,
             normalization: self.normalization.clone(),
+            trained,
         };
         crate::io::write_atomic(
             &Self::meta_path(weights),
@@ -433,14 +467,7 @@ impl Policy {
 
     /// Loads a policy from its weights file and the `policy.json` beside it.
     pub fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let meta_path = Self::meta_path(weights);
-        let meta: PolicyMeta = serde_json::from_str(
-            &std::fs::read_to_string(&meta_path)
-                .with_context(|| format!("cannot read {}", meta_path.display()))?,
-        )
-        .with_context(|| format!("{} is not a policy description", meta_path.display()))?;
-        meta.config.validate()?;
-        meta.normalization.validate()?;
+        let meta = PolicyMeta::load(weights)?;
         let mut policy = Self::new(meta.config, meta.normalization, device);
         policy.net = Self::load_weights(policy.net, weights)?;
         Ok(policy)

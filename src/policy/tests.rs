@@ -60,7 +60,7 @@ pub(crate) fn trajectories(n: usize, steps: usize) -> Vec<Trajectory> {
         .collect()
 }
 
-fn random_policy(config: PolicyConfig, device: &Device, seed: usize) -> Policy {
+pub(crate) fn random_policy(config: PolicyConfig, device: &Device, seed: usize) -> Policy {
     let trajs = trajectories(4, 10);
     let refs: Vec<&Trajectory> = trajs.iter().collect();
     let mut policy = Policy::new(config, Normalization::fit(&refs).unwrap(), device);

@@ -1,0 +1,228 @@
+//! Step 3 of Algorithm 1: the supervised initialization θ* — maximum likelihood of the
+//! guiding samples' actions (the paper's) — optionally followed by DAgger rounds with
+//! SIMBICON as the expert (`[dagger]`, beyond the paper).
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use burn::tensor::Tensor;
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+
+use super::objective::{loss_and_gradient_by_chunks, masked_supervised_loss, supervised_loss};
+use super::optimizer::{OptimizeReport, OptimizerConfig, minimize_stochastic, minimize_with};
+use super::samples::SampleSet;
+use super::setup::{Progress, Setup, snapshot};
+use crate::policy::{InferencePolicy, Normalization, Policy, PolicyNet, TrajectoryBatch};
+use crate::rollout::{RolloutConfig, Trajectory};
+use crate::seeds::{self, Purpose};
+
+/// The initialization and how its fit went.
+pub struct Initialization {
+    pub policy: Policy,
+    /// The supervised loss before the first fit and after the last.
+    pub initial_loss: f64,
+    pub final_loss: f64,
+    pub evaluations: usize,
+    pub seconds: f64,
+}
+
+/// θ* before the first GPS iteration: normalization fitted to the imitated samples,
+/// maximum likelihood, DAgger rounds if configured, then the GPS noise if fixed.
+pub fn initialize(setup: &Setup, set: &SampleSet) -> Result<Initialization> {
+    let t0 = Instant::now();
+    let normalization = Normalization::fit(&imitated_samples(setup, set))?;
+    let policy = Policy::new(setup.config.policy, normalization, &setup.device);
+    let (mut policy, mut report) = supervised_fit(setup, policy, set)?;
+    let initial_loss = report.initial_loss;
+    if setup.config.dagger.rounds > 0 {
+        (policy, report) = dagger(setup, policy, set)?;
+    }
+    if let Some(std) = setup.config.gps.policy_std {
+        policy.set_torque_std(std, &setup.device);
+    }
+    Ok(Initialization {
+        policy,
+        initial_loss,
+        final_loss: report.final_loss,
+        evaluations: report.evaluations,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// `log π(u | x)` in torque units for a batch, through any network (the closure form
+/// the optimizers need).
+pub fn log_prob(net: &PolicyNet, norm: &Normalization, batch: &TrajectoryBatch) -> Tensor<2> {
+    net.log_prob(batch.features.clone(), batch.actions.clone())
+        .add_scalar(norm.log_jacobian())
+}
+
+/// The samples the supervised initialization imitates, and its normalization is fitted
+/// to: the guiding samples, those that walked only if the config says so.
+fn imitated_samples<'a>(setup: &Setup, set: &'a SampleSet) -> Vec<&'a Trajectory> {
+    let all: Vec<&Trajectory> = set.terrains.iter().flat_map(|t| t.samples.iter()).collect();
+    let walked: Vec<&Trajectory> = all.iter().copied().filter(|t| t.outcome.success).collect();
+    if setup.config.gps.init_successful_only && !walked.is_empty() {
+        walked
+    } else {
+        all
+    }
+}
+
+/// Maximum likelihood of the guiding samples' actions.
+fn supervised_fit(
+    setup: &Setup,
+    mut policy: Policy,
+    set: &SampleSet,
+) -> Result<(Policy, OptimizeReport)> {
+    let samples = imitated_samples(setup, set);
+    let config = &setup.config.init_optimizer;
+    let progress = Progress::new(config.iterations as u64, "supervised");
+    let norm = policy.normalization.clone();
+    let seed = setup.stream(Purpose::Minibatches, 0);
+    let (net, report) = if config.minibatch_steps > 0 {
+        let steps = TrajectoryBatch::steps_of(&samples, &norm, &setup.device)?;
+        let size = config.minibatch_steps;
+        fit_minibatches(
+            setup, policy.net, &norm, &steps, size, config, seed, &progress,
+        )
+        .context("supervised initialization")?
+    } else {
+        let batch = TrajectoryBatch::new(&samples, set.steps, &norm, &setup.device)?;
+        if config.minibatch > 0 {
+            let size = config.minibatch;
+            fit_minibatches(
+                setup, policy.net, &norm, &batch, size, config, seed, &progress,
+            )
+            .context("supervised initialization")?
+        } else {
+            let chunks = batch.split(rayon::current_num_threads());
+            minimize_with(config, policy.net, |m| {
+                progress.inc();
+                loss_and_gradient_by_chunks(
+                    m,
+                    &chunks,
+                    |m, c| log_prob(m, &norm, c),
+                    supervised_loss,
+                )
+            })
+            .context("supervised initialization")?
+        }
+    };
+    progress.finish();
+    policy.net = net;
+    Ok((policy, report))
+}
+
+/// Adam or SGD on `size` random columns of `batch` per step: time steps of a
+/// [`TrajectoryBatch::steps_of`] batch (feed-forward nets) or whole trajectories
+/// (recurrent nets need them); padded steps (the batch's mask) count for nothing. The
+/// report's final loss is on every real step.
+#[allow(clippy::too_many_arguments)]
+fn fit_minibatches(
+    setup: &Setup,
+    net: PolicyNet,
+    norm: &Normalization,
+    batch: &TrajectoryBatch,
+    size: usize,
+    config: &OptimizerConfig,
+    seed: u64,
+    progress: &Progress,
+) -> Result<(PolicyNet, OptimizeReport)> {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    let size = size.min(batch.count);
+    let (net, mut report) = minimize_stochastic(config, net, |m, _| {
+        progress.inc();
+        let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, batch.count, size)
+            .into_iter()
+            .map(|i| i as i64)
+            .collect();
+        let index = Tensor::<1, burn::tensor::Int>::from_data(
+            burn::tensor::TensorData::new(chosen, [size]),
+            &setup.device,
+        );
+        let mini = batch.columns(index);
+        masked_supervised_loss(log_prob(m, norm, &mini), mini.mask.as_ref())
+    })?;
+    report.final_loss = masked_supervised_loss(log_prob(&net, norm, batch), batch.mask.as_ref())
+        .into_scalar::<f64>();
+    Ok((net, report))
+}
+
+/// DAgger rounds after the first fit (`[dagger]`): the network's own trials, relabeled
+/// by SIMBICON, join the guiding samples that walked, and the network is refitted.
+fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy, OptimizeReport)> {
+    let settings = &setup.config.dagger;
+    let mut corrections: Vec<Trajectory> = Vec::new();
+    let mut last = None;
+    let rollout = RolloutConfig {
+        stop_at_failure: true,
+        ..setup.rollout
+    };
+    let run = |policy: &Policy, round: usize| {
+        crate::io::kill_point("dagger trials");
+        let inference = InferencePolicy::new(&snapshot(policy, &setup.eval_device));
+        super::dagger::corrections(
+            &inference,
+            &setup.train,
+            setup.gait,
+            &setup.sim,
+            &rollout,
+            settings.trials,
+            setup.stream(Purpose::DaggerTrials, round),
+        )
+    };
+    // (how often the network's trials walked, the round that fitted it, the network)
+    let mut best: Option<(f64, usize, PolicyNet)> = None;
+    for round in 1..=settings.rounds {
+        let (new, walked) = run(&policy, round);
+        if settings.keep_best && best.as_ref().is_none_or(|b| walked > b.0) {
+            best = Some((walked, round - 1, policy.net.clone()));
+        }
+        corrections.extend(new);
+        let mut data = imitated_samples(setup, set);
+        data.extend(corrections.iter());
+        let progress = Progress::new(settings.optimizer.iterations as u64, "dagger");
+        let (norm, optimizer) = (&policy.normalization, &settings.optimizer);
+        let (batch, size) = if optimizer.minibatch_steps > 0 {
+            let steps = TrajectoryBatch::steps_of(&data, norm, &setup.device)?;
+            (steps, optimizer.minibatch_steps)
+        } else {
+            let batch = TrajectoryBatch::padded(&data, set.steps, norm, &setup.device)?;
+            (batch, optimizer.minibatch)
+        };
+        let seed = seeds::stream(setup.config.seed, Purpose::Minibatches, round as u64);
+        let fitted = fit_minibatches(
+            setup, policy.net, norm, &batch, size, optimizer, seed, &progress,
+        );
+        let (net, report) = fitted.with_context(|| format!("DAgger round {round}"))?;
+        progress.finish();
+        policy.net = net;
+        println!(
+            "DAgger round {round}: the network walked {:.0}% of its {} trials before this refit; {} corrected steps in all; loss {:.3}",
+            100.0 * walked,
+            settings.trials * setup.train.len(),
+            corrections.iter().map(|t| t.len()).sum::<usize>(),
+            report.final_loss
+        );
+        last = Some(report);
+    }
+    if settings.keep_best {
+        let (_, walked) = run(&policy, settings.rounds + 1);
+        let (rate, round, net) = best.expect("called with at least one round");
+        if rate > walked {
+            println!(
+                "DAgger keeps the network fitted in round {round} (its trials walked {:.0}%, the last one's {:.0}%)",
+                100.0 * rate,
+                100.0 * walked
+            );
+            policy.net = net;
+        } else {
+            println!(
+                "DAgger keeps the last network (its trials walked {:.0}%)",
+                100.0 * walked
+            );
+        }
+    }
+    Ok((policy, last.expect("called with at least one round")))
+}

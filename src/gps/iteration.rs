@@ -1,0 +1,193 @@
+//! Step 4 of Algorithm 1, one GPS iteration: choose the working set S_k, optimize Φ
+//! from θ*, draw the new policy's samples, and accept it as θ* if its estimated return
+//! beats θ*'s on every sample (w_r falls), else keep θ* (w_r rises) and, optionally,
+//! resample θ*.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result, ensure};
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+
+use super::init::log_prob;
+use super::objective::{ImportanceBatch, gps_objective, loss_and_gradient_by_chunks};
+use super::optimizer::{OptimizeReport, minimize_with};
+use super::run_state::{IterationLog, RunDir, RunState, checkpoint_name};
+use super::samples::SampleSet;
+use super::sampling::{add_policy_samples, success_fraction};
+use super::setup::{Progress, Setup, snapshot};
+use crate::policy::{Policy, TrajectoryBatch};
+use crate::seeds::Purpose;
+
+/// Runs GPS iteration `k` from θ* = `best`: updates the sample set and the run state
+/// (w_r, θ*, the sampled policies) and returns θ* after it, with the iteration's
+/// numbers (the evaluation's success rates are filled in by the caller).
+pub fn gps_iteration(
+    setup: &Setup,
+    run: &RunDir,
+    set: &mut SampleSet,
+    state: &mut RunState,
+    best: Policy,
+    k: usize,
+) -> Result<(Policy, IterationLog)> {
+    let gps = setup.config.gps;
+    let t0 = Instant::now();
+    let selection = working_set(setup, set, k);
+    let (phi, candidate, report) = optimize_phi(setup, &best, set, &selection, state.wr)?;
+    let optimize_seconds = t0.elapsed().as_secs_f64();
+
+    // The candidate's checkpoint is written before anything names it.
+    let t0 = Instant::now();
+    let name = checkpoint_name(k);
+    candidate.save_weights(&run.checkpoint(&name))?;
+    let stream = setup.stream(Purpose::OnPolicySamples, k);
+    let fresh = add_policy_samples(setup, set, state, &candidate, &name, stream)?;
+    let on_policy_success = success_fraction(fresh.iter());
+    let mut sample_seconds = t0.elapsed().as_secs_f64();
+
+    // Compare by the estimate without the regularizer, on every sample.
+    let new_estimate = estimate(&candidate, set, setup)?;
+    let best_estimate = estimate(&best, set, setup)?;
+    let accepted = new_estimate > best_estimate;
+    let best = if accepted {
+        state.best_iteration = k;
+        state.best_checkpoint = name;
+        state.wr = (state.wr * gps.wr_decrease).max(gps.wr_min);
+        candidate
+    } else {
+        state.wr = (state.wr * gps.wr_increase).min(gps.wr_max);
+        if gps.resample_best {
+            // θ* is judged by its own samples too, not only by off-policy ones.
+            let t0 = Instant::now();
+            let name = state.best_checkpoint.clone();
+            let stream = setup.stream(Purpose::ResampleBest, k);
+            add_policy_samples(setup, set, state, &best, &name, stream)?;
+            sample_seconds += t0.elapsed().as_secs_f64();
+        }
+        best
+    };
+    println!(
+        "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  ({:.0} s optimize, {:.0} s sample)",
+        -report.initial_loss * (set.steps * set.terrains.len()) as f64,
+        phi,
+        report.evaluations,
+        new_estimate,
+        best_estimate,
+        if accepted { "accepted" } else { "rejected" },
+        state.wr,
+        set.len(),
+        on_policy_success,
+        optimize_seconds,
+        sample_seconds
+    );
+    let log = IterationLog {
+        iteration: k,
+        phi,
+        estimated_return: new_estimate,
+        best_estimated_return: best_estimate,
+        wr: state.wr,
+        accepted,
+        samples: set.len(),
+        on_policy_success,
+        train_success: f64::NAN,
+        val_success: f64::NAN,
+        test_success: f64::NAN,
+        optimizer_evaluations: report.evaluations,
+        optimize_seconds,
+        sample_seconds,
+        eval_seconds: 0.0,
+    };
+    Ok((best, log))
+}
+
+/// The samples of each terrain in the working set S_k.
+fn working_set(setup: &Setup, set: &SampleSet, iteration: usize) -> Vec<Vec<usize>> {
+    let size = setup.config.gps.working_set;
+    let seed = setup.stream(Purpose::WorkingSet, iteration);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    set.terrains
+        .iter()
+        .map(|t| {
+            let n = t.samples.len();
+            if size == 0 || size >= n {
+                (0..n).collect()
+            } else {
+                let mut chosen = rand::seq::index::sample(&mut rng, n, size).into_vec();
+                chosen.sort_unstable();
+                chosen
+            }
+        })
+        .collect()
+}
+
+/// θ_k = argmax Φ from θ*, returning Φ(θ_k) too.
+fn optimize_phi(
+    setup: &Setup,
+    start: &Policy,
+    set: &SampleSet,
+    selection: &[Vec<usize>],
+    wr: f64,
+) -> Result<(f64, Policy, OptimizeReport)> {
+    let (batch, importance): (TrajectoryBatch, ImportanceBatch) =
+        set.batch(selection, start, &setup.device)?;
+    let norm = start.normalization.clone();
+    // The policy's noise stays where the supervised fit put it: with a learned noise,
+    // Φ is unbounded (log Z_t grows without limit as σ → 0 around any one sample the
+    // network can match).
+    let fixed_log_std: Vec<f64> = start
+        .net
+        .log_std
+        .val()
+        .into_data()
+        .convert::<f64>()
+        .try_to_vec::<f64>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    // Minimize −Φ per step and terrain, so that a gradient-descent step size means
+    // the same at every scale (LBFGS does not care).
+    let scale = (set.steps * importance.groups.len()) as f64;
+    let progress = Progress::new(setup.config.optimizer.iterations as u64, "optimize Φ");
+    let chunks = batch.split(rayon::current_num_threads());
+    let jacobian = norm.log_jacobian();
+    let (net, report) = minimize_with(&setup.config.optimizer, start.net.clone(), |m| {
+        progress.inc();
+        loss_and_gradient_by_chunks(
+            m,
+            &chunks,
+            |m, c| {
+                m.log_prob_with(c.features.clone(), c.actions.clone(), Some(&fixed_log_std))
+                    .add_scalar(jacobian)
+            },
+            |log_pi| {
+                gps_objective(log_pi, &importance, wr)
+                    .phi
+                    .neg()
+                    .div_scalar(scale)
+            },
+        )
+    })
+    .context("optimizing the GPS objective")?;
+    progress.finish();
+    let candidate = Policy {
+        net,
+        ..start.clone()
+    };
+    Ok((-report.final_loss * scale, candidate, report))
+}
+
+/// The estimated return per training terrain (Φ without regularizer, all samples).
+pub fn estimate(policy: &Policy, set: &SampleSet, setup: &Setup) -> Result<f64> {
+    let plain = snapshot(policy, &setup.eval_device);
+    let (batch, importance) = set.batch(&set.everything(), &plain, &setup.eval_device)?;
+    let value = gps_objective(
+        log_prob(&plain.net, &plain.normalization, &batch),
+        &importance,
+        0.0,
+    )
+    .estimate
+    .into_scalar::<f64>();
+    ensure!(
+        value.is_finite(),
+        "the GPS objective is not finite ({value}); the run stops here, its checkpoints are intact"
+    );
+    Ok(value / set.terrains.len() as f64)
+}

@@ -1,0 +1,295 @@
+//! A run on disk, `models/<name>/`, and how it survives a kill at any instant.
+//!
+//! Checkpoints (`init.bpk`, `iter-001.bpk`, …) are written once, before anything
+//! refers to them, and never changed. `state.json` is the run: written last and
+//! atomically after every step, it names the checkpoint that holds θ*, every policy
+//! sampled so far with its seed (from which a resume rebuilds the sample set), the
+//! history of every iteration and every logged number. A kill before a step's
+//! `state.json` leaves the previous state, which names only complete files; a resume
+//! repeats the step and rewrites the logs from the state, so they hold every step once.
+//! `best.bpk` is a copy of θ* for users, refreshed after each state; a resume never
+//! reads it.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail, ensure};
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+
+use super::config::TrainConfig;
+use crate::policy::Policy;
+
+/// The version of `state.json`'s layout; a state of another version is not resumed.
+pub const FORMAT: u32 = 2;
+
+/// Config keys a resume may change: more iterations extend a run.
+pub const RESUMABLE_KEYS: &[&str] = &["gps.iterations"];
+
+/// One iteration's numbers, as logged.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IterationLog {
+    pub iteration: usize,
+    pub phi: f64,
+    /// Estimated return of the new policy per training terrain (Φ without regularizer).
+    pub estimated_return: f64,
+    /// The same for the best policy before this iteration, on the same samples.
+    pub best_estimated_return: f64,
+    pub wr: f64,
+    pub accepted: bool,
+    pub samples: usize,
+    pub on_policy_success: f64,
+    pub train_success: f64,
+    pub val_success: f64,
+    pub test_success: f64,
+    pub optimizer_evaluations: usize,
+    pub optimize_seconds: f64,
+    pub sample_seconds: f64,
+    pub eval_seconds: f64,
+}
+
+/// The numbers logged at one step (TensorBoard's scalars and one line of
+/// `metrics.jsonl`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Metrics {
+    pub step: usize,
+    pub values: BTreeMap<String, f64>,
+}
+
+impl Metrics {
+    pub fn new(step: usize, values: &[(&str, f64)]) -> Self {
+        Self {
+            step,
+            values: values.iter().map(|(k, v)| ((*k).to_string(), *v)).collect(),
+        }
+    }
+}
+
+/// A policy whose on-policy samples are in the set: its checkpoint and their seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SampledPolicy {
+    pub checkpoint: String,
+    pub seed: u64,
+}
+
+/// What survives between steps (`state.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunState {
+    pub format: u32,
+    pub config: TrainConfig,
+    /// GPS iterations completed.
+    pub completed: usize,
+    pub wr: f64,
+    pub best_iteration: usize,
+    /// The checkpoint holding θ* (`init` or `iter-KKK`).
+    pub best_checkpoint: String,
+    pub supervised_loss: f64,
+    pub initial_estimate: f64,
+    pub history: Vec<IterationLog>,
+    /// Every policy sampled so far, in order.
+    pub sampled: Vec<SampledPolicy>,
+    /// Every step's logged numbers, in order.
+    pub metrics: Vec<Metrics>,
+    /// Wall-clock seconds spent on the run so far, over all its processes.
+    pub seconds: f64,
+}
+
+/// The name of the checkpoint of GPS iteration `k`'s policy (0: the initialization).
+pub fn checkpoint_name(k: usize) -> String {
+    if k == 0 {
+        "init".to_string()
+    } else {
+        format!("iter-{k:03}")
+    }
+}
+
+/// A run's directory.
+pub struct RunDir {
+    dir: PathBuf,
+}
+
+impl RunDir {
+    /// Opens `model_dir` for a new run (refusing one that holds any run or files) or,
+    /// with `resume`, for continuing the run there: returns its committed state, or
+    /// `None` when it never committed one (it is started over). A resume refuses a config
+    /// that differs from the run's in any key but [`RESUMABLE_KEYS`], naming them; a
+    /// refusal changes no file. `log_dir` must not hold the logs of another run.
+    pub fn open(
+        model_dir: &Path,
+        log_dir: &Path,
+        config: &TrainConfig,
+        resume: bool,
+    ) -> Result<(Self, Option<RunState>)> {
+        let run = Self {
+            dir: model_dir.to_path_buf(),
+        };
+        let state_path = run.state_path();
+        if state_path.exists() {
+            ensure!(
+                resume,
+                "{} already holds a run; pass --resume to continue it, or choose another --out or name",
+                model_dir.display()
+            );
+            let state = RunState::read(&state_path)?;
+            check_resumable(&state, config, model_dir)?;
+            remove_stale_temporaries(model_dir)?;
+            return Ok((run, Some(state)));
+        }
+        let has_files = std::fs::read_dir(model_dir)
+            .map(|mut d| d.next().is_some())
+            .unwrap_or(false);
+        if resume {
+            ensure!(
+                model_dir.is_dir(),
+                "--resume: there is no run in {} to resume",
+                model_dir.display()
+            );
+            println!(
+                "{} holds no committed state yet (the run stopped before its initialization was saved): starting it over",
+                model_dir.display()
+            );
+        } else {
+            ensure!(
+                !has_files,
+                "{} holds files of a run that never committed a state; pass --resume to start that run over, or choose another --out or name",
+                model_dir.display()
+            );
+        }
+        if let Some(f) = super::logger::Logger::existing_logs(log_dir)?.first() {
+            bail!(
+                "{} holds the logs of an earlier run ({}), but {} holds no run state; remove {} or choose another --out or name",
+                log_dir.display(),
+                f.display(),
+                model_dir.display(),
+                log_dir.display()
+            );
+        }
+        remove_stale_temporaries(model_dir)?;
+        std::fs::create_dir_all(model_dir)
+            .with_context(|| format!("cannot create {}", model_dir.display()))?;
+        Ok((run, None))
+    }
+
+    pub fn checkpoint(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{name}.bpk"))
+    }
+
+    pub fn state_path(&self) -> PathBuf {
+        self.dir.join("state.json")
+    }
+
+    /// The copy of θ* for users (`eval --model …/best.bpk`).
+    pub fn best_export(&self) -> PathBuf {
+        self.checkpoint("best")
+    }
+
+    /// The final summary, written when the run ends.
+    pub fn result_path(&self) -> PathBuf {
+        self.dir.join("result.json")
+    }
+
+    /// The one transition of a step: `state.json`, atomically; then θ*'s copy.
+    pub fn commit(&self, state: &RunState) -> Result<()> {
+        crate::io::write_atomic(
+            &self.state_path(),
+            serde_json::to_string_pretty(state)?.as_bytes(),
+        )?;
+        self.export_best(state)
+    }
+
+    /// Refreshes `best.bpk` from the checkpoint the state names.
+    pub fn export_best(&self, state: &RunState) -> Result<()> {
+        let source = self.checkpoint(&state.best_checkpoint);
+        let bytes = std::fs::read(&source)
+            .with_context(|| format!("cannot read the checkpoint {}", source.display()))?;
+        crate::io::write_atomic(&self.best_export(), &bytes)
+    }
+
+    /// The run's policy with the weights of checkpoint `name`.
+    pub fn load_policy(&self, name: &str, device: &Device) -> Result<Policy> {
+        let mut policy = Policy::load(&self.checkpoint("init"), device)?;
+        if name != "init" {
+            policy.net = Policy::load_weights(policy.net, &self.checkpoint(name))?;
+        }
+        Ok(policy)
+    }
+}
+
+/// Removes the temporary files (`.NAME.tmp-PID`) a killed process left in `dir` before
+/// their rename; none of them is named by any state.
+fn remove_stale_temporaries(dir: &Path) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    let mine = format!(".tmp-{}", std::process::id());
+    for entry in entries {
+        let path = entry?.path();
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        if name.starts_with('.') && name.contains(".tmp-") && !name.ends_with(&mine) {
+            std::fs::remove_file(&path)
+                .with_context(|| format!("cannot remove {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
+impl RunState {
+    fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let value: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a run state", path.display()))?;
+        let format = value.get("format").and_then(|f| f.as_u64()).unwrap_or(1);
+        ensure!(
+            format == u64::from(FORMAT),
+            "{} was written by another version of train (state format {format}, this one reads {FORMAT}); it cannot be resumed: start a new run",
+            path.display()
+        );
+        serde_json::from_value(value)
+            .with_context(|| format!("{} is not a run state", path.display()))
+    }
+}
+
+/// Refuses to resume `state` with `config` if they differ in any key but
+/// [`RESUMABLE_KEYS`], or if the config asks for fewer iterations than were done.
+fn check_resumable(state: &RunState, config: &TrainConfig, dir: &Path) -> Result<()> {
+    let changed: Vec<String> = state
+        .config
+        .differing_keys(config)?
+        .into_iter()
+        .filter(|k| !RESUMABLE_KEYS.contains(&k.as_str()))
+        .collect();
+    if !changed.is_empty() {
+        let (old, new) = (
+            serde_json::to_value(&state.config)?,
+            serde_json::to_value(config)?,
+        );
+        let show = |v: &serde_json::Value, key: &str| {
+            key.split('.')
+                .try_fold(v, |v, k| v.get(k))
+                .map_or("(absent)".to_string(), |x| x.to_string())
+        };
+        let list: Vec<String> = changed
+            .iter()
+            .map(|k| format!("{k} ({} → {})", show(&old, k), show(&new, k)))
+            .collect();
+        bail!(
+            "--resume: the run in {} was made with another config; these keys differ: {}. Only {} may change on a resume",
+            dir.display(),
+            list.join(", "),
+            RESUMABLE_KEYS.join(", ")
+        );
+    }
+    ensure!(
+        config.gps.iterations >= state.completed,
+        "--resume: the run in {} has completed {} iterations; gps.iterations = {} would undo some",
+        dir.display(),
+        state.completed,
+        config.gps.iterations
+    );
+    Ok(())
+}
