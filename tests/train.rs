@@ -491,6 +491,7 @@ fn a_run_killed_at_any_of_many_instants_resumes_to_the_uninterrupted_result() {
         };
         let args = args_for(&dir, &cache);
         let line = kill_at(&strs(&args), *n);
+        println!("killed at {line}");
         seen.insert(
             line.split_once(' ')
                 .unwrap()
@@ -590,6 +591,7 @@ fn a_resume_refuses_a_changed_config_naming_its_keys_and_may_extend_the_iteratio
     ]);
     fails_with(&out, "would undo");
     // Resuming nothing is an error; so is a new run where logs of another one lie.
+    std::fs::create_dir_all(dir.join("other")).unwrap();
     let other = smoke_config(&dir.join("other"), "");
     fails_with(
         &train(&["--config", other.to_str().unwrap(), "--resume"]),
