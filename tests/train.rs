@@ -37,6 +37,13 @@ fn train(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// `train --config <config> --resume` with more arguments.
+fn resume(config: &Path, extra: &[&str]) -> Output {
+    let mut args = vec!["--config", config.to_str().unwrap(), "--resume"];
+    args.extend_from_slice(extra);
+    train(&args)
+}
+
 fn last_json(out: &Output) -> serde_json::Value {
     let stdout = String::from_utf8_lossy(&out.stdout);
     let last = stdout.lines().last().expect("some output");
@@ -560,35 +567,17 @@ fn a_resume_refuses_a_changed_config_naming_its_keys_and_may_extend_the_iteratio
         "a refused resume changed files"
     );
     // Another seed or device is refused the same way.
-    let out = train(&[
-        "--config",
-        config.to_str().unwrap(),
-        "--resume",
-        "--seed",
-        "5",
-    ]);
+    let out = resume(&config, &["--seed", "5"]);
     fails_with(&out, "seed (0 → 5)");
     // More iterations extend the run: iteration 2 follows the committed one.
     std::fs::remove_file(&changed).unwrap();
     assert_eq!(snapshot_files(&dir), before);
-    let out = train(&[
-        "--config",
-        config.to_str().unwrap(),
-        "--resume",
-        "--iterations",
-        "2",
-    ]);
+    let out = resume(&config, &["--iterations", "2"]);
     ok(&out);
     assert_eq!(last_json(&out)["iterations"], 2);
     check_logs(&dir.join("runs/smoke"), 2);
     // … and fewer would undo some.
-    let out = train(&[
-        "--config",
-        config.to_str().unwrap(),
-        "--resume",
-        "--iterations",
-        "1",
-    ]);
+    let out = resume(&config, &["--iterations", "1"]);
     fails_with(&out, "would undo");
     // Resuming nothing is an error; so is a new run where logs of another one lie.
     std::fs::create_dir_all(dir.join("other")).unwrap();
@@ -680,13 +669,7 @@ fn a_corrupt_checkpoint_stops_a_resume_and_leaves_the_files_alone() {
     }
     std::fs::write(models.join(&name), &bad).unwrap();
     let before = snapshot_files(&dir);
-    let out = train(&[
-        "--config",
-        config.to_str().unwrap(),
-        "--resume",
-        "--iterations",
-        "2",
-    ]);
+    let out = resume(&config, &["--iterations", "2"]);
     fails_with(&out, &name);
     assert_eq!(snapshot_files(&dir), before);
     std::fs::remove_dir_all(&dir).ok();
