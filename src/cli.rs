@@ -32,3 +32,87 @@ impl DataDir {
         }
     }
 }
+
+/// The picture options `eval` and `demo` share.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct RenderArgs {
+    /// Write a picture (.png or .svg: trial --render-trial on each terrain) or an
+    /// animation (.gif: that trial on one terrain).
+    #[arg(long)]
+    pub render: Option<std::path::PathBuf>,
+    /// Which trial to draw (0 = the first).
+    #[arg(long, default_value_t = 0)]
+    pub render_trial: usize,
+    /// The terrain of the animation (default: the first evaluated).
+    #[arg(long)]
+    pub render_terrain: Option<String>,
+    /// Playback speed of the animation (1 = real time).
+    #[arg(long, default_value_t = 1.0)]
+    pub render_speed: f64,
+}
+
+impl RenderArgs {
+    /// Refuses a bad path or option before any work.
+    pub fn check(&self, trials: usize) -> anyhow::Result<()> {
+        if let Some(path) = &self.render {
+            crate::render::check_path(path)?;
+            anyhow::ensure!(
+                self.render_trial < trials,
+                "--render-trial {} but only {trials} trials per terrain",
+                self.render_trial
+            );
+            anyhow::ensure!(
+                self.render_speed.is_finite() && self.render_speed > 0.0,
+                "--render-speed must be positive"
+            );
+        }
+        Ok(())
+    }
+
+    /// Draws what was asked from `trajectories` (terrain-major, `trials` per terrain,
+    /// as [`crate::evaluation::evaluate`] returns them).
+    pub fn write(
+        &self,
+        terrains: &[std::sync::Arc<crate::terrain::Terrain>],
+        trajectories: &[crate::rollout::Trajectory],
+        trials: usize,
+    ) -> anyhow::Result<()> {
+        use anyhow::Context;
+        let Some(path) = &self.render else {
+            return Ok(());
+        };
+        let k = self.render_trial;
+        if path.extension().is_some_and(|e| e == "gif") {
+            let index = match &self.render_terrain {
+                None => 0,
+                Some(name) => terrains
+                    .iter()
+                    .position(|t| &t.name == name)
+                    .with_context(|| {
+                        format!(
+                            "--render-terrain {name} is not among the evaluated terrains ({})",
+                            terrains
+                                .iter()
+                                .map(|t| t.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        )
+                    })?,
+            };
+            let trial = &trajectories[index * trials + k];
+            let animation = crate::render::Animation {
+                speed: self.render_speed,
+            };
+            let frames = crate::render::animate(path, &terrains[index], trial, animation)
+                .with_context(|| format!("cannot render {}", path.display()))?;
+            eprintln!("wrote {} ({frames} frames)", path.display());
+        } else {
+            let chosen: Vec<_> = trajectories.iter().skip(k).step_by(trials).collect();
+            let ts: Vec<&crate::terrain::Terrain> = terrains.iter().map(|t| t.as_ref()).collect();
+            crate::render::render(path, &ts, &chosen)
+                .with_context(|| format!("cannot render {}", path.display()))?;
+            eprintln!("wrote {}", path.display());
+        }
+        Ok(())
+    }
+}

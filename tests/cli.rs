@@ -295,3 +295,91 @@ fn the_data_directory_is_found_at_run_time_and_its_absence_is_explained() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("not a data directory"));
     std::fs::remove_dir_all(&elsewhere).ok();
 }
+
+/// The RGBA pixels of every frame of a GIF, with its size.
+fn gif_frames(path: &std::path::Path) -> (Vec<Vec<u8>>, u16, u16) {
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options
+        .read_info(std::fs::File::open(path).unwrap())
+        .unwrap();
+    let (w, h) = (decoder.width(), decoder.height());
+    let mut frames = Vec::new();
+    while let Some(frame) = decoder.read_next_frame().unwrap() {
+        assert_eq!((frame.width, frame.height), (w, h), "full frames");
+        frames.push(frame.buffer.to_vec());
+    }
+    (frames, w, h)
+}
+
+#[test]
+fn eval_animates_a_trial_as_a_gif_in_which_the_walker_moves() {
+    let dir = std::env::temp_dir().join(format!("gif-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let gif = dir.join("walk.gif");
+    let out = eval(&[
+        "--model",
+        "models/reference/deep50/best.bpk",
+        "--terrain",
+        "test-03",
+        "--render",
+        gif.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::metadata(&gif).unwrap().len();
+    assert!(bytes < 5_000_000, "{bytes} bytes");
+    let (frames, w, h) = gif_frames(&gif);
+    // 7 s at 20 frames a second, and the last state.
+    assert!(frames.len() >= 100, "{} frames", frames.len());
+    assert_eq!((w, h), (480, 300));
+    // The left leg's blue: where its pixels are in two frames half a second apart.
+    let blue = |f: &Vec<u8>| -> Vec<usize> {
+        (0..(w as usize * h as usize))
+            .filter(|&i| {
+                let p = &f[4 * i..4 * i + 3];
+                (p[0] as i32 - 30).abs() < 40 && (p[1] as i32 - 70).abs() < 40 && p[2] > 120
+            })
+            .collect()
+    };
+    let (a, b) = (blue(&frames[40]), blue(&frames[50]));
+    assert!(a.len() > 20 && b.len() > 20, "{} {}", a.len(), b.len());
+    let moved = a.iter().filter(|i| !b.contains(i)).count();
+    assert!(
+        moved > a.len() / 4,
+        "{moved} of {} blue pixels moved",
+        a.len()
+    );
+    // Bad pictures are refused before any work, with the reason.
+    let refused = |render: &str, extra: &[&str], needle: &str| {
+        let mut args = vec![
+            "--model",
+            "models/reference/deep50/best.bpk",
+            "--terrain",
+            "test-03",
+            "--steps",
+            "20",
+            "--render",
+            render,
+        ];
+        args.extend_from_slice(extra);
+        let out = eval(&args);
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(needle), "{stderr}");
+    };
+    refused("walk.bmp", &[], ".png, .svg or .gif");
+    refused("/no/such/dir/walk.gif", &[], "does not exist");
+    let ok = gif.to_str().unwrap();
+    refused(
+        ok,
+        &["--render-terrain", "test-09"],
+        "not among the evaluated terrains",
+    );
+    refused(ok, &["--render-trial", "5"], "only 5 trials");
+    refused(ok, &["--render-speed", "0"], "positive");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -164,6 +164,45 @@ fn read_scalars(path: &Path) -> Vec<(i64, String, f32)> {
     scalars
 }
 
+/// Every (step, tag, encoded PNG) image of a TensorBoard event file.
+fn read_images(path: &Path) -> Vec<(i64, String, Vec<u8>)> {
+    let bytes = std::fs::read(path).unwrap();
+    let (mut pos, mut images) = (0, Vec::new());
+    while pos < bytes.len() {
+        let len = u64::from_le_bytes(bytes[pos..pos + 8].try_into().unwrap()) as usize;
+        let event = fields(&bytes[pos + 12..pos + 12 + len]);
+        pos += 16 + len;
+        let step = event
+            .iter()
+            .find(|f| f.0 == 2)
+            .map(|f| i64::from_le_bytes(f.2[..8].try_into().unwrap()))
+            .unwrap_or(0);
+        for (_, _, summary) in event.iter().filter(|f| f.0 == 5) {
+            // Summary.Value { 1 = tag, 4 = Image { 4 = encoded_image_string } }.
+            for (_, _, value) in fields(summary).iter().filter(|f| f.0 == 1) {
+                let v = fields(value);
+                let tag = v.iter().find(|f| f.0 == 1);
+                let image = v.iter().find(|f| f.0 == 4 && f.1 == 2);
+                if let (Some(tag), Some(image)) = (tag, image) {
+                    let png = fields(&image.2).into_iter().find(|f| f.0 == 4).unwrap().2;
+                    images.push((step, String::from_utf8(tag.2.clone()).unwrap(), png));
+                }
+            }
+        }
+    }
+    images
+}
+
+/// A PNG's width and height, from its header.
+fn png_size(png: &[u8]) -> (u32, u32) {
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "a PNG signature");
+    assert_eq!(&png[12..16], b"IHDR");
+    (
+        u32::from_be_bytes(png[16..20].try_into().unwrap()),
+        u32::from_be_bytes(png[20..24].try_into().unwrap()),
+    )
+}
+
 fn event_file(dir: &Path) -> PathBuf {
     std::fs::read_dir(dir)
         .unwrap()
@@ -229,6 +268,45 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
         .map(|s| s.0)
         .collect();
     assert_eq!(steps, vec![0, 1, 2, 3]);
+    // θ*'s rollouts on a training and a test terrain, as images, at every step.
+    let images = read_images(&event_file(&logdir));
+    for tag in ["rollout/train/train-00", "rollout/test/test-00"] {
+        let steps: Vec<i64> = images.iter().filter(|i| i.1 == tag).map(|i| i.0).collect();
+        assert_eq!(steps, vec![0, 1, 2, 3], "{tag}");
+    }
+    let (w, h) = png_size(&images[0].2);
+    assert!(w > 400 && h > 100, "{w}×{h}");
+    // The curves: written by train at the end, and by plot for any runs.
+    assert_eq!(
+        png_size(&std::fs::read(logdir.join("curves.png")).unwrap()),
+        (1200, 800)
+    );
+    let cmp = dir.join("cmp.svg");
+    let out = Command::new(env!("CARGO_BIN_EXE_plot"))
+        .args([
+            logdir.to_str().unwrap(),
+            logdir.to_str().unwrap(),
+            "--out",
+            cmp.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    ok(&out);
+    assert!(std::fs::read_to_string(&cmp).unwrap().contains("<svg"));
+    let png = dir.join("curves.png");
+    let out = Command::new(env!("CARGO_BIN_EXE_plot"))
+        .args([logdir.to_str().unwrap(), "--out", png.to_str().unwrap()])
+        .output()
+        .unwrap();
+    ok(&out);
+    assert_eq!(png_size(&std::fs::read(&png).unwrap()), (1200, 800));
+    let corrupt = dir.join("corrupt.jsonl");
+    std::fs::write(&corrupt, "{\"step\": 0}\n{\"step\": 1\n").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_plot"))
+        .args([corrupt.to_str().unwrap(), "--out", png.to_str().unwrap()])
+        .output()
+        .unwrap();
+    fails_with(&out, "line 2");
     // The plain-text record holds the same numbers.
     let jsonl = std::fs::read_to_string(logdir.join("metrics.jsonl")).unwrap();
     assert_eq!(jsonl.lines().count(), 4);

@@ -4,15 +4,14 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Parser;
 use gps_biped::evaluation::evaluate;
-use gps_biped::render::render;
 use gps_biped::rollout::RolloutConfig;
 use gps_biped::simbicon::{Gait, Simbicon};
 use gps_biped::simulator::SimConfig;
 use gps_biped::task::FEATURE_DIM;
-use gps_biped::terrain::{self, Terrain, TerrainSet};
+use gps_biped::terrain::{self, TerrainSet};
 
 #[derive(Parser, Debug)]
 #[command(about = "Run the SIMBICON demonstrator under the paper's evaluation protocol")]
@@ -31,9 +30,8 @@ struct Args {
     /// Generate terrains on the fly from these seeds; may be repeated.
     #[arg(long)]
     terrain_seed: Vec<u64>,
-    /// Write a picture of the first trial on each terrain (.png or .svg).
-    #[arg(long)]
-    render: Option<PathBuf>,
+    #[command(flatten)]
+    render: gps_biped::cli::RenderArgs,
     /// The SIMBICON gait file.
     #[arg(long)]
     gait: Option<PathBuf>,
@@ -50,9 +48,7 @@ struct Args {
 
 fn run(args: Args) -> Result<()> {
     args.data.apply()?;
-    if let Some(path) = &args.render {
-        gps_biped::render::check_path(path)?;
-    }
+    args.render.check(args.trials)?;
     let gait = Gait::load(&match &args.gait {
         Some(path) => path.clone(),
         None => Gait::default_path()?,
@@ -77,12 +73,7 @@ fn run(args: Args) -> Result<()> {
         args.seed,
     )?;
     print!("{}", report.table());
-    if let Some(path) = &args.render {
-        let firsts: Vec<_> = trajectories.iter().step_by(args.trials).collect();
-        let ts: Vec<&Terrain> = terrains.iter().map(|t| t.as_ref()).collect();
-        render(path, &ts, &firsts).with_context(|| format!("cannot render {}", path.display()))?;
-        eprintln!("wrote {}", path.display());
-    }
+    args.render.write(&terrains, &trajectories, args.trials)?;
     let summary = serde_json::json!({
         "controller": "simbicon",
         "success_rate": report.success_rate,

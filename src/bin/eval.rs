@@ -10,10 +10,9 @@ use clap::Parser;
 use gps_biped::backend::Backend;
 use gps_biped::evaluation::evaluate;
 use gps_biped::policy::{InferencePolicy, Policy, PolicyController, PolicyMeta};
-use gps_biped::render::{check_path, render};
 use gps_biped::rollout::RolloutConfig;
 use gps_biped::simulator::SimConfig;
-use gps_biped::terrain::{self, Terrain, TerrainSet};
+use gps_biped::terrain::{self, TerrainSet};
 
 #[derive(Parser, Debug)]
 #[command(about = "Evaluate a trained policy on the fixed (or generated) terrains")]
@@ -36,9 +35,8 @@ struct Args {
     /// Generate terrains from these seeds; may be repeated.
     #[arg(long)]
     terrain_seed: Vec<u64>,
-    /// Write a picture of the first trial on each terrain (.png or .svg).
-    #[arg(long)]
-    render: Option<PathBuf>,
+    #[command(flatten)]
+    render: gps_biped::cli::RenderArgs,
     /// Motor noise standard deviation in N·m (default: the simulator's).
     #[arg(long)]
     noise: Option<f64>,
@@ -52,10 +50,8 @@ struct Args {
 
 fn run(args: Args) -> Result<()> {
     args.data.apply()?;
-    if let Some(path) = &args.render {
-        check_path(path)?;
-    }
     ensure!(args.trials > 0, "--trials must be at least 1");
+    args.render.check(args.trials)?;
     let device = Backend::DEFAULT.device()?;
     let policy = Policy::load(&args.model, &device)
         .with_context(|| format!("cannot load the policy {}", args.model.display()))?;
@@ -95,12 +91,7 @@ fn run(args: Args) -> Result<()> {
         args.seed,
     )?;
     print!("{}", report.table());
-    if let Some(path) = &args.render {
-        let firsts: Vec<_> = trajectories.iter().step_by(args.trials).collect();
-        let ts: Vec<&Terrain> = terrains.iter().map(|t| t.as_ref()).collect();
-        render(path, &ts, &firsts).with_context(|| format!("cannot render {}", path.display()))?;
-        eprintln!("wrote {}", path.display());
-    }
+    args.render.write(&terrains, &trajectories, args.trials)?;
     let per_terrain: Vec<_> = report
         .per_terrain
         .iter()

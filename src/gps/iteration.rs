@@ -82,6 +82,7 @@ pub fn gps_iteration(
     );
     let log = IterationLog {
         iteration: k,
+        best_checkpoint: state.best_checkpoint.clone(),
         phi,
         estimated_return: new_estimate,
         best_estimated_return: best_estimate,

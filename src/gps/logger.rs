@@ -72,6 +72,14 @@ impl Logger {
         }
     }
 
+    /// Adds a picture (RGB pixels, row-major) at `step` to the event file.
+    pub fn image(&mut self, tag: &str, step: usize, rgb: &[u8], width: u32, height: u32) {
+        // tensorboard-rs reads `dim` as [3, width, height] of row-major RGB.
+        self.tb
+            .add_image(tag, rgb, &[3, width as usize, height as usize], step);
+        self.tb.flush();
+    }
+
     /// Logs one more committed step.
     pub fn append(&mut self, record: &Metrics) -> Result<()> {
         self.add_scalars(record);

@@ -31,6 +31,8 @@ pub const RESUMABLE_KEYS: &[&str] = &["gps.iterations"];
 #[serde(deny_unknown_fields)]
 pub struct IterationLog {
     pub iteration: usize,
+    /// The checkpoint holding θ* after this iteration.
+    pub best_checkpoint: String,
     pub phi: f64,
     /// Estimated return of the new policy per training terrain (Φ without regularizer).
     pub estimated_return: f64,

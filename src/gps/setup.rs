@@ -121,6 +121,31 @@ impl Setup {
     }
 }
 
+impl Setup {
+    /// Pictures of `policy`'s first evaluation trial on the first training and the first
+    /// test terrain, as (TensorBoard tag, RGB pixels, width, height).
+    pub fn rollout_pictures(&self, policy: &Policy) -> Result<Vec<(String, Vec<u8>, u32, u32)>> {
+        let inference = InferencePolicy::new(&snapshot(policy, &self.eval_device));
+        let mut out = Vec::new();
+        for (tag, terrain) in [
+            ("rollout/train", &self.train[0]),
+            ("rollout/test", &self.test[0]),
+        ] {
+            let (_, trials) = evaluation::evaluate(
+                std::slice::from_ref(terrain),
+                |_| PolicyController::new(&inference, false, 0),
+                1,
+                &self.sim,
+                &self.rollout,
+                EVAL_SEED,
+            )?;
+            let (rgb, w, h) = crate::render::render_rgb(&[terrain.as_ref()], &[&trials[0]])?;
+            out.push((format!("{tag}/{}", terrain.name), rgb, w, h));
+        }
+        Ok(out)
+    }
+}
+
 /// A policy evaluated on the three terrain sets.
 #[derive(Debug, Clone, Serialize)]
 pub struct Evaluations {

@@ -98,6 +98,19 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     };
     state.config.gps.iterations = setup.config.gps.iterations;
     let mut logger = Logger::open(&setup.log_dir, &state.metrics)?;
+    // The walker's pictures of every committed step (a resume draws them again).
+    for step in 0..=state.completed {
+        let theta = match step {
+            0 => checkpoint_name(0),
+            k => state.history[k - 1].best_checkpoint.clone(),
+        };
+        log_pictures(
+            &setup,
+            &mut logger,
+            &run.load_policy(&theta, &setup.eval_device)?,
+            step,
+        )?;
+    }
     let seconds_before = state.seconds - start.elapsed().as_secs_f64();
 
     // 4. θ*'s own samples, then the GPS iterations.
@@ -128,6 +141,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         state.seconds = seconds_before + start.elapsed().as_secs_f64();
         run.commit(&state)?;
         logger.append(&record)?;
+        log_pictures(&setup, &mut logger, &best, k)?;
     }
 
     // 5. θ*, evaluated as the paper does.
@@ -136,6 +150,8 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         &run.result_path(),
         serde_json::to_string_pretty(&summary.json())?.as_bytes(),
     )?;
+    let curves = setup.log_dir.join("curves.png");
+    crate::plot::plot(&curves, &[crate::plot::RunMetrics::load(&setup.log_dir)?])?;
     Ok(summary)
 }
 
@@ -212,6 +228,14 @@ fn resume(
         setup.config.name, state.completed, state.wr, state.best_iteration
     );
     Ok((state, best))
+}
+
+/// θ*'s rollouts on a training and a test terrain, into TensorBoard's images at `step`.
+fn log_pictures(setup: &Setup, logger: &mut Logger, theta: &Policy, step: usize) -> Result<()> {
+    for (tag, rgb, w, h) in setup.rollout_pictures(theta)? {
+        logger.image(&tag, step, &rgb, w, h);
+    }
+    Ok(())
 }
 
 /// The numbers logged after GPS iteration `log.iteration`.

@@ -1,0 +1,311 @@
+//! Learning curves as pictures, without TensorBoard: one or more runs' `metrics.jsonl`
+//! drawn in four panels — success on the training, validation and test terrains; the
+//! estimated return of each candidate and of θ*; w_r, with each iteration's acceptance
+//! marked; seconds per phase. Runs are overlaid, one colour each.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow, bail, ensure};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+/// One run's logged steps: (step, tag → value), in order.
+#[derive(Debug, Clone)]
+pub struct RunMetrics {
+    pub name: String,
+    pub steps: Vec<(usize, BTreeMap<String, f64>)>,
+}
+
+impl RunMetrics {
+    /// Reads `metrics.jsonl` from a run's log directory (or the file itself); a line that
+    /// is not a JSON object with a `step` is an error naming the file and the line.
+    pub fn load(path: &Path) -> Result<Self> {
+        let file: PathBuf = if path.is_dir() {
+            path.join("metrics.jsonl")
+        } else {
+            path.to_path_buf()
+        };
+        let text = std::fs::read_to_string(&file)
+            .with_context(|| format!("cannot read {}", file.display()))?;
+        let mut steps = Vec::new();
+        for (n, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let bad = || format!("{} line {}: not a metrics record", file.display(), n + 1);
+            let value: serde_json::Value = serde_json::from_str(line).with_context(bad)?;
+            let object = value.as_object().with_context(bad)?;
+            let step = object
+                .get("step")
+                .and_then(|s| s.as_u64())
+                .with_context(bad)? as usize;
+            let values = object
+                .iter()
+                .filter(|(k, _)| *k != "step")
+                .filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x)))
+                .collect();
+            steps.push((step, values));
+        }
+        ensure!(!steps.is_empty(), "{} holds no metrics", file.display());
+        let name = file.parent().and_then(|d| d.file_name()).map_or_else(
+            || file.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        Ok(Self { name, steps })
+    }
+
+    /// `(step, value)` of every step that logged `tag`.
+    fn series(&self, tag: &str) -> Vec<(f64, f64)> {
+        self.steps
+            .iter()
+            .filter_map(|(s, v)| v.get(tag).map(|x| (*s as f64, *x)))
+            .collect()
+    }
+}
+
+/// The panels and the series in each: (title, [(tag, label)], log scale).
+const PANELS: [(&str, &[(&str, &str)], bool); 4] = [
+    (
+        "success rate",
+        &[
+            ("eval/train_success", "train"),
+            ("eval/val_success", "validation"),
+            ("eval/test_success", "test"),
+        ],
+        false,
+    ),
+    (
+        "estimated return per terrain",
+        &[
+            ("gps/estimated_return", "candidate"),
+            ("gps/best_estimated_return", "θ* before"),
+        ],
+        false,
+    ),
+    ("w_r (● accepted, × rejected)", &[("gps/wr", "w_r")], true),
+    (
+        "seconds",
+        &[
+            ("time/optimize_seconds", "optimize Φ"),
+            ("time/sample_seconds", "sample"),
+            ("time/eval_seconds", "evaluate"),
+        ],
+        false,
+    ),
+];
+
+/// The picture's size in pixels.
+pub const SIZE: (u32, u32) = (1200, 800);
+
+/// Draws the runs' curves to `path` (`.png` or `.svg`), written to a temporary file
+/// and renamed.
+pub fn plot(path: &Path, runs: &[RunMetrics]) -> Result<()> {
+    ensure!(!runs.is_empty(), "no runs to plot");
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if !matches!(ext, "png" | "svg") {
+        bail!(
+            "cannot plot to {}: use a .png or .svg file name",
+            path.display()
+        );
+    }
+    crate::render::check_path(path)?;
+    crate::render::register_fonts();
+    let tmp = path.with_file_name(format!(
+        ".{}.tmp-{}.{ext}",
+        path.file_name().unwrap_or_default().to_string_lossy(),
+        std::process::id()
+    ));
+    let drawn = if ext == "png" {
+        draw(BitMapBackend::new(&tmp, SIZE).into_drawing_area(), runs)
+    } else {
+        draw(SVGBackend::new(&tmp, SIZE).into_drawing_area(), runs)
+    };
+    if let Err(e) = drawn {
+        std::fs::remove_file(&tmp).ok();
+        return Err(e);
+    }
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, runs: &[RunMetrics]) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    let last_step = runs
+        .iter()
+        .flat_map(|r| r.steps.iter().map(|s| s.0))
+        .max()
+        .unwrap_or(1)
+        .max(1) as f64;
+    let ticks = (last_step as usize + 1).min(12);
+    for (area, (title, series, log)) in root.split_evenly((2, 2)).iter().zip(PANELS) {
+        let points: Vec<Vec<Vec<(f64, f64)>>> = runs
+            .iter()
+            .map(|r| series.iter().map(|(tag, _)| r.series(tag)).collect())
+            .collect();
+        let ys: Vec<f64> = points.iter().flatten().flatten().map(|p| p.1).collect();
+        let mut chart = ChartBuilder::on(area);
+        chart
+            .caption(title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(70);
+        let x_range = 0.0..last_step;
+        let (lo, hi) = ys
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &y| {
+                (a.min(y), b.max(y))
+            });
+        if log {
+            let (lo, hi) = if ys.iter().any(|y| *y > 0.0) {
+                let positive = ys.iter().copied().filter(|y| *y > 0.0);
+                (
+                    positive.clone().fold(f64::INFINITY, f64::min) / 2.0,
+                    hi * 2.0,
+                )
+            } else {
+                (1e-6, 1.0)
+            };
+            let mut chart = chart
+                .build_cartesian_2d(x_range, (lo..hi).log_scale())
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_desc("GPS iteration")
+                .x_labels(ticks)
+                .x_label_formatter(&|x| format!("{x:.0}"))
+                .draw()
+                .map_err(err)?;
+            for (r, run) in runs.iter().enumerate() {
+                let color = Palette99::pick(r).to_rgba();
+                let wr = run.series("gps/wr");
+                chart
+                    .draw_series(LineSeries::new(wr.clone(), color.stroke_width(2)))
+                    .map_err(err)?
+                    .label(format!("{}: w_r", run.name))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2))
+                    });
+                let accepted = run.series("gps/accepted");
+                for (s, a) in accepted {
+                    let Some(&(_, w)) = wr.iter().find(|p| p.0 == s) else {
+                        continue;
+                    };
+                    if a > 0.5 {
+                        chart
+                            .draw_series(std::iter::once(Circle::new((s, w), 5, color.filled())))
+                            .map_err(err)?;
+                    } else {
+                        chart
+                            .draw_series(std::iter::once(Cross::new(
+                                (s, w),
+                                5,
+                                color.stroke_width(2),
+                            )))
+                            .map_err(err)?;
+                    }
+                }
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(err)?;
+            continue;
+        }
+        let (lo, hi) = if title == "success rate" {
+            (0.0, 1.05)
+        } else if lo.is_finite() && hi > lo {
+            let pad = 0.05 * (hi - lo);
+            (lo - pad, hi + pad)
+        } else if lo.is_finite() {
+            (lo - 1.0, lo + 1.0)
+        } else {
+            (0.0, 1.0)
+        };
+        let mut chart = chart.build_cartesian_2d(x_range, lo..hi).map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("GPS iteration")
+            .x_labels(ticks)
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .draw()
+            .map_err(err)?;
+        for (r, run) in runs.iter().enumerate() {
+            for (j, (_, label)) in series.iter().enumerate() {
+                // One run: a colour per series; several: a colour per run, the series
+                // told apart by their marks.
+                let color = Palette99::pick(if runs.len() == 1 { j } else { r }).to_rgba();
+                let data = points[r][j].clone();
+                if data.is_empty() {
+                    continue;
+                }
+                // One colour per run; the series of a panel differ by their marks.
+                let width = 3 - j as u32;
+                chart
+                    .draw_series(LineSeries::new(data.clone(), color.stroke_width(width)))
+                    .map_err(err)?
+                    .label(format!("{}: {label}", run.name))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(width))
+                    });
+                match j {
+                    0 => chart.draw_series(data.iter().map(|p| Circle::new(*p, 4, color.filled()))),
+                    1 => chart.draw_series(
+                        data.iter()
+                            .map(|p| TriangleMarker::new(*p, 5, color.filled())),
+                    ),
+                    _ => chart.draw_series(
+                        data.iter()
+                            .map(|p| Cross::new(*p, 4, color.stroke_width(2))),
+                    ),
+                }
+                .map_err(err)?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_corrupt_line_is_named_by_its_number() {
+        let dir = std::env::temp_dir().join(format!("plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("metrics.jsonl");
+        std::fs::write(
+            &file,
+            "{\"step\":0,\"gps/wr\":1.0}\n{\"step\":1,\"gps/wr\":0.1}\n{\"step\": 2, oops\n",
+        )
+        .unwrap();
+        let e = format!("{:#}", RunMetrics::load(&dir).unwrap_err());
+        assert!(e.contains("line 3"), "{e}");
+        std::fs::write(&file, "{\"step\":0,\"gps/wr\":1.0}\n[1, 2]\n").unwrap();
+        let e = format!("{:#}", RunMetrics::load(&file).unwrap_err());
+        assert!(e.contains("line 2"), "{e}");
+        std::fs::write(
+            &file,
+            "{\"step\":0,\"gps/wr\":1.0}\n{\"step\":1,\"gps/wr\":0.1,\"gps/accepted\":1}\n",
+        )
+        .unwrap();
+        let run = RunMetrics::load(&dir).unwrap();
+        assert_eq!(run.series("gps/wr"), vec![(0.0, 1.0), (1.0, 0.1)]);
+        assert_eq!(run.series("gps/accepted"), vec![(1.0, 1.0)]);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
