@@ -84,12 +84,12 @@ fn unknown_terrain_and_bad_terrain_file_fail_clearly() {
         "--terrain",
         "train-00",
         "--render",
-        dir.join("x.gif").to_str().unwrap(),
+        dir.join("x.bmp").to_str().unwrap(),
         "--steps",
         "10",
     ]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains(".png or .svg"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains(".png, .svg or .gif"));
     std::fs::remove_dir_all(&dir).ok();
 }
 

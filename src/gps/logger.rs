@@ -7,13 +7,13 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use tensorboard_rs::summary_writer::SummaryWriter;
+use tensorboard_rs::summary_writer::FileWriter;
 
 use super::run_state::Metrics;
 
 /// TensorBoard event file plus a plain JSON-lines record of the same numbers.
 pub struct Logger {
-    tb: SummaryWriter,
+    tb: FileWriter,
     jsonl: PathBuf,
 }
 
@@ -52,7 +52,7 @@ impl Logger {
         }
         crate::io::write_atomic(&jsonl, text.as_bytes())?;
         let mut logger = Self {
-            tb: SummaryWriter::new(dir),
+            tb: FileWriter::new(dir),
             jsonl,
         };
         for r in records {
@@ -68,15 +68,25 @@ impl Logger {
 
     fn add_scalars(&mut self, record: &Metrics) {
         for (tag, v) in &record.values {
-            self.tb.add_scalar(tag, *v as f32, record.step);
+            self.tb.add_summary(
+                tensorboard_rs::summary::scalar(tag, *v as f32),
+                record.step,
+            );
         }
     }
 
     /// Adds a picture (RGB pixels, row-major) at `step` to the event file.
     pub fn image(&mut self, tag: &str, step: usize, rgb: &[u8], width: u32, height: u32) {
-        // tensorboard-rs reads `dim` as [3, width, height] of row-major RGB.
-        self.tb
-            .add_image(tag, rgb, &[3, width as usize, height as usize], step);
+        // tensorboard-rs reads `dim` as [3, width, height] of row-major RGB, and writes
+        // the two sizes into the summary swapped: set them right.
+        let mut summary =
+            tensorboard_rs::summary::image(tag, rgb, &[3, width as usize, height as usize]);
+        for value in summary.mut_value().iter_mut() {
+            let image = value.mut_image();
+            image.set_width(width as i32);
+            image.set_height(height as i32);
+        }
+        self.tb.add_summary(summary, step);
         self.tb.flush();
     }
 
