@@ -64,35 +64,46 @@ impl RunMetrics {
     }
 }
 
-/// The panels and the series in each: (title, [(tag, label)], log scale).
-const PANELS: [(&str, &[(&str, &str)], bool); 4] = [
-    (
-        "success rate",
-        &[
+/// One panel of the picture.
+struct Panel {
+    title: &'static str,
+    /// (tag in metrics.jsonl, label) of each series.
+    series: &'static [(&'static str, &'static str)],
+    log_scale: bool,
+}
+
+const PANELS: [Panel; 4] = [
+    Panel {
+        title: "success rate",
+        series: &[
             ("eval/train_success", "train"),
             ("eval/val_success", "validation"),
             ("eval/test_success", "test"),
         ],
-        false,
-    ),
-    (
-        "estimated return per terrain",
-        &[
+        log_scale: false,
+    },
+    Panel {
+        title: "estimated return per terrain",
+        series: &[
             ("gps/estimated_return", "candidate"),
             ("gps/best_estimated_return", "θ* before"),
         ],
-        false,
-    ),
-    ("w_r (● accepted, × rejected)", &[("gps/wr", "w_r")], true),
-    (
-        "seconds",
-        &[
+        log_scale: false,
+    },
+    Panel {
+        title: "w_r (● accepted, × rejected)",
+        series: &[("gps/wr", "w_r")],
+        log_scale: true,
+    },
+    Panel {
+        title: "seconds",
+        series: &[
             ("time/optimize_seconds", "optimize Φ"),
             ("time/sample_seconds", "sample"),
             ("time/eval_seconds", "evaluate"),
         ],
-        false,
-    ),
+        log_scale: false,
+    },
 ];
 
 /// The picture's size in pixels.
@@ -142,7 +153,12 @@ where
         .unwrap_or(1)
         .max(1) as f64;
     let ticks = (last_step as usize + 1).min(12);
-    for (area, (title, series, log)) in root.split_evenly((2, 2)).iter().zip(PANELS) {
+    for (area, panel) in root.split_evenly((2, 2)).iter().zip(PANELS) {
+        let Panel {
+            title,
+            series,
+            log_scale: log,
+        } = panel;
         let points: Vec<Vec<Vec<(f64, f64)>>> = runs
             .iter()
             .map(|r| series.iter().map(|(tag, _)| r.series(tag)).collect())
@@ -210,12 +226,7 @@ where
                     }
                 }
             }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(err)?;
+            legend(&mut chart)?;
             continue;
         }
         let (lo, hi) = if title == "success rate" {
@@ -268,15 +279,25 @@ where
                 .map_err(err)?;
             }
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart)?;
     }
     root.present().map_err(err)?;
     Ok(())
+}
+
+/// The series' labels, in a box.
+fn legend<'a, DB, CT>(chart: &mut ChartContext<'a, DB, CT>) -> Result<()>
+where
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+    CT: plotters::coord::CoordTranslate,
+{
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow!("drawing failed: {e:?}"))
 }
 
 #[cfg(test)]

@@ -71,44 +71,20 @@ pub fn render(path: &Path, terrains: &[&Terrain], trajectories: &[&Trajectory]) 
             path.display()
         );
     }
-    if terrains.is_empty() {
-        bail!("nothing to render");
-    }
-    let (x0, x1) = (-1.0, 10.0);
-    // One vertical span for every strip keeps the scale the same in x and y.
-    let spans: Vec<(f64, f64)> = terrains
-        .iter()
-        .map(|t| {
-            let (lo, hi) = t
-                .vertices()
-                .iter()
-                .filter(|v| v[0] >= x0 && v[0] <= x1)
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-                    (lo.min(v[1]), hi.max(v[1]))
-                });
-            (lo, hi)
-        })
-        .collect();
-    let span = spans.iter().map(|(lo, hi)| hi - lo).fold(0.0, f64::max) + 2.0;
-    let width = ((x1 - x0) * SCALE) as u32;
-    let strip = (span * SCALE) as u32;
-    let size = (width, strip * terrains.len() as u32);
+    let layout = Layout::of(terrains, 1.0)?;
+    let size = layout.size;
     match path.extension().and_then(|e| e.to_str()) {
         Some("png") => draw(
             BitMapBackend::new(path, size).into_drawing_area(),
             terrains,
             trajectories,
-            &spans,
-            span,
-            (x0, x1),
+            &layout,
         ),
         Some("svg") => draw(
             SVGBackend::new(path, size).into_drawing_area(),
             terrains,
             trajectories,
-            &spans,
-            span,
-            (x0, x1),
+            &layout,
         ),
         _ => bail!(
             "cannot render to {}: use a .png or .svg file name",
@@ -117,17 +93,56 @@ pub fn render(path: &Path, terrains: &[&Terrain], trajectories: &[&Trajectory]) 
     }
 }
 
+/// The still picture's geometry: one strip per terrain over x ∈ `x`, every strip
+/// spanning the same height so the scale is the same in x and y.
+struct Layout {
+    x: (f64, f64),
+    /// The lowest and highest ground of each terrain in view.
+    spans: Vec<(f64, f64)>,
+    span: f64,
+    size: (u32, u32),
+}
+
+impl Layout {
+    /// At `zoom` times the files' scale.
+    fn of(terrains: &[&Terrain], zoom: f64) -> Result<Self> {
+        if terrains.is_empty() {
+            bail!("nothing to render");
+        }
+        let (x0, x1) = (-1.0, 10.0);
+        let spans: Vec<(f64, f64)> = terrains
+            .iter()
+            .map(|t| {
+                t.vertices()
+                    .iter()
+                    .filter(|v| v[0] >= x0 && v[0] <= x1)
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                        (lo.min(v[1]), hi.max(v[1]))
+                    })
+            })
+            .collect();
+        let span = spans.iter().map(|(lo, hi)| hi - lo).fold(0.0, f64::max) + 2.0;
+        let width = ((x1 - x0) * SCALE * zoom) as u32;
+        let strip = (span * SCALE * zoom) as u32;
+        Ok(Self {
+            x: (x0, x1),
+            spans,
+            span,
+            size: (width, strip * terrains.len() as u32),
+        })
+    }
+}
+
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     terrains: &[&Terrain],
     trajectories: &[&Trajectory],
-    spans: &[(f64, f64)],
-    span: f64,
-    (x0, x1): (f64, f64),
+    layout: &Layout,
 ) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
+    let (spans, span, (x0, x1)) = (&layout.spans, layout.span, layout.x);
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e:?}");
     root.fill(&WHITE).map_err(err)?;
     let strips = root.split_evenly((terrains.len(), 1));
@@ -136,25 +151,9 @@ where
         let mut chart = ChartBuilder::on(strip)
             .build_cartesian_2d(x0..x1, y0..y0 + span)
             .map_err(err)?;
-        let ground: Vec<(f64, f64)> = terrain
-            .vertices()
-            .iter()
-            .map(|v| (v[0], v[1]))
-            .chain([(terrain.end_x(), y0), (terrain.vertices()[0][0], y0)])
-            .collect();
-        chart
-            .draw_series(std::iter::once(Polygon::new(ground, GROUND.filled())))
-            .map_err(err)?;
-        chart
-            .draw_series(std::iter::once(PathElement::new(
-                terrain
-                    .vertices()
-                    .iter()
-                    .map(|v| (v[0], v[1]))
-                    .collect::<Vec<_>>(),
-                GROUND_EDGE.stroke_width(2),
-            )))
-            .map_err(err)?;
+        let (fill, edge) = ground(terrain, y0);
+        chart.draw_series(std::iter::once(fill)).map_err(err)?;
+        chart.draw_series(std::iter::once(edge)).map_err(err)?;
         for traj in trajectories.iter().filter(|t| t.terrain == terrain.name) {
             for (k, s) in traj.states.iter().enumerate() {
                 if k % FIGURE_EVERY == 0 {
@@ -163,15 +162,7 @@ where
                         .map_err(err)?;
                 }
             }
-            let path: Vec<(f64, f64)> = traj
-                .states
-                .iter()
-                .map(|s| {
-                    let sk = Skeleton::new(&s[..NQ]);
-                    let p = sk.links[0].apply([0.0, 0.5 * TRUNK_LENGTH]);
-                    (p[0], p[1])
-                })
-                .collect();
+            let path: Vec<(f64, f64)> = traj.states.iter().map(trunk_top).collect();
             chart
                 .draw_series(std::iter::once(PathElement::new(path, RED.stroke_width(2))))
                 .map_err(err)?;
@@ -186,6 +177,32 @@ where
     }
     root.present().map_err(err)?;
     Ok(())
+}
+
+/// A point of a chart, in metres.
+type Point = (f64, f64);
+
+/// The ground: filled down to `bottom`, and its edge.
+fn ground(terrain: &Terrain, bottom: f64) -> (Polygon<Point>, PathElement<Point>) {
+    let line: Vec<(f64, f64)> = terrain.vertices().iter().map(|v| (v[0], v[1])).collect();
+    let outline = line
+        .iter()
+        .copied()
+        .chain([
+            (terrain.end_x(), bottom),
+            (terrain.vertices()[0][0], bottom),
+        ])
+        .collect::<Vec<_>>();
+    (
+        Polygon::new(outline, GROUND.filled()),
+        PathElement::new(line, GROUND_EDGE.stroke_width(2)),
+    )
+}
+
+/// The top of the trunk, whose path the pictures draw.
+fn trunk_top(state: &crate::biped::State) -> (f64, f64) {
+    let p = Skeleton::new(&state[..NQ]).links[0].apply([0.0, 0.5 * TRUNK_LENGTH]);
+    (p[0], p[1])
 }
 
 /// The walker as lines, `width` pixels for the legs (twice that for the trunk).
@@ -211,40 +228,28 @@ fn stick_figure(sk: &Skeleton, width: u32) -> Vec<PathElement<(f64, f64)>> {
     lines
 }
 
-/// The still picture of [`render`] as RGB pixels (row-major, 3 bytes a pixel) with its
-/// width and height, for TensorBoard's images.
-pub fn render_rgb(
-    terrains: &[&Terrain],
-    trajectories: &[&Trajectory],
-) -> Result<(Vec<u8>, u32, u32)> {
-    if terrains.is_empty() {
-        bail!("nothing to render");
-    }
-    let (x0, x1) = (-1.0, 10.0);
-    let spans: Vec<(f64, f64)> = terrains
-        .iter()
-        .map(|t| {
-            t.vertices()
-                .iter()
-                .filter(|v| v[0] >= x0 && v[0] <= x1)
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-                    (lo.min(v[1]), hi.max(v[1]))
-                })
-        })
-        .collect();
-    let span = spans.iter().map(|(lo, hi)| hi - lo).fold(0.0, f64::max) + 2.0;
+/// RGB pixels, row-major, 3 bytes a pixel.
+pub struct Rgb {
+    pub pixels: Vec<u8>,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// The still picture of [`render`] as RGB pixels, for TensorBoard's images.
+pub fn render_rgb(terrains: &[&Terrain], trajectories: &[&Trajectory]) -> Result<Rgb> {
     // Half the scale of the files: TensorBoard shows it at a glance.
-    let (width, strip) = (
-        ((x1 - x0) * SCALE / 2.0) as u32,
-        (span * SCALE / 2.0) as u32,
-    );
-    let height = strip * terrains.len() as u32;
+    let layout = Layout::of(terrains, 0.5)?;
+    let (width, height) = layout.size;
     let mut buffer = vec![0u8; (width * height * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buffer, (width, height)).into_drawing_area();
-        draw(root, terrains, trajectories, &spans, span, (x0, x1))?;
+        draw(root, terrains, trajectories, &layout)?;
     }
-    Ok((buffer, width, height))
+    Ok(Rgb {
+        pixels: buffer,
+        width,
+        height,
+    })
 }
 
 /// How an animation plays.
@@ -352,35 +357,10 @@ where
     let mut chart = ChartBuilder::on(root)
         .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(err)?;
-    let ground: Vec<(f64, f64)> = terrain
-        .vertices()
-        .iter()
-        .map(|v| (v[0], v[1]))
-        .chain([
-            (terrain.end_x(), y0 - 1.0),
-            (terrain.vertices()[0][0], y0 - 1.0),
-        ])
-        .collect();
-    chart
-        .draw_series(std::iter::once(Polygon::new(ground, GROUND.filled())))
-        .map_err(err)?;
-    chart
-        .draw_series(std::iter::once(PathElement::new(
-            terrain
-                .vertices()
-                .iter()
-                .map(|v| (v[0], v[1]))
-                .collect::<Vec<_>>(),
-            GROUND_EDGE.stroke_width(2),
-        )))
-        .map_err(err)?;
-    let trunk_path: Vec<(f64, f64)> = trial.states[..=t]
-        .iter()
-        .map(|s| {
-            let p = Skeleton::new(&s[..NQ]).links[0].apply([0.0, 0.5 * TRUNK_LENGTH]);
-            (p[0], p[1])
-        })
-        .collect();
+    let (fill, edge) = ground(terrain, y0 - 1.0);
+    chart.draw_series(std::iter::once(fill)).map_err(err)?;
+    chart.draw_series(std::iter::once(edge)).map_err(err)?;
+    let trunk_path: Vec<(f64, f64)> = trial.states[..=t].iter().map(trunk_top).collect();
     chart
         .draw_series(std::iter::once(PathElement::new(
             trunk_path,

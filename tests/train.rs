@@ -121,11 +121,14 @@ fn fields(buf: &[u8]) -> Vec<(u64, u8, Vec<u8>)> {
     out
 }
 
-/// Every (step, tag, value) scalar of a TensorBoard event file.
-fn read_scalars(path: &Path) -> Vec<(i64, String, f32)> {
+/// Protobuf fields of one message.
+type Fields = Vec<(u64, u8, Vec<u8>)>;
+
+/// Every event of a TensorBoard event file (record lengths and masked CRC-32Cs
+/// checked): its step and the fields of each of its summary values.
+fn events(path: &Path) -> Vec<(i64, Vec<Fields>)> {
     let bytes = std::fs::read(path).unwrap();
-    let mut pos = 0;
-    let mut scalars = Vec::new();
+    let (mut pos, mut out) = (0, Vec::new());
     while pos < bytes.len() {
         let len_bytes = &bytes[pos..pos + 8];
         let len = u64::from_le_bytes(len_bytes.try_into().unwrap()) as usize;
@@ -136,71 +139,71 @@ fn read_scalars(path: &Path) -> Vec<(i64, String, f32)> {
             u32::from_le_bytes(bytes[pos + 12 + len..pos + 16 + len].try_into().unwrap());
         assert_eq!(data_crc, masked(crc32c(data)), "data CRC");
         pos += 16 + len;
-        // Event: 2 = step (int64), 5 = summary.
+        // Event: 2 = step (int64), 5 = summary { 1 = repeated Value }.
         let event = fields(data);
         let step = event
             .iter()
             .find(|f| f.0 == 2)
             .map(|f| i64::from_le_bytes(f.2[..8].try_into().unwrap()))
             .unwrap_or(0);
-        for (_, _, summary) in event.iter().filter(|f| f.0 == 5) {
-            // Summary: 1 = repeated Value { 1 = tag, 2 = simple_value }.
-            for (_, _, value) in fields(summary).iter().filter(|f| f.0 == 1) {
-                let v = fields(value);
-                let tag = v
-                    .iter()
-                    .find(|f| f.0 == 1)
-                    .map(|f| String::from_utf8(f.2.clone()).unwrap());
-                let x = v
-                    .iter()
-                    .find(|f| f.0 == 2)
-                    .map(|f| f32::from_le_bytes(f.2[..4].try_into().unwrap()));
-                if let (Some(tag), Some(x)) = (tag, x) {
-                    scalars.push((step, tag, x));
-                }
-            }
-        }
-    }
-    scalars
-}
-
-/// Every (step, tag, encoded PNG) image of a TensorBoard event file.
-fn read_images(path: &Path) -> Vec<(i64, String, Vec<u8>)> {
-    let bytes = std::fs::read(path).unwrap();
-    let (mut pos, mut images) = (0, Vec::new());
-    while pos < bytes.len() {
-        let len = u64::from_le_bytes(bytes[pos..pos + 8].try_into().unwrap()) as usize;
-        let event = fields(&bytes[pos + 12..pos + 12 + len]);
-        pos += 16 + len;
-        let step = event
+        let values = event
             .iter()
-            .find(|f| f.0 == 2)
-            .map(|f| i64::from_le_bytes(f.2[..8].try_into().unwrap()))
-            .unwrap_or(0);
-        for (_, _, summary) in event.iter().filter(|f| f.0 == 5) {
-            // Summary.Value { 1 = tag, 4 = Image { 4 = encoded_image_string } }.
-            for (_, _, value) in fields(summary).iter().filter(|f| f.0 == 1) {
-                let v = fields(value);
-                let tag = v.iter().find(|f| f.0 == 1);
-                let image = v.iter().find(|f| f.0 == 4 && f.1 == 2);
-                if let (Some(tag), Some(image)) = (tag, image) {
-                    let png = fields(&image.2).into_iter().find(|f| f.0 == 4).unwrap().2;
-                    images.push((step, String::from_utf8(tag.2.clone()).unwrap(), png));
-                }
-            }
-        }
+            .filter(|f| f.0 == 5)
+            .flat_map(|(_, _, summary)| fields(summary))
+            .filter(|f| f.0 == 1)
+            .map(|(_, _, value)| fields(&value))
+            .collect();
+        out.push((step, values));
     }
-    images
+    out
 }
 
-/// A PNG's width and height, from its header.
-fn png_size(png: &[u8]) -> (u32, u32) {
-    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "a PNG signature");
-    assert_eq!(&png[12..16], b"IHDR");
-    (
-        u32::from_be_bytes(png[16..20].try_into().unwrap()),
-        u32::from_be_bytes(png[20..24].try_into().unwrap()),
-    )
+/// The tag of a summary value (field 1) and its field `number` of wire type `wire`.
+fn tagged(value: &Fields, number: u64, wire: u8) -> Option<(String, Vec<u8>)> {
+    let tag = value.iter().find(|f| f.0 == 1)?;
+    let field = value.iter().find(|f| f.0 == number && f.1 == wire)?;
+    Some((String::from_utf8(tag.2.clone()).unwrap(), field.2.clone()))
+}
+
+/// Every (step, tag, value) scalar (Value field 2, simple_value) of an event file.
+fn read_scalars(path: &Path) -> Vec<(i64, String, f32)> {
+    events(path)
+        .into_iter()
+        .flat_map(|(step, values)| {
+            values.into_iter().filter_map(move |v| {
+                let (tag, x) = tagged(&v, 2, 5)?;
+                Some((step, tag, f32::from_le_bytes(x[..4].try_into().unwrap())))
+            })
+        })
+        .collect()
+}
+
+/// Every (step, tag, encoded PNG) image (Value field 4, Image { 4 = encoded image }).
+fn read_images(path: &Path) -> Vec<(i64, String, Vec<u8>)> {
+    events(path)
+        .into_iter()
+        .flat_map(|(step, values)| {
+            values.into_iter().filter_map(move |v| {
+                let (tag, image) = tagged(&v, 4, 2)?;
+                let png = fields(&image).into_iter().find(|f| f.0 == 4)?.2;
+                Some((step, tag, png))
+            })
+        })
+        .collect()
+}
+
+/// A PNG's width and height, decoded whole (every pixel read).
+fn png_size(bytes: &[u8]) -> (u32, u32) {
+    let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
+        .read_info()
+        .expect("a PNG");
+    let mut pixels = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut pixels).expect("its pixels decode");
+    assert!(
+        pixels.iter().any(|&p| p != pixels[0]),
+        "not a blank picture"
+    );
+    (info.width, info.height)
 }
 
 fn event_file(dir: &Path) -> PathBuf {

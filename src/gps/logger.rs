@@ -68,15 +68,14 @@ impl Logger {
 
     fn add_scalars(&mut self, record: &Metrics) {
         for (tag, v) in &record.values {
-            self.tb.add_summary(
-                tensorboard_rs::summary::scalar(tag, *v as f32),
-                record.step,
-            );
+            self.tb
+                .add_summary(tensorboard_rs::summary::scalar(tag, *v as f32), record.step);
         }
     }
 
     /// Adds a picture (RGB pixels, row-major) at `step` to the event file.
-    pub fn image(&mut self, tag: &str, step: usize, rgb: &[u8], width: u32, height: u32) {
+    pub fn image(&mut self, tag: &str, step: usize, picture: &crate::render::Rgb) {
+        let (rgb, width, height) = (&picture.pixels, picture.width, picture.height);
         // tensorboard-rs reads `dim` as [3, width, height] of row-major RGB, and writes
         // the two sizes into the summary swapped: set them right.
         let mut summary =

@@ -123,8 +123,8 @@ impl Setup {
 
 impl Setup {
     /// Pictures of `policy`'s first evaluation trial on the first training and the first
-    /// test terrain, as (TensorBoard tag, RGB pixels, width, height).
-    pub fn rollout_pictures(&self, policy: &Policy) -> Result<Vec<(String, Vec<u8>, u32, u32)>> {
+    /// test terrain, with their TensorBoard tags.
+    pub fn rollout_pictures(&self, policy: &Policy) -> Result<Vec<(String, crate::render::Rgb)>> {
         let inference = InferencePolicy::new(&snapshot(policy, &self.eval_device));
         let mut out = Vec::new();
         for (tag, terrain) in [
@@ -139,8 +139,8 @@ impl Setup {
                 &self.rollout,
                 EVAL_SEED,
             )?;
-            let (rgb, w, h) = crate::render::render_rgb(&[terrain.as_ref()], &[&trials[0]])?;
-            out.push((format!("{tag}/{}", terrain.name), rgb, w, h));
+            let rgb = crate::render::render_rgb(&[terrain.as_ref()], &[&trials[0]])?;
+            out.push((format!("{tag}/{}", terrain.name), rgb));
         }
         Ok(out)
     }

@@ -232,8 +232,8 @@ fn resume(
 
 /// θ*'s rollouts on a training and a test terrain, into TensorBoard's images at `step`.
 fn log_pictures(setup: &Setup, logger: &mut Logger, theta: &Policy, step: usize) -> Result<()> {
-    for (tag, rgb, w, h) in setup.rollout_pictures(theta)? {
-        logger.image(&tag, step, &rgb, w, h);
+    for (tag, picture) in setup.rollout_pictures(theta)? {
+        logger.image(&tag, step, &picture);
     }
     Ok(())
 }
