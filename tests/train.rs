@@ -694,6 +694,11 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         "learning_rat",
     );
     fails_with(&train(&["--config", "no-such-experiment"]), "not found");
+    let valid = smoke_config(&dir, "");
+    fails_with(
+        &train(&["--config", valid.to_str().unwrap(), "--out", "reference"]),
+        "reserved",
+    );
     let path = dir.join("bad-value.toml");
     let text = std::fs::read_to_string(root().join("experiments/smoke.toml"))
         .unwrap()

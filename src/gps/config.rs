@@ -265,6 +265,10 @@ impl TrainConfig {
             "name must be non-empty and use only letters, digits, '-', '_' and '.', got '{}'",
             self.name
         );
+        ensure!(
+            self.name != "reference",
+            "the run name 'reference' is reserved: models/reference/ holds the trained models that ship with the repository"
+        );
         self.policy.validate().context("in [policy]")?;
         self.train_terrains.names()?;
         ensure!(!self.val_terrains.is_empty(), "val_terrains is empty");
