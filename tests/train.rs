@@ -714,8 +714,16 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         &train(&["--config", path.to_str().unwrap()]),
         "minibatch_steps",
     );
-    // --describe works on every experiment.
-    for name in ["deep50.toml", "rnn20", "shallow100-relu"] {
+    // Every committed experiment parses, validates and builds its network.
+    let mut names: Vec<String> = std::fs::read_dir(root().join("experiments"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".toml") && !n.starts_with("simbicon"))
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), 13, "{names:?}");
+    for name in &names {
         let out = train(&["--config", name, "--describe"]);
         ok(&out);
         assert!(last_json(&out)["weights_and_biases"].as_u64().unwrap() > 1000);
