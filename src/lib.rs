@@ -15,6 +15,7 @@ pub mod evaluation;
 pub mod fpu;
 pub mod gps;
 pub mod io;
+pub mod memory;
 pub mod plot;
 pub mod policy;
 pub mod render;

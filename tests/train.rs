@@ -242,10 +242,11 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
         assert!(json.get(key).is_some(), "missing {key}: {json}");
     }
     assert_eq!(json["iterations"], 3);
-    assert!(
-        json["final_estimate"].as_f64().unwrap() > json["initial_estimate"].as_f64().unwrap(),
-        "GPS should improve on the supervised initialization: {json}"
-    );
+    // GPS found a better policy by its own criterion: some candidate was accepted, its
+    // estimate above θ*'s on that iteration's samples. (The final and initial estimates
+    // are on the final sample set, which θ* was not chosen on: they may go either way.)
+    let best = json["best_iteration"].as_u64().unwrap() as usize;
+    assert!(best >= 1, "GPS accepted no candidate: {json}");
 
     // The event file, read independently of the writer.
     let logdir = PathBuf::from(json["logdir"].as_str().unwrap());
@@ -313,6 +314,14 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     // The plain-text record holds the same numbers.
     let jsonl = std::fs::read_to_string(logdir.join("metrics.jsonl")).unwrap();
     assert_eq!(jsonl.lines().count(), 4);
+    let accepted: serde_json::Value =
+        serde_json::from_str(jsonl.lines().nth(best).unwrap()).unwrap();
+    assert_eq!(accepted["gps/accepted"], 1.0, "{accepted}");
+    assert!(
+        accepted["gps/estimated_return"].as_f64().unwrap()
+            > accepted["gps/best_estimated_return"].as_f64().unwrap(),
+        "{accepted}"
+    );
     let last: serde_json::Value = serde_json::from_str(jsonl.lines().last().unwrap()).unwrap();
     let tb_wr = scalars.iter().rfind(|s| s.1 == "gps/wr").unwrap().2;
     assert!(

@@ -564,6 +564,7 @@ fn policy(arch: &str, calls: usize, backend: gps_biped::backend::Backend) -> Res
 }
 
 fn main() -> ExitCode {
+    gps_biped::memory::retain_freed_memory();
     let args = Args::parse();
     if let Err(e) = args.data.apply() {
         return gps_biped::cli::finish(Err(e));

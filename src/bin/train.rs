@@ -107,5 +107,6 @@ fn run(args: Args) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    gps_biped::memory::retain_freed_memory();
     gps_biped::cli::finish(run(Args::parse()))
 }

@@ -6,6 +6,7 @@
 
 pub mod inference;
 pub mod network;
+pub mod units;
 
 use std::path::{Path, PathBuf};
 

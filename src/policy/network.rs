@@ -7,10 +7,9 @@
 
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation;
 use burn::tensor::{Device, Tensor};
 
-use super::{Activation, Architecture, PolicyConfig};
+use super::{Activation, Architecture, PolicyConfig, units};
 use crate::biped::ACTION_DIM;
 use crate::task::FEATURE_DIM;
 
@@ -58,17 +57,28 @@ impl PolicyConfig {
 }
 
 impl PolicyNet {
-    /// The hidden units. Softplus units are computed as `log σ(z) = −softplus(−z)`:
-    /// a softplus unit with its input and output negated, which the neighbouring layers'
-    /// weights absorb exactly (negate the layer's weights and bias and the next layer's
-    /// weights), so the nets are the same function class with the same parameters up to
-    /// sign. Burn fuses `log σ` and its derivative into single passes; its `softplus` is
-    /// seven tensor operations, and this is the training's hottest loop.
-    fn act<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        match self.activation {
-            Activation::Softplus => activation::log_sigmoid(x),
-            Activation::Relu => activation::relu(x),
+    /// A hidden layer: `a(z W + b)` for a `z` `[rows, in]`, the bias and unit fused
+    /// into one operation (see [`super::units`]). Softplus units are computed as
+    /// `log σ(s) = −softplus(−s)`: a softplus unit with its input and output negated,
+    /// which the neighbouring layers' weights absorb exactly (negate the layer's weights
+    /// and bias and the next layer's weights), so the nets are the same function class
+    /// with the same parameters up to sign.
+    fn hidden_layer(
+        &self,
+        layer: &Linear,
+        input: Tensor<2>,
+        recurrent: Option<Tensor<2>>,
+    ) -> Tensor<2> {
+        let mut z = input.matmul(layer.weight.val());
+        if let Some(r) = recurrent {
+            z = z + r;
         }
+        let bias = layer
+            .bias
+            .as_ref()
+            .expect("hidden layers have a bias")
+            .val();
+        units::bias_activation(z, bias, self.activation)
     }
 
     pub fn is_recurrent(&self) -> bool {
@@ -91,7 +101,8 @@ impl PolicyNet {
                 // which over T slices would cost O(T²).
                 for t in 0..t_len {
                     let x_t = flat.clone().narrow(0, t * n, n);
-                    state = self.act(self.hidden[0].forward(x_t) + u.forward(state));
+                    let recurrent = state.matmul(u.weight.val());
+                    state = self.hidden_layer(&self.hidden[0], x_t, Some(recurrent));
                     states.push(state.clone());
                 }
                 Tensor::stack::<3>(states, 0).reshape([t_len * n, h])
@@ -99,7 +110,7 @@ impl PolicyNet {
             _ => self
                 .hidden
                 .iter()
-                .fold(flat, |z, layer| self.act(layer.forward(z))),
+                .fold(flat, |z, layer| self.hidden_layer(layer, z, None)),
         };
         self.output.forward(hidden).reshape([t_len, n, ACTION_DIM])
     }
