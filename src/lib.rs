@@ -14,6 +14,7 @@ pub mod ddp;
 pub mod evaluation;
 pub mod fpu;
 pub mod gps;
+pub mod grid;
 pub mod io;
 pub mod memory;
 pub mod plot;

@@ -94,6 +94,23 @@ enum What {
         #[arg(long, default_value_t = 1)]
         chunks: usize,
     },
+    /// Steps per second of the supervised initialization's optimizer: Adam on random
+    /// minibatches of time steps (the deep 50 config's 4096) out of 560 000.
+    Fit {
+        #[arg(long, default_value = "deep50")]
+        arch: String,
+        #[arg(long, value_enum, default_value = "softplus")]
+        activation: ActivationArg,
+        #[arg(long, default_value_t = 4096)]
+        minibatch_steps: usize,
+        #[arg(long, default_value_t = 300)]
+        steps: usize,
+        #[arg(long, value_enum, default_value = "flex")]
+        device: gps_biped::backend::Backend,
+        /// Run the network on this many column chunks in parallel threads (as `train`).
+        #[arg(long, default_value_t = 2)]
+        chunks: usize,
+    },
     /// Policy evaluations per second for rollouts: the nalgebra copy against the Burn
     /// module called on one state at a time.
     Policy {
@@ -520,6 +537,76 @@ fn gps(
     Ok(())
 }
 
+fn fit(
+    arch: &str,
+    activation: ActivationArg,
+    size: usize,
+    steps: usize,
+    backend: gps_biped::backend::Backend,
+    chunks: usize,
+) -> Result<()> {
+    use gps_biped::gps::optimizer::{Method, OptimizerConfig, minimize_stochastic};
+    anyhow::ensure!(
+        size > 0 && steps > 0 && (1..=size).contains(&chunks),
+        "--minibatch-steps and --steps must be positive, --chunks between 1 and --minibatch-steps"
+    );
+    let config = policy_config(arch, activation)?;
+    anyhow::ensure!(
+        config.architecture != Architecture::Recurrent,
+        "minibatches of time steps are for feed-forward nets"
+    );
+    let device = backend.autodiff_device()?;
+    device.seed(0);
+    let net = config.init_net(&device);
+    // 800 guiding samples × 700 steps, as one-step trajectories.
+    let (batch, _) = synthetic(560_000, 1, 1, &device)?;
+    let optimizer = OptimizerConfig {
+        method: Method::Adam,
+        iterations: steps,
+        learning_rate: 1e-3,
+        ..OptimizerConfig::default()
+    };
+    use rand::SeedableRng;
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(3);
+    let start = Instant::now();
+    minimize_stochastic(&optimizer, net, |m, _| {
+        let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, batch.count, size)
+            .into_iter()
+            .map(|i| i as i64)
+            .collect();
+        let index =
+            Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(chosen, [size]), &device);
+        let mini = batch.columns(index);
+        loss_and_gradient_by_chunks(
+            m,
+            &mini.split(chunks),
+            |m, c| m.log_prob(c.features.clone(), c.actions.clone()),
+            gps_biped::gps::supervised_loss,
+        )
+    })?;
+    let seconds = start.elapsed().as_secs_f64() / steps as f64;
+    println!(
+        "{arch}: one Adam step on {size} time steps in {:.2} ms on {}",
+        seconds * 1e3,
+        backend.name()
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "fit",
+            "arch": arch,
+            "activation": format!("{activation:?}").to_lowercase(),
+            "device": backend.name(),
+            "minibatch_steps": size,
+            "steps": steps,
+            "chunks": chunks,
+            "seconds_per_step": seconds,
+            "threads": rayon::current_num_threads(),
+        })
+    );
+    Ok(())
+}
+
 fn policy(arch: &str, calls: usize, backend: gps_biped::backend::Backend) -> Result<()> {
     anyhow::ensure!(calls > 0, "--calls must be at least 1");
     let config = PolicyConfig::preset(arch)?;
@@ -605,6 +692,14 @@ fn main() -> ExitCode {
             flush_denormals,
             chunks,
         ),
+        What::Fit {
+            arch,
+            activation,
+            minibatch_steps,
+            steps,
+            device,
+            chunks,
+        } => fit(&arch, activation, minibatch_steps, steps, device, chunks),
         What::Policy {
             arch,
             calls,

@@ -96,7 +96,7 @@ fn supervised_fit(
             )
             .context("supervised initialization")?
         } else {
-            let chunks = batch.split(rayon::current_num_threads());
+            let chunks = batch.split(super::objective::CHUNKS);
             minimize_with(config, policy.net, |m| {
                 progress.inc();
                 loss_and_gradient_by_chunks(
@@ -142,7 +142,13 @@ fn fit_minibatches(
             &setup.device,
         );
         let mini = batch.columns(index);
-        masked_supervised_loss(log_prob(m, norm, &mini), mini.mask.as_ref())
+        // Both cores on every step: the minibatch's columns in parallel chunks.
+        loss_and_gradient_by_chunks(
+            m,
+            &mini.split(super::objective::CHUNKS),
+            |m, c| log_prob(m, norm, c),
+            |log_pi| masked_supervised_loss(log_pi, mini.mask.as_ref()),
+        )
     })?;
     report.final_loss = masked_supervised_loss(log_prob(&net, norm, batch), batch.mask.as_ref())
         .into_scalar::<f64>();

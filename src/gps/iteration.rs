@@ -147,7 +147,7 @@ fn optimize_phi(
     // the same at every scale (LBFGS does not care).
     let scale = (set.steps * importance.groups.len()) as f64;
     let progress = Progress::new(setup.config.optimizer.iterations as u64, "optimize Φ");
-    let chunks = batch.split(rayon::current_num_threads());
+    let chunks = batch.split(super::objective::CHUNKS);
     let jacobian = norm.log_jacobian();
     let (net, report) = minimize_with(&setup.config.optimizer, start.net.clone(), |m| {
         progress.inc();

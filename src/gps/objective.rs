@@ -148,6 +148,11 @@ pub fn masked_supervised_loss(log_pi: Tensor<2>, mask: Option<&Tensor<2>>) -> Te
     }
 }
 
+/// Column chunks the network runs on in [`loss_and_gradient_by_chunks`]: fixed, not the
+/// number of threads, so that a run's numbers do not depend on the cores it ran on (the
+/// chunks' sums round differently); 2 is what `train` ran with on 2 cores before.
+pub const CHUNKS: usize = 2;
+
 /// A loss `f(log π)` of the log-likelihoods of every sample, and its gradient, with the
 /// network run on column chunks of the batch in parallel threads: each chunk's forward
 /// pass and backward pass run on their own thread, and only the cheap `f` sees all

@@ -221,19 +221,17 @@ pub fn minimize_with(
 pub fn minimize_stochastic(
     config: &OptimizerConfig,
     mut net: PolicyNet,
-    mut batch_loss: impl FnMut(&PolicyNet, usize) -> Tensor<1>,
+    mut batch_loss_and_gradient: impl FnMut(&PolicyNet, usize) -> (f64, GradientsParams),
 ) -> Result<(PolicyNet, OptimizeReport)> {
     config.validate()?;
     let mut optim = first_order(config)?;
     let mut losses = Vec::with_capacity(config.iterations);
     for step in 0..config.iterations {
-        let l = batch_loss(&net, step);
-        let value = l.clone().into_scalar::<f64>();
+        let (value, grads) = batch_loss_and_gradient(&net, step);
         if !value.is_finite() {
             bail!("the objective is not finite at step {step} of optimization ({value})");
         }
         losses.push(value);
-        let grads = GradientsParams::from_grads(l.backward(), &net);
         net = optim.step(config.learning_rate_at(step), net, grads);
     }
     let tail = &losses[losses.len().saturating_sub(10)..];

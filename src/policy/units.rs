@@ -307,7 +307,9 @@ fn backward_kernel(
             let y: &[f32] = y.as_slice().expect("contiguous");
             let mut dz = owned_contiguous(grad);
             let width = BLOCK_ROWS * h.max(1);
-            let db = dz
+            // Per-block partial sums, added in block order: the same bits whatever the
+            // threads.
+            let partials: Vec<Vec<f64>> = dz
                 .storage_mut::<f32>()
                 .par_chunks_mut(width)
                 .zip(y.par_chunks(width))
@@ -321,13 +323,11 @@ fn backward_kernel(
                     }
                     sums
                 })
-                .reduce(
-                    || vec![0f64; h],
-                    |mut a, b| {
-                        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-                        a
-                    },
-                );
+                .collect();
+            let mut db = vec![0f64; h];
+            for p in &partials {
+                db.iter_mut().zip(p).for_each(|(a, b)| *a += b);
+            }
             let db: Vec<f32> = db.into_iter().map(|v| v as f32).collect();
             (dz, FlexTensor::from_data(TensorData::new(db, [h])))
         }
@@ -351,8 +351,9 @@ fn backward_kernel(
 }
 
 /// `exp`, `log1p` and `expm1` for f32 without branches, so that loops over them
-/// vectorize, compiled for AVX-512, AVX2+FMA and the baseline and chosen at run time.
-/// Cephes' polynomials (about 1 ulp); no denormal is ever produced.
+/// vectorize, compiled for AVX-512 and AVX2 (both with FMA: the polynomials use
+/// `mul_add`) and the baseline (where `mul_add` is a libm call: slow, same values), chosen
+/// at run time. Cephes' polynomials (about 1 ulp); no denormal is ever produced.
 mod simd {
     /// `exp(x)` for `x ≤ 0`, clamped below at −87 so the result stays a normal float.
     #[inline(always)]
@@ -362,11 +363,11 @@ mod simd {
         let n = (x * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
         let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
         let mut p = 1.987_569_1e-4_f32;
-        p = p * r + 1.398_199_9e-3;
-        p = p * r + 8.333_452e-3;
-        p = p * r + 4.166_579_6e-2;
-        p = p * r + 1.666_666_5e-1;
-        p = p * r + 5.000_000_1e-1;
+        p = p.mul_add(r, 1.398_199_9e-3);
+        p = p.mul_add(r, 8.333_452e-3);
+        p = p.mul_add(r, 4.166_579_6e-2);
+        p = p.mul_add(r, 1.666_666_5e-1);
+        p = p.mul_add(r, 0.5);
         let e = p * r * r + r + 1.0;
         e * f32::from_bits(((n as i32 + 127) << 23) as u32)
     }
@@ -380,14 +381,14 @@ mod simd {
         let x = m - 1.0;
         let z = x * x;
         let mut y = 7.037_683_6e-2_f32;
-        y = y * x - 1.151_461e-1;
-        y = y * x + 1.167_699_9e-1;
-        y = y * x - 1.242_014_1e-1;
-        y = y * x + 1.424_932_3e-1;
-        y = y * x - 1.666_805_7e-1;
-        y = y * x + 2.000_071_4e-1;
-        y = y * x - 2.499_999_4e-1;
-        y = y * x + 3.333_333_1e-1;
+        y = y.mul_add(x, -1.151_461e-1);
+        y = y.mul_add(x, 1.167_699_9e-1);
+        y = y.mul_add(x, -1.242_014_1e-1);
+        y = y.mul_add(x, 1.424_932_3e-1);
+        y = y.mul_add(x, -1.666_805_7e-1);
+        y = y.mul_add(x, 2.000_071_4e-1);
+        y = y.mul_add(x, -2.499_999_4e-1);
+        y = y.mul_add(x, 3.333_333e-1);
         y = y * x * z;
         y += -2.121_944_4e-4 * e;
         y += -0.5 * z;
@@ -415,12 +416,12 @@ mod simd {
     #[inline(always)]
     pub fn exp_m1_nonpositive(y: f32) -> f32 {
         let mut p = 1.0 / 40_320.0_f32;
-        p = p * y + 1.0 / 5040.0;
-        p = p * y + 1.0 / 720.0;
-        p = p * y + 1.0 / 120.0;
-        p = p * y + 1.0 / 24.0;
-        p = p * y + 1.0 / 6.0;
-        p = p * y + 0.5;
+        p = p.mul_add(y, 1.0 / 5040.0);
+        p = p.mul_add(y, 1.0 / 720.0);
+        p = p.mul_add(y, 1.0 / 120.0);
+        p = p.mul_add(y, 1.0 / 24.0);
+        p = p.mul_add(y, 1.0 / 6.0);
+        p = p.mul_add(y, 0.5);
         let near = (p * y + 1.0) * y;
         if y > -0.346_573_6 {
             near
@@ -437,7 +438,7 @@ mod simd {
                 fn generic($($arg: $ty),*) $body
                 #[cfg(target_arch = "x86_64")]
                 {
-                    #[target_feature(enable = "avx512f")]
+                    #[target_feature(enable = "avx512f,fma")]
                     fn avx512($($arg: $ty),*) { generic($($arg),*) }
                     #[target_feature(enable = "avx2,fma")]
                     fn avx2($($arg: $ty),*) { generic($($arg),*) }

@@ -1,0 +1,387 @@
+//! Many trainings: `grid run experiments/grids/paper.toml` trains every cell of a grid
+//! (N at a time, skipping finished cells, resuming interrupted ones), `grid report`
+//! aggregates them into a table and a Figure-2 chart, `grid slurm` writes a job array
+//! for a Slurm cluster, `grid list` shows the cells and where each stands.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail, ensure};
+use clap::{Parser, Subcommand};
+use gps_biped::grid::{Grid, Status, report};
+
+#[derive(Parser, Debug)]
+#[command(about = "Run, report and schedule grids of GPS trainings")]
+struct Args {
+    #[command(flatten)]
+    data: gps_biped::cli::DataDir,
+    #[command(subcommand)]
+    what: What,
+}
+
+#[derive(clap::Args, Debug)]
+struct GridArgs {
+    /// The grid file (e.g. experiments/grids/paper.toml).
+    file: PathBuf,
+    /// Where the cells live (default runs/grid/<grid name>).
+    #[arg(long)]
+    root: Option<PathBuf>,
+}
+
+#[derive(Subcommand, Debug)]
+enum What {
+    /// Train the cells: all of them, `--jobs` at a time, or one (`--task-index`).
+    Run {
+        #[command(flatten)]
+        grid: GridArgs,
+        /// Cells trained at once (default: what the cores and memory hold, 2 cores and
+        /// 4 GB each).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Train only the cell with this index (0-based, the order of `grid list`), in
+        /// this process: what each task of a Slurm job array runs.
+        #[arg(long)]
+        task_index: Option<usize>,
+    },
+    /// List the cells in order with their status.
+    List {
+        #[command(flatten)]
+        grid: GridArgs,
+    },
+    /// Aggregate the finished cells: results.json, table.md, chart.png/.svg and each
+    /// cell's best checkpoint.
+    Report {
+        #[command(flatten)]
+        grid: GridArgs,
+        /// Output directory (default experiments/results/<grid name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Write a Slurm job array (one cell per task) and the report as a dependent job.
+    Slurm {
+        #[command(flatten)]
+        grid: GridArgs,
+        /// Most tasks running at once (`--array=0-(n-1)%K`).
+        #[arg(long, default_value_t = 16)]
+        max_parallel: usize,
+        #[arg(long, default_value_t = 2)]
+        cpus_per_task: usize,
+        #[arg(long, default_value_t = 4)]
+        mem_gb: usize,
+        /// Time limit per task (Slurm's format).
+        #[arg(long, default_value = "04:00:00")]
+        time: String,
+        /// Where the scripts go (default <root>/slurm).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Where the report goes (default experiments/results/<grid name>).
+        #[arg(long)]
+        report_out: Option<PathBuf>,
+    },
+}
+
+fn main() -> ExitCode {
+    gps_biped::memory::retain_freed_memory();
+    gps_biped::cli::finish(run(Args::parse()))
+}
+
+fn run(args: Args) -> Result<()> {
+    args.data.apply()?;
+    match args.what {
+        What::Run {
+            grid,
+            jobs,
+            task_index,
+        } => {
+            let g = Grid::load(&grid.file, grid.root.clone())?;
+            match task_index {
+                Some(i) => {
+                    let r = g.run_cell(i)?;
+                    println!("{}", serde_json::to_string(&r)?);
+                    Ok(())
+                }
+                None => run_all(&g, &grid, jobs),
+            }
+        }
+        What::List { grid } => {
+            let g = Grid::load(&grid.file, grid.root)?;
+            for (i, cell) in g.cells.iter().enumerate() {
+                let status = match g.status(cell)? {
+                    Status::New => "new".to_string(),
+                    Status::Started => "started".to_string(),
+                    Status::Done(r) => format!(
+                        "done: train {:.2}, val {:.2}, test {:.2}, {:.0} s",
+                        r.train_success, r.val_success, r.test_success, r.seconds
+                    ),
+                };
+                println!("{i:>3}  {:<28} {status}", cell.id);
+            }
+            Ok(())
+        }
+        What::Report { grid, out } => {
+            let g = Grid::load(&grid.file, grid.root)?;
+            let out = out.unwrap_or_else(|| PathBuf::from("experiments/results").join(&g.name));
+            let (done, total) = report::write(&g, &out)?;
+            println!("{done} of {total} cells reported in {}", out.display());
+            println!(
+                "{}",
+                serde_json::json!({"grid": g.name, "cells_finished": done, "cells_total": total, "out": out})
+            );
+            Ok(())
+        }
+        What::Slurm {
+            grid,
+            max_parallel,
+            cpus_per_task,
+            mem_gb,
+            time,
+            out,
+            report_out,
+        } => slurm(
+            &grid,
+            max_parallel,
+            cpus_per_task,
+            mem_gb,
+            &time,
+            out,
+            report_out,
+        ),
+    }
+}
+
+/// The command line that trains cell `index` in a process of its own.
+fn cell_command(grid: &GridArgs, root: &Path, index: usize) -> Result<Command> {
+    let mut cmd = Command::new(std::env::current_exe()?);
+    if let Ok(data) = gps_biped::data::dir() {
+        cmd.arg("--data-dir").arg(data);
+    }
+    cmd.arg("run")
+        .arg(&grid.file)
+        .arg("--root")
+        .arg(root)
+        .arg("--task-index")
+        .arg(index.to_string());
+    Ok(cmd)
+}
+
+fn default_jobs() -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let memory_gb = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|m| {
+            m.lines()
+                .find(|l| l.starts_with("MemAvailable:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(4.0, |kb| kb / 1e6);
+    (cores / 2).min((memory_gb / 4.0) as usize).max(1)
+}
+
+/// Trains every unfinished cell, `jobs` processes at a time, each with its share of the
+/// cores; prints the progress whenever a cell ends. A failed cell does not stop the
+/// others; the command fails at the end if any did.
+fn run_all(g: &Grid, args: &GridArgs, jobs: Option<usize>) -> Result<()> {
+    let jobs = jobs.unwrap_or_else(default_jobs);
+    ensure!(jobs >= 1, "--jobs must be at least 1");
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = (cores / jobs).max(1);
+    let mut todo: Vec<usize> = Vec::new();
+    let mut done = 0usize;
+    for (i, cell) in g.cells.iter().enumerate() {
+        match g.status(cell)? {
+            Status::Done(_) => done += 1,
+            _ => todo.push(i),
+        }
+    }
+    println!(
+        "grid {}: {} cells, {done} finished, {} to train, {jobs} at a time ({threads} threads each); logs in {}/<cell>/train.log",
+        g.name,
+        g.cells.len(),
+        todo.len(),
+        g.root.display()
+    );
+    todo.reverse();
+    let start = Instant::now();
+    let mut running: Vec<(usize, Child, Instant)> = Vec::new();
+    let mut durations: Vec<f64> = Vec::new();
+    let mut failed: Vec<String> = Vec::new();
+    loop {
+        while running.len() < jobs {
+            let Some(i) = todo.pop() else { break };
+            let cell = &g.cells[i];
+            let dir = g.cell_dir(cell);
+            std::fs::create_dir_all(&dir)?;
+            let log = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(dir.join("train.log"))?;
+            let mut cmd = cell_command(args, &g.root, i)?;
+            cmd.env("RAYON_NUM_THREADS", threads.to_string())
+                .stdin(Stdio::null())
+                .stdout(log.try_clone()?)
+                .stderr(log);
+            die_with_parent(&mut cmd);
+            let child = cmd
+                .spawn()
+                .with_context(|| format!("cannot start cell {}", cell.id))?;
+            running.push((i, child, Instant::now()));
+        }
+        if running.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        let mut k = 0;
+        while k < running.len() {
+            if let Some(status) = running[k].1.try_wait()? {
+                let (i, _, began) = running.remove(k);
+                let id = &g.cells[i].id;
+                if status.success() {
+                    done += 1;
+                    durations.push(began.elapsed().as_secs_f64());
+                } else {
+                    failed.push(id.clone());
+                }
+                let left = todo.len() + running.len();
+                let eta = if durations.is_empty() {
+                    "unknown".to_string()
+                } else {
+                    let mut d = durations.clone();
+                    d.sort_by(f64::total_cmp);
+                    let per = d[d.len() / 2];
+                    format!("{:.0} min", per * left as f64 / jobs as f64 / 60.0)
+                };
+                println!(
+                    "{} {id}: {done} done, {} running, {} left, {} failed; {:.0} min so far, about {eta} to go",
+                    if status.success() {
+                        "finished"
+                    } else {
+                        "FAILED"
+                    },
+                    running.len(),
+                    todo.len(),
+                    failed.len(),
+                    start.elapsed().as_secs_f64() / 60.0
+                );
+            } else {
+                k += 1;
+            }
+        }
+    }
+    if !failed.is_empty() {
+        bail!(
+            "{} cells failed (see their train.log): {}",
+            failed.len(),
+            failed.join(", ")
+        );
+    }
+    println!(
+        "{}",
+        serde_json::json!({"grid": g.name, "cells_finished": done, "cells_total": g.cells.len()})
+    );
+    Ok(())
+}
+
+/// A cell's process is killed with the runner, so no orphan keeps training a cell that
+/// a later runner would resume.
+fn die_with_parent(cmd: &mut Command) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: prctl is async-signal-safe and touches only the child.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                Ok(())
+            });
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn slurm(
+    args: &GridArgs,
+    max_parallel: usize,
+    cpus: usize,
+    mem_gb: usize,
+    time: &str,
+    out: Option<PathBuf>,
+    report_out: Option<PathBuf>,
+) -> Result<()> {
+    ensure!(
+        max_parallel >= 1 && cpus >= 1 && mem_gb >= 1,
+        "--max-parallel, --cpus-per-task and --mem-gb must be positive"
+    );
+    let g = Grid::load(&args.file, args.root.clone())?;
+    let abs = |p: &Path| -> Result<PathBuf> {
+        std::path::absolute(p).with_context(|| format!("cannot resolve {}", p.display()))
+    };
+    let root = abs(&g.root)?;
+    let out = out.unwrap_or_else(|| root.join("slurm"));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let out = abs(&out)?;
+    let report_out =
+        abs(&report_out.unwrap_or_else(|| PathBuf::from("experiments/results").join(&g.name)))?;
+    let exe = std::env::current_exe()?;
+    let cwd = std::env::current_dir()?;
+    let file = abs(&args.file)?;
+    let data = match gps_biped::data::dir() {
+        Ok(d) => format!(" --data-dir '{}'", abs(&d)?.display()),
+        Err(_) => String::new(),
+    };
+    let n = g.cells.len();
+    let header = |name: &str, extra: &str| {
+        format!(
+            "#!/bin/bash\n#SBATCH --job-name=gps-{}-{name}\n#SBATCH --cpus-per-task={cpus}\n#SBATCH --mem={mem_gb}G\n#SBATCH --time={time}\n{extra}cd '{}'\nexport RAYON_NUM_THREADS=$SLURM_CPUS_PER_TASK\n",
+            g.name,
+            cwd.display()
+        )
+    };
+    let array = header(
+        "cells",
+        &format!(
+            "#SBATCH --array=0-{}%{max_parallel}\n#SBATCH --output={}/cell-%a.out\n",
+            n - 1,
+            out.display()
+        ),
+    ) + &format!(
+        "exec '{}'{data} run '{}' --root '{}' --task-index \"$SLURM_ARRAY_TASK_ID\"\n",
+        exe.display(),
+        file.display(),
+        root.display()
+    );
+    let report = header(
+        "report",
+        &format!("#SBATCH --output={}/report.out\n", out.display()),
+    ) + &format!(
+        "exec '{}'{data} report '{}' --root '{}' --out '{}'\n",
+        exe.display(),
+        file.display(),
+        root.display(),
+        report_out.display()
+    );
+    let submit = format!(
+        "#!/bin/bash\n# Submits the grid's {n} cells as a job array and the report after them.\nset -eu\ncd '{}'\njob=$(sbatch --parsable cells.sbatch)\nreport=$(sbatch --parsable --dependency=afterany:\"$job\" report.sbatch)\necho \"cells: job $job, report: job $report\"\n",
+        out.display()
+    );
+    for (name, text) in [
+        ("cells.sbatch", &array),
+        ("report.sbatch", &report),
+        ("submit.sh", &submit),
+    ] {
+        let path = out.join(name);
+        gps_biped::io::write_atomic(&path, text.as_bytes())?;
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755))?;
+    }
+    println!(
+        "{n} cells as a job array of at most {max_parallel} tasks at once: run {}/submit.sh",
+        out.display()
+    );
+    println!(
+        "{}",
+        serde_json::json!({"grid": g.name, "cells": n, "scripts": out, "submit": out.join("submit.sh")})
+    );
+    Ok(())
+}

@@ -1,0 +1,392 @@
+//! Many trainings at once: a grid of configs × numbers of training terrains × seeds
+//! (the paper's Figure 2 is one), each cell a `train` run of its own, resumable, with
+//! its result written atomically; and the report that aggregates the cells.
+//!
+//! A grid file (`experiments/grids/*.toml`):
+//!
+//! ```toml
+//! name = "paper"                       # optional: the file's stem
+//! overrides = { "gps.iterations" = 10 } # optional: config keys set in every cell
+//! [[cells]]
+//! configs = ["deep50", "rnn20"]        # configs in experiments/ (or paths)
+//! train_terrains = [1, 5, 10]          # the first k fixed training terrains
+//! seeds = [0]
+//! overrides = {}                       # optional: keys for this block's cells
+//! ```
+//!
+//! Each cell lives in `runs/grid/<grid>/<cell>/`: its config (`config.toml`), its run
+//! (`models/`, `runs/`), its log (`train.log`) and, once it finished, `result.json`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail, ensure};
+use serde::{Deserialize, Serialize};
+
+use crate::gps::TrainConfig;
+
+pub mod report;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GridToml {
+    name: Option<String>,
+    #[serde(default)]
+    overrides: toml::Table,
+    cells: Vec<BlockToml>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BlockToml {
+    configs: Vec<String>,
+    train_terrains: Vec<usize>,
+    seeds: Vec<u64>,
+    #[serde(default)]
+    overrides: toml::Table,
+}
+
+/// One training of the grid.
+#[derive(Debug, Clone)]
+pub struct Cell {
+    /// `<config>-t<terrains>-s<seed>`: the cell's directory and run name.
+    pub id: String,
+    /// The config's name (its file stem).
+    pub config_name: String,
+    pub train_terrains: usize,
+    pub seed: u64,
+    /// The cell's full config, as written to its `config.toml`.
+    pub config_text: String,
+    pub config: TrainConfig,
+}
+
+/// A grid file, every cell's config built and checked.
+#[derive(Debug)]
+pub struct Grid {
+    pub name: String,
+    /// `runs/grid/<name>`.
+    pub root: PathBuf,
+    pub cells: Vec<Cell>,
+}
+
+/// A finished cell's record (`result.json`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct CellResult {
+    pub id: String,
+    pub config: String,
+    /// e.g. `deep50-softplus`.
+    pub architecture: String,
+    pub train_terrains: usize,
+    pub seed: u64,
+    pub train_success: f64,
+    pub val_success: f64,
+    pub test_success: f64,
+    /// Mean forward speed of the successful test trials, m/s.
+    pub test_speed: f64,
+    pub best_iteration: usize,
+    /// The estimated returns per training terrain of the initialization and of the
+    /// result, on the final sample set.
+    pub initial_estimate: f64,
+    pub final_estimate: f64,
+    /// Wall time of the training over all its sittings.
+    pub seconds: f64,
+    /// Peak resident memory of the last sitting's process.
+    pub peak_memory_bytes: u64,
+    /// The threads it computed with.
+    pub threads: usize,
+}
+
+/// Where a cell stands.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Status {
+    New,
+    /// Its run directory exists: it is resumed from its last committed state.
+    Started,
+    Done(CellResult),
+}
+
+impl Grid {
+    /// Reads a grid file and builds every cell's config; an unknown config or key, a bad
+    /// value, a duplicate cell or an unwritable output directory is an error here,
+    /// before any training starts. `root` defaults to `runs/grid/<name>`.
+    pub fn load(path: &Path, root: Option<PathBuf>) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read grid file {}", path.display()))?;
+        let file: GridToml = toml::from_str(&text)
+            .with_context(|| format!("grid file {} is not valid", path.display()))?;
+        let name = match file.name {
+            Some(n) => n,
+            None => path
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .context("the grid file has no name")?
+                .to_string(),
+        };
+        ensure!(
+            !name.is_empty()
+                && name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_".contains(c)),
+            "grid name '{name}' must be letters, digits, '-' or '_'"
+        );
+        let root = root.unwrap_or_else(|| PathBuf::from("runs/grid").join(&name));
+        let mut cells: Vec<Cell> = Vec::new();
+        for (b, block) in file.cells.iter().enumerate() {
+            ensure!(
+                !block.configs.is_empty()
+                    && !block.train_terrains.is_empty()
+                    && !block.seeds.is_empty(),
+                "cells block {} of {} has an empty list",
+                b + 1,
+                path.display()
+            );
+            for config in &block.configs {
+                for &k in &block.train_terrains {
+                    for &seed in &block.seeds {
+                        let cell =
+                            Cell::build(config, k, seed, &file.overrides, &block.overrides, &root)
+                                .with_context(|| {
+                                    format!("cells block {} of {}", b + 1, path.display())
+                                })?;
+                        if let Some(other) = cells.iter().find(|c| c.id == cell.id) {
+                            bail!(
+                                "duplicate cell {} in {} (config {}, {} terrains, seed {})",
+                                other.id,
+                                path.display(),
+                                config,
+                                k,
+                                seed
+                            );
+                        }
+                        cells.push(cell);
+                    }
+                }
+            }
+        }
+        ensure!(!cells.is_empty(), "grid {} has no cells", path.display());
+        let grid = Self { name, root, cells };
+        grid.check_writable()?;
+        Ok(grid)
+    }
+
+    fn check_writable(&self) -> Result<()> {
+        std::fs::create_dir_all(&self.root)
+            .with_context(|| format!("cannot create the grid directory {}", self.root.display()))?;
+        let probe = self.root.join(format!(".probe-{}", std::process::id()));
+        std::fs::write(&probe, b"").with_context(|| {
+            format!("the grid directory {} is not writable", self.root.display())
+        })?;
+        std::fs::remove_file(&probe).ok();
+        Ok(())
+    }
+
+    pub fn cell_dir(&self, cell: &Cell) -> PathBuf {
+        self.root.join(&cell.id)
+    }
+
+    pub fn status(&self, cell: &Cell) -> Result<Status> {
+        let dir = self.cell_dir(cell);
+        let result = dir.join("result.json");
+        if result.is_file() {
+            let text = std::fs::read_to_string(&result)?;
+            let r: CellResult = serde_json::from_str(&text)
+                .with_context(|| format!("{} is not a cell result", result.display()))?;
+            return Ok(Status::Done(r));
+        }
+        Ok(if cell.model_dir().exists() {
+            Status::Started
+        } else {
+            Status::New
+        })
+    }
+
+    /// Every finished cell's result, in the grid's order.
+    pub fn results(&self) -> Result<Vec<CellResult>> {
+        let mut out = Vec::new();
+        for cell in &self.cells {
+            if let Status::Done(r) = self.status(cell)? {
+                out.push(r);
+            }
+        }
+        Ok(out)
+    }
+
+    /// Trains one cell in this process (resuming it if it started), then writes its
+    /// `result.json` atomically. A finished cell is left as it is. Another process
+    /// running the same cell is an error (a lock file in the cell's directory).
+    pub fn run_cell(&self, index: usize) -> Result<CellResult> {
+        let cell = self.cells.get(index).with_context(|| {
+            format!(
+                "task index {index} is out of range: the grid has {} cells",
+                self.cells.len()
+            )
+        })?;
+        let dir = self.cell_dir(cell);
+        std::fs::create_dir_all(&dir)?;
+        let _lock = CellLock::take(&dir.join("lock"))
+            .with_context(|| format!("cell {} is being trained by another process", cell.id))?;
+        if let Status::Done(r) = self.status(cell)? {
+            println!("cell {} already finished", cell.id);
+            return Ok(r);
+        }
+        crate::io::write_atomic(&dir.join("config.toml"), cell.config_text.as_bytes())?;
+        let resume = cell.model_dir().exists();
+        println!(
+            "cell {} ({} of {}): {}",
+            cell.id,
+            index + 1,
+            self.cells.len(),
+            if resume { "resuming" } else { "starting" }
+        );
+        let summary = crate::gps::train(
+            cell.config.clone(),
+            &crate::gps::TrainOptions {
+                resume,
+                cache_dir: None,
+            },
+        )
+        .with_context(|| format!("training cell {}", cell.id))?;
+        let result = CellResult {
+            id: cell.id.clone(),
+            config: cell.config_name.clone(),
+            architecture: summary.architecture.clone(),
+            train_terrains: cell.train_terrains,
+            seed: cell.seed,
+            train_success: summary.train_success,
+            val_success: summary.val_success,
+            test_success: summary.test_success,
+            test_speed: summary.reports.test.mean_speed,
+            best_iteration: summary.best_iteration,
+            initial_estimate: summary.initial_estimate,
+            final_estimate: summary.final_estimate,
+            seconds: summary.seconds,
+            peak_memory_bytes: peak_memory_bytes(),
+            threads: rayon::current_num_threads(),
+        };
+        crate::io::write_atomic(
+            &dir.join("result.json"),
+            serde_json::to_string_pretty(&result)?.as_bytes(),
+        )?;
+        Ok(result)
+    }
+}
+
+impl Cell {
+    fn build(
+        config: &str,
+        train_terrains: usize,
+        seed: u64,
+        grid_overrides: &toml::Table,
+        block_overrides: &toml::Table,
+        root: &Path,
+    ) -> Result<Self> {
+        let path = TrainConfig::resolve(config)?;
+        let config_name = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .context("a config file has no name")?
+            .to_string();
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read config {}", path.display()))?;
+        let mut table: toml::Table = toml::from_str(&text)
+            .with_context(|| format!("config {} is not valid TOML", path.display()))?;
+        for (key, value) in grid_overrides.iter().chain(block_overrides) {
+            set_dotted(&mut table, key, value.clone())?;
+        }
+        let id = format!("{config_name}-t{train_terrains}-s{seed}");
+        let dir = root.join(&id);
+        let path_string = |p: PathBuf| toml::Value::String(p.to_string_lossy().into_owned());
+        table.insert("name".into(), toml::Value::String(id.clone()));
+        table.insert(
+            "train_terrains".into(),
+            toml::Value::Integer(train_terrains as i64),
+        );
+        table.insert("seed".into(), toml::Value::Integer(seed as i64));
+        table.insert("models_dir".into(), path_string(dir.join("models")));
+        table.insert("runs_dir".into(), path_string(dir.join("runs")));
+        let config_text = toml::to_string(&table)?;
+        let config = TrainConfig::parse(
+            &config_text,
+            &format!("cell {id} (from {})", path.display()),
+        )?;
+        Ok(Self {
+            id,
+            config_name,
+            train_terrains,
+            seed,
+            config_text,
+            config,
+        })
+    }
+
+    /// The run's checkpoints and state.
+    pub fn model_dir(&self) -> PathBuf {
+        self.config.models_dir.join(&self.config.name)
+    }
+}
+
+/// `table["a"]["b"] = value` for the key `"a.b"`; the tables must exist or are made.
+fn set_dotted(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<()> {
+    let mut parts: Vec<&str> = key.split('.').collect();
+    let last = parts
+        .pop()
+        .filter(|k| !k.is_empty())
+        .with_context(|| format!("bad override key '{key}'"))?;
+    let mut here = table;
+    for p in parts {
+        here = here
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .with_context(|| format!("override key '{key}': '{p}' is not a table"))?;
+    }
+    here.insert(last.to_string(), value);
+    Ok(())
+}
+
+/// An exclusive `flock` on a file, released when dropped (or when the process dies):
+/// the open file is the lock.
+struct CellLock(#[allow(dead_code)] std::fs::File);
+
+impl CellLock {
+    fn take(path: &Path) -> Result<Self> {
+        use std::os::fd::AsRawFd;
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(path)?;
+        // SAFETY: flock on a descriptor this process owns.
+        let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+        ensure!(rc == 0, "{} is locked", path.display());
+        Ok(Self(file))
+    }
+}
+
+/// This process's peak resident memory.
+pub fn peak_memory_bytes() -> u64 {
+    // SAFETY: getrusage fills the struct it is given.
+    unsafe {
+        let mut usage: libc::rusage = std::mem::zeroed();
+        if libc::getrusage(libc::RUSAGE_SELF, &mut usage) == 0 {
+            usage.ru_maxrss as u64 * 1024
+        } else {
+            0
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dotted_overrides_reach_nested_tables() {
+        let mut t: toml::Table = toml::from_str("a = 1\n[gps]\niterations = 10\n").unwrap();
+        set_dotted(&mut t, "gps.iterations", toml::Value::Integer(3)).unwrap();
+        set_dotted(&mut t, "dagger.rounds", toml::Value::Integer(0)).unwrap();
+        assert_eq!(t["gps"]["iterations"].as_integer(), Some(3));
+        assert_eq!(t["dagger"]["rounds"].as_integer(), Some(0));
+        assert!(set_dotted(&mut t, "a.b", toml::Value::Integer(0)).is_err());
+        assert!(set_dotted(&mut t, "gps.", toml::Value::Integer(0)).is_err());
+    }
+}

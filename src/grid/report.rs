@@ -1,0 +1,416 @@
+//! The grid's report: the finished cells grouped by (config, training terrains) with
+//! the mean and 95% interval over seeds, as `results.json`, a markdown table and a
+//! chart in the style of the paper's Figure 2 (success against the number of training
+//! terrains, one line per network; training and test; soft and hard units apart).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result, anyhow, ensure};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde::Serialize;
+
+use super::{CellResult, Grid, Status};
+
+/// A mean over seeds and its 95% interval (Student's t; the mean alone for one seed),
+/// clamped to [0, 1] for success rates.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Interval {
+    pub mean: f64,
+    pub low: f64,
+    pub high: f64,
+}
+
+impl Interval {
+    pub fn of(values: &[f64], clamp: bool) -> Self {
+        let n = values.len();
+        let mean = values.iter().sum::<f64>() / n as f64;
+        if n < 2 {
+            return Self {
+                mean,
+                low: mean,
+                high: mean,
+            };
+        }
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let half = t_975(n - 1) * (var / n as f64).sqrt();
+        let (low, high) = (mean - half, mean + half);
+        if clamp {
+            Self {
+                mean,
+                low: low.max(0.0),
+                high: high.min(1.0),
+            }
+        } else {
+            Self { mean, low, high }
+        }
+    }
+}
+
+/// The 97.5% quantile of Student's t with `df` degrees of freedom (tabulated to 20;
+/// beyond, 2.09, which errs wide for larger `df`).
+fn t_975(df: usize) -> f64 {
+    const T: [f64; 20] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086,
+    ];
+    T.get(df.max(1) - 1).copied().unwrap_or(2.09)
+}
+
+/// One (config, training terrains) group of cells.
+#[derive(Debug, Clone, Serialize)]
+pub struct Group {
+    pub config: String,
+    /// The network, e.g. `deep50`.
+    pub network: String,
+    /// `softplus` or `relu`.
+    pub units: String,
+    pub train_terrains: usize,
+    pub seeds: Vec<u64>,
+    pub train_success: Interval,
+    pub val_success: Interval,
+    pub test_success: Interval,
+    pub test_speed: f64,
+    pub median_seconds: f64,
+    pub peak_memory_bytes: u64,
+}
+
+/// Groups the results by config and number of training terrains, in the order they
+/// come.
+pub fn groups(results: &[CellResult]) -> Vec<Group> {
+    let mut order: Vec<(String, usize)> = Vec::new();
+    let mut by: BTreeMap<(String, usize), Vec<&CellResult>> = BTreeMap::new();
+    for r in results {
+        let key = (r.config.clone(), r.train_terrains);
+        if !by.contains_key(&key) {
+            order.push(key.clone());
+        }
+        by.entry(key).or_default().push(r);
+    }
+    order
+        .into_iter()
+        .map(|key| {
+            let cells = &by[&key];
+            let values = |f: fn(&CellResult) -> f64| cells.iter().map(|c| f(c)).collect::<Vec<_>>();
+            let (network, units) = cells[0]
+                .architecture
+                .rsplit_once('-')
+                .map(|(n, u)| (n.to_string(), u.to_string()))
+                .unwrap_or_else(|| (cells[0].architecture.clone(), String::new()));
+            let mut seconds = values(|c| c.seconds);
+            seconds.sort_by(f64::total_cmp);
+            Group {
+                config: key.0.clone(),
+                network,
+                units,
+                train_terrains: key.1,
+                seeds: cells.iter().map(|c| c.seed).collect(),
+                train_success: Interval::of(&values(|c| c.train_success), true),
+                val_success: Interval::of(&values(|c| c.val_success), true),
+                test_success: Interval::of(&values(|c| c.test_success), true),
+                test_speed: values(|c| c.test_speed).iter().sum::<f64>() / cells.len() as f64,
+                median_seconds: seconds[seconds.len() / 2],
+                peak_memory_bytes: cells.iter().map(|c| c.peak_memory_bytes).max().unwrap_or(0),
+            }
+        })
+        .collect()
+}
+
+/// The markdown table, one row per group.
+pub fn markdown(groups: &[Group]) -> String {
+    let cell = |i: &Interval, n: usize| {
+        if n > 1 {
+            format!("{:.2} [{:.2}, {:.2}]", i.mean, i.low, i.high)
+        } else {
+            format!("{:.2}", i.mean)
+        }
+    };
+    let mut s = String::from(
+        "| network | units | training terrains | seeds | train success | validation success | test success | test speed (m/s) | median wall time (s) | peak memory (GB) |\n|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for g in groups {
+        let n = g.seeds.len();
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.0} | {:.2} |\n",
+            g.network,
+            g.units,
+            g.train_terrains,
+            n,
+            cell(&g.train_success, n),
+            cell(&g.val_success, n),
+            cell(&g.test_success, n),
+            g.test_speed,
+            g.median_seconds,
+            g.peak_memory_bytes as f64 / 1e9,
+        );
+    }
+    s
+}
+
+/// Writes `results.json`, `table.md`, `chart.png`, `chart.svg` and each finished cell's
+/// best checkpoint (`cells/<id>/best.bpk` with its `policy.json`) to `out`. Returns the
+/// number of finished cells and of all cells.
+pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let results = grid.results()?;
+    ensure!(
+        !results.is_empty(),
+        "no cell of grid {} has finished",
+        grid.name
+    );
+    let groups = groups(&results);
+    let missing: Vec<&str> = grid
+        .cells
+        .iter()
+        .filter(|c| !matches!(grid.status(c), Ok(Status::Done(_))))
+        .map(|c| c.id.as_str())
+        .collect();
+    let json = serde_json::json!({
+        "grid": grid.name,
+        "cells_total": grid.cells.len(),
+        "cells_finished": results.len(),
+        "cells_missing": missing,
+        "cells": results,
+        "groups": groups,
+        "core_hours": results.iter().map(|r| r.seconds * r.threads as f64).sum::<f64>() / 3600.0,
+    });
+    crate::io::write_atomic(
+        &out.join("results.json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+    )?;
+    crate::io::write_atomic(&out.join("table.md"), markdown(&groups).as_bytes())?;
+    chart(&out.join("chart.png"), &groups)?;
+    chart(&out.join("chart.svg"), &groups)?;
+    for cell in &grid.cells {
+        if !matches!(grid.status(cell)?, Status::Done(_)) {
+            continue;
+        }
+        let dir = out.join("cells").join(&cell.id);
+        std::fs::create_dir_all(&dir)?;
+        for file in ["best.bpk", "policy.json"] {
+            let from = cell.model_dir().join(file);
+            let bytes =
+                std::fs::read(&from).with_context(|| format!("cannot read {}", from.display()))?;
+            crate::io::write_atomic(&dir.join(file), &bytes)?;
+        }
+    }
+    Ok((results.len(), grid.cells.len()))
+}
+
+const SIZE: (u32, u32) = (1200, 900);
+
+/// The Figure-2 chart, `.png` or `.svg` by the file name.
+pub fn chart(path: &Path, groups: &[Group]) -> Result<()> {
+    crate::render::register_fonts();
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    let tmp = path.with_file_name(format!(".chart.tmp-{}.{ext}", std::process::id()));
+    let drawn = match ext {
+        "png" => draw(BitMapBackend::new(&tmp, SIZE).into_drawing_area(), groups),
+        "svg" => draw(SVGBackend::new(&tmp, SIZE).into_drawing_area(), groups),
+        _ => Err(anyhow!(
+            "cannot draw a chart to {}: use .png or .svg",
+            path.display()
+        )),
+    };
+    if let Err(e) = drawn {
+        std::fs::remove_file(&tmp).ok();
+        return Err(e);
+    }
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, groups: &[Group]) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    let mut networks: Vec<&str> = groups.iter().map(|g| g.network.as_str()).collect();
+    networks.sort_by_key(|n| {
+        NETWORK_ORDER
+            .iter()
+            .position(|o| o == n)
+            .unwrap_or(usize::MAX)
+    });
+    networks.dedup();
+    let max_terrains = groups
+        .iter()
+        .map(|g| g.train_terrains)
+        .max()
+        .unwrap_or(10)
+        .max(2);
+    let panels = [
+        ("softplus", "train", "soft units: training terrains"),
+        ("softplus", "test", "soft units: test terrains"),
+        ("relu", "train", "hard units: training terrains"),
+        ("relu", "test", "hard units: test terrains"),
+    ];
+    for (area, (units, set, title)) in root.split_evenly((2, 2)).iter().zip(panels) {
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(35)
+            .y_label_area_size(45)
+            .build_cartesian_2d(0.5..max_terrains as f64 + 0.5, 0.0..1.02)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("training terrains")
+            .y_desc("success rate")
+            .x_labels(max_terrains.min(10))
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .draw()
+            .map_err(err)?;
+        for (k, network) in networks.iter().enumerate() {
+            let color = Palette99::pick(k).to_rgba();
+            // A small offset per network keeps the interval bars apart.
+            let dx = (k as f64 - (networks.len() as f64 - 1.0) / 2.0) * 0.08;
+            let mut points: Vec<(f64, Interval)> = groups
+                .iter()
+                .filter(|g| g.units == units && g.network == *network)
+                .map(|g| {
+                    let i = if set == "train" {
+                        g.train_success
+                    } else {
+                        g.test_success
+                    };
+                    (g.train_terrains as f64 + dx, i)
+                })
+                .collect();
+            if points.is_empty() {
+                continue;
+            }
+            points.sort_by(|a, b| a.0.total_cmp(&b.0));
+            chart
+                .draw_series(LineSeries::new(
+                    points.iter().map(|(x, i)| (*x, i.mean)),
+                    color.stroke_width(2),
+                ))
+                .map_err(err)?
+                .label(*network)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
+            chart
+                .draw_series(
+                    points
+                        .iter()
+                        .map(|(x, i)| Circle::new((*x, i.mean), 4, color.filled())),
+                )
+                .map_err(err)?;
+            chart
+                .draw_series(
+                    points
+                        .iter()
+                        .filter(|(_, i)| i.high > i.low)
+                        .flat_map(|(x, i)| {
+                            let cap = 0.05;
+                            [
+                                vec![(*x, i.low), (*x, i.high)],
+                                vec![(x - cap, i.low), (x + cap, i.low)],
+                                vec![(x - cap, i.high), (x + cap, i.high)],
+                            ]
+                        })
+                        .map(|line| PathElement::new(line, color.stroke_width(1))),
+                )
+                .map_err(err)?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK.mix(0.3))
+            .label_font(("sans-serif", 13))
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// The paper's order of the networks in its legend.
+const NETWORK_ORDER: [&str; 6] = [
+    "shallow50",
+    "shallow100",
+    "deep20",
+    "deep50",
+    "rnn20",
+    "rnn50",
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn intervals_are_students_t_over_seeds() {
+        // Three seeds 0.5, 0.6, 0.7: sd 0.1, half-width t(2) · 0.1 / √3.
+        let i = Interval::of(&[0.5, 0.6, 0.7], true);
+        let half = 4.303 * 0.1 / 3f64.sqrt();
+        assert!((i.mean - 0.6).abs() < 1e-12);
+        assert!(
+            (i.high - (0.6 + half).min(1.0)).abs() < 1e-12 && (i.low - (0.6 - half)).abs() < 1e-12
+        );
+        assert_eq!(
+            Interval::of(&[0.9], true),
+            Interval {
+                mean: 0.9,
+                low: 0.9,
+                high: 0.9
+            }
+        );
+        assert_eq!(Interval::of(&[0.9, 1.0], true).high, 1.0);
+    }
+
+    fn result(config: &str, arch: &str, k: usize, seed: u64, test: f64) -> CellResult {
+        CellResult {
+            id: format!("{config}-t{k}-s{seed}"),
+            config: config.into(),
+            architecture: arch.into(),
+            train_terrains: k,
+            seed,
+            train_success: 1.0,
+            val_success: 0.5,
+            test_success: test,
+            test_speed: 1.0,
+            best_iteration: 1,
+            initial_estimate: -2.0,
+            final_estimate: -1.0,
+            seconds: 100.0 * (seed + 1) as f64,
+            peak_memory_bytes: 1_000_000_000 * (seed + 1),
+            threads: 2,
+        }
+    }
+
+    #[test]
+    fn groups_pool_the_seeds_of_a_config_and_terrain_count() {
+        let results = vec![
+            result("deep50", "deep50-softplus", 10, 0, 0.2),
+            result("deep50", "deep50-softplus", 1, 0, 0.1),
+            result("deep50", "deep50-softplus", 10, 1, 0.4),
+            result("rnn20-relu", "rnn20-relu", 10, 0, 0.3),
+        ];
+        let g = groups(&results);
+        assert_eq!(g.len(), 3);
+        assert_eq!(
+            (
+                g[0].network.as_str(),
+                g[0].units.as_str(),
+                g[0].train_terrains
+            ),
+            ("deep50", "softplus", 10)
+        );
+        assert_eq!(g[0].seeds, vec![0, 1]);
+        assert!((g[0].test_success.mean - 0.3).abs() < 1e-12);
+        assert_eq!(g[0].median_seconds, 200.0);
+        assert_eq!(g[0].peak_memory_bytes, 2_000_000_000);
+        assert_eq!(
+            (g[2].network.as_str(), g[2].units.as_str()),
+            ("rnn20", "relu")
+        );
+        let table = markdown(&g);
+        assert_eq!(table.lines().count(), 2 + 3);
+        assert!(table.contains("| deep50 | softplus | 10 | 2 |"), "{table}");
+    }
+}

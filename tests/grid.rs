@@ -1,0 +1,306 @@
+//! `grid` end to end at smoke scale: bad grid files fail before any training, a grid
+//! killed in the middle of a cell and run again reports exactly what an uninterrupted
+//! grid reports, and a reported checkpoint re-evaluates to its recorded success.
+
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("gps-grid-{name}-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// `grid` run from the repository (so the DDP cache is the one the other tests fill).
+fn grid(args: &[&str]) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_grid"));
+    cmd.current_dir(repo()).args(args);
+    cmd
+}
+
+fn output(mut cmd: impl std::borrow::BorrowMut<Command>) -> Output {
+    cmd.borrow_mut().output().unwrap()
+}
+
+fn ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "stdout:\n{}\nstderr:\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn fails_with(out: &Output, text: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "should have failed: {stderr}");
+    assert!(stderr.contains(text), "expected '{text}' in: {stderr}");
+}
+
+const SMOKE: &str = "experiments/grids/smoke.toml";
+
+#[test]
+fn bad_grids_fail_before_any_training() {
+    let dir = scratch("bad");
+    let write = |name: &str, text: &str| -> String {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let root = dir.join("root");
+    let root_s = root.to_str().unwrap();
+    let cases = [
+        (
+            write(
+                "unknown.toml",
+                "[[cells]]\nconfigs = [\"nosuch\"]\ntrain_terrains = [1]\nseeds = [0]\n",
+            ),
+            "nosuch",
+        ),
+        (
+            write(
+                "dup.toml",
+                "[[cells]]\nconfigs = [\"smoke\"]\ntrain_terrains = [1]\nseeds = [0, 1]\n[[cells]]\nconfigs = [\"smoke\"]\ntrain_terrains = [1]\nseeds = [1]\n",
+            ),
+            "duplicate cell smoke-t1-s1",
+        ),
+        (
+            write(
+                "key.toml",
+                "[[cells]]\nconfigs = [\"smoke\"]\ntrain_terrains = [1]\nseeds = [0]\nsede = 3\n",
+            ),
+            "sede",
+        ),
+        (
+            write(
+                "override.toml",
+                "overrides = { \"gps.nosuch\" = 1 }\n[[cells]]\nconfigs = [\"smoke\"]\ntrain_terrains = [1]\nseeds = [0]\n",
+            ),
+            "nosuch",
+        ),
+        (
+            write(
+                "terrains.toml",
+                "[[cells]]\nconfigs = [\"smoke\"]\ntrain_terrains = [11]\nseeds = [0]\n",
+            ),
+            "between 1 and 10",
+        ),
+    ];
+    for (file, text) in &cases {
+        fails_with(&output(grid(&["run", file, "--root", root_s])), text);
+    }
+    // No cell was ever started.
+    let entries = std::fs::read_dir(&root).map(|d| d.count()).unwrap_or(0);
+    assert_eq!(entries, 0, "a bad grid left cells behind");
+    // An output directory that cannot exist: below a plain file.
+    let file = dir.join("plain");
+    std::fs::write(&file, b"").unwrap();
+    let below = file.join("grid");
+    fails_with(
+        &output(grid(&["run", SMOKE, "--root", below.to_str().unwrap()])),
+        "cannot create the grid directory",
+    );
+    fails_with(
+        &output(grid(&["run", SMOKE, "--root", root_s, "--task-index", "4"])),
+        "out of range",
+    );
+}
+
+/// results.json without what depends on timing or the machine (wall time, memory,
+/// threads: a run's numbers do not depend on its threads).
+fn comparable(path: &Path) -> serde_json::Value {
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    for c in v["cells"].as_array_mut().unwrap() {
+        let c = c.as_object_mut().unwrap();
+        c.remove("seconds");
+        c.remove("peak_memory_bytes");
+        c.remove("threads");
+    }
+    for g in v["groups"].as_array_mut().unwrap() {
+        let g = g.as_object_mut().unwrap();
+        g.remove("median_seconds");
+        g.remove("peak_memory_bytes");
+    }
+    v.as_object_mut().unwrap().remove("core_hours");
+    v
+}
+
+#[test]
+fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
+    let dir = scratch("kill");
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    let (a_s, b_s) = (a.to_str().unwrap(), b.to_str().unwrap());
+
+    // Uninterrupted, two cells at a time.
+    ok(&output(grid(&["run", SMOKE, "--root", a_s, "--jobs", "2"])));
+    let list = output(grid(&["list", SMOKE, "--root", a_s]));
+    ok(&list);
+    assert_eq!(
+        String::from_utf8_lossy(&list.stdout)
+            .matches("done:")
+            .count(),
+        4
+    );
+    let report_a = dir.join("report-a");
+    ok(&output(grid(&[
+        "report",
+        SMOKE,
+        "--root",
+        a_s,
+        "--out",
+        report_a.to_str().unwrap(),
+    ])));
+
+    // Cell 0 alone, as a Slurm task would; then the whole grid, whose next cell stops
+    // at a kill point after its initialization was committed; the runner is SIGKILLed
+    // there (its cell dies with it), and run again.
+    ok(&output(grid(&[
+        "run",
+        SMOKE,
+        "--root",
+        b_s,
+        "--task-index",
+        "0",
+    ])));
+    let mut runner = grid(&["run", SMOKE, "--root", b_s, "--jobs", "1"])
+        .env("GPS_BIPED_KILL_AT", "140")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let log = b.join("smoke-t1-s1/train.log");
+    let start = Instant::now();
+    loop {
+        let stopped = std::fs::File::open(&log)
+            .map(|f| {
+                std::io::BufReader::new(f)
+                    .lines()
+                    .map_while(Result::ok)
+                    .any(|l| l.ends_with("waiting for SIGKILL"))
+            })
+            .unwrap_or(false);
+        if stopped {
+            break;
+        }
+        assert!(
+            runner.try_wait().unwrap().is_none(),
+            "the runner ended before the kill point"
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(600),
+            "no kill point came"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    runner.kill().unwrap();
+    runner.wait().unwrap();
+    assert!(!b.join("smoke-t1-s1/result.json").exists());
+    assert!(
+        b.join("smoke-t1-s1/models/smoke-t1-s1/state.json").exists(),
+        "killed before a commit"
+    );
+    // The cell's process died with the runner: its lock is free again at once or soon.
+    let rerun = loop {
+        let out = output(grid(&["run", SMOKE, "--root", b_s, "--jobs", "1"]));
+        if out.status.success() || start.elapsed() > Duration::from_secs(600) {
+            break out;
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    ok(&rerun);
+    let stdout = String::from_utf8_lossy(&rerun.stdout);
+    assert!(stdout.contains("1 finished, 3 to train"), "{stdout}");
+    let report_b = dir.join("report-b");
+    ok(&output(grid(&[
+        "report",
+        SMOKE,
+        "--root",
+        b_s,
+        "--out",
+        report_b.to_str().unwrap(),
+    ])));
+    assert_eq!(
+        comparable(&report_a.join("results.json")),
+        comparable(&report_b.join("results.json"))
+    );
+
+    // The report: all cells, the table, the charts, each cell's checkpoint.
+    // The uninterrupted cells ran one thread each (two at a time), the resumed grid's two
+    // threads: the estimates agree to the last bit anyway (compared above).
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report_a.join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(results["cells_finished"], 4);
+    assert_eq!(results["groups"][0]["seeds"].as_array().unwrap().len(), 4);
+    let table = std::fs::read_to_string(report_a.join("table.md")).unwrap();
+    assert!(table.contains("| deep20 | softplus | 1 | 4 |"), "{table}");
+    assert!(
+        std::fs::read(report_a.join("chart.png"))
+            .unwrap()
+            .starts_with(b"\x89PNG")
+    );
+    assert!(
+        std::fs::read_to_string(report_a.join("chart.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
+    // Re-evaluating a reported checkpoint gives its recorded test success exactly.
+    let cell = &results["cells"][2];
+    let model = report_a
+        .join("cells")
+        .join(cell["id"].as_str().unwrap())
+        .join("best.bpk");
+    let eval = output(
+        Command::new(env!("CARGO_BIN_EXE_eval"))
+            .current_dir(repo())
+            .args([
+                "--model",
+                model.to_str().unwrap(),
+                "--terrain",
+                "test-00",
+                "--terrain",
+                "test-01",
+            ])
+            .args(["--trials", "2", "--steps", "200"]),
+    );
+    ok(&eval);
+    let stdout = String::from_utf8_lossy(&eval.stdout);
+    let json: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    assert_eq!(json["success_rate"], cell["test_success"], "{json}");
+}
+
+#[test]
+fn slurm_scripts_hold_one_task_per_cell_and_a_dependent_report() {
+    let dir = scratch("slurm");
+    let root = dir.join("root");
+    let out = output(grid(&[
+        "slurm",
+        SMOKE,
+        "--root",
+        root.to_str().unwrap(),
+        "--max-parallel",
+        "3",
+    ]));
+    ok(&out);
+    let cells = std::fs::read_to_string(root.join("slurm/cells.sbatch")).unwrap();
+    assert!(cells.contains("#SBATCH --array=0-3%3"), "{cells}");
+    assert!(
+        cells.contains("--task-index \"$SLURM_ARRAY_TASK_ID\""),
+        "{cells}"
+    );
+    let submit = std::fs::read_to_string(root.join("slurm/submit.sh")).unwrap();
+    assert!(submit.contains("--dependency=afterany:"), "{submit}");
+    assert!(
+        std::fs::read_to_string(root.join("slurm/report.sbatch"))
+            .unwrap()
+            .contains(" report ")
+    );
+}
