@@ -98,6 +98,26 @@ impl Default for GpsSettings {
     }
 }
 
+/// How the initialization θ⁰ is made: every number the README reports names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Recipe {
+    /// The paper's: maximum likelihood of the guiding samples' actions.
+    Paper,
+    /// That fit, then DAgger rounds with SIMBICON labelling the network's own states:
+    /// an interactive expert, beyond the paper.
+    Dagger,
+}
+
+impl Recipe {
+    pub fn name(self) -> &'static str {
+        match self {
+            Recipe::Paper => "paper",
+            Recipe::Dagger => "dagger",
+        }
+    }
+}
+
 /// A whole run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -120,6 +140,10 @@ pub struct TrainConfig {
     pub optimizer: OptimizerConfig,
     /// The optimizer of the supervised initialization.
     pub init_optimizer: OptimizerConfig,
+    /// How the initialization θ⁰ is made (absent: `dagger` when `[dagger]` has rounds,
+    /// else `paper`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initialization: Option<Recipe>,
     /// DAgger rounds after the supervised fit (none by default).
     #[serde(default)]
     pub dagger: super::dagger::DaggerSettings,
@@ -190,9 +214,57 @@ impl TrainConfig {
     /// `experiments/` (`deep50.toml` or `deep50`).
     pub fn load(name: &str) -> Result<(Self, PathBuf)> {
         let path = Self::resolve(name)?;
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read config {}", path.display()))?;
+        let table = Self::load_table(&path)?;
+        let text = toml::to_string(&table)?;
         Ok((Self::parse(&text, &path.display().to_string())?, path))
+    }
+
+    /// A config file as a TOML table with its `base = "other.toml"` resolved: the base's
+    /// table (itself possibly based on another; looked up beside the file, then as
+    /// [`Self::resolve`] does) with this file's keys merged over it, table by table.
+    pub fn load_table(path: &Path) -> Result<toml::Table> {
+        fn merge(into: &mut toml::Table, from: toml::Table) {
+            for (k, v) in from {
+                match (into.get_mut(&k), v) {
+                    (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+                    (_, v) => {
+                        into.insert(k, v);
+                    }
+                }
+            }
+        }
+        let mut chain = vec![path.to_path_buf()];
+        let mut tables = Vec::new();
+        loop {
+            let here = chain.last().expect("a file").clone();
+            let text = std::fs::read_to_string(&here)
+                .with_context(|| format!("cannot read config {}", here.display()))?;
+            let mut table: toml::Table = toml::from_str(&text)
+                .with_context(|| format!("invalid config {}", here.display()))?;
+            let base = table.remove("base");
+            tables.push(table);
+            let Some(base) = base else { break };
+            let base = base
+                .as_str()
+                .with_context(|| format!("in {}: base must be a config file name", here.display()))?;
+            let beside = here.with_file_name(base);
+            let next = if beside.is_file() {
+                beside
+            } else {
+                Self::resolve(base).with_context(|| format!("the base of {}", here.display()))?
+            };
+            ensure!(
+                chain.len() < 8 && !chain.contains(&next),
+                "config {} has a cycle of bases (or more than 8)",
+                path.display()
+            );
+            chain.push(next);
+        }
+        let mut merged = toml::Table::new();
+        for t in tables.into_iter().rev() {
+            merge(&mut merged, t);
+        }
+        Ok(merged)
     }
 
     /// The keys (dotted paths, `gps.iterations`) whose values differ between two
@@ -254,6 +326,15 @@ impl TrainConfig {
         )
     }
 
+    /// The initialization's recipe, said or inferred from `[dagger]`.
+    pub fn recipe(&self) -> Recipe {
+        self.initialization.unwrap_or(if self.dagger.rounds > 0 {
+            Recipe::Dagger
+        } else {
+            Recipe::Paper
+        })
+    }
+
     pub fn validate(&self) -> Result<()> {
         ensure!(
             !self.name.is_empty()
@@ -278,6 +359,15 @@ impl TrainConfig {
             .validate()
             .context("in [init_optimizer]")?;
         self.dagger.validate()?;
+        match (self.initialization, self.dagger.rounds) {
+            (Some(Recipe::Paper), r) if r > 0 => bail!(
+                "initialization = \"paper\" has no DAgger rounds, but [dagger] sets rounds = {r} (use initialization = \"dagger\", or rounds = 0)"
+            ),
+            (Some(Recipe::Dagger), 0) => {
+                bail!("initialization = \"dagger\" needs [dagger] rounds of at least 1")
+            }
+            _ => {}
+        }
         ensure!(
             self.gps.policy_std.is_none_or(|s| s.is_finite() && s > 0.0),
             "gps.policy_std must be a positive number of N·m"
@@ -361,4 +451,55 @@ fn list_experiments(dir: &Path) -> Vec<String> {
         .collect();
     names.sort();
     names
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("gps-config-{name}-{}", std::process::id()));
+        std::fs::remove_dir_all(&d).ok();
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn a_config_on_a_base_is_the_base_with_its_keys_merged_over_it() {
+        let d = dir("base");
+        let smoke = crate::data::dir().unwrap().join("smoke.toml");
+        std::fs::copy(&smoke, d.join("smoke.toml")).unwrap();
+        std::fs::write(
+            d.join("child.toml"),
+            "base = \"smoke.toml\"\nname = \"child\"\n[gps]\niterations = 7\n",
+        )
+        .unwrap();
+        std::fs::write(d.join("grandchild.toml"), "base = \"child.toml\"\nseed = 5\n").unwrap();
+        let (base, _) = TrainConfig::load(smoke.to_str().unwrap()).unwrap();
+        let (child, _) = TrainConfig::load(d.join("grandchild.toml").to_str().unwrap()).unwrap();
+        // Exactly the three keys differ; the rest of [gps] is the base's.
+        assert_eq!(
+            base.differing_keys(&child).unwrap(),
+            vec!["gps.iterations", "name", "seed"]
+        );
+        assert_eq!((child.gps.iterations, child.seed), (7, 5));
+        std::fs::write(d.join("loop.toml"), "base = \"loop.toml\"\n").unwrap();
+        let e = TrainConfig::load(d.join("loop.toml").to_str().unwrap()).unwrap_err();
+        assert!(format!("{e:#}").contains("cycle"), "{e:#}");
+    }
+
+    #[test]
+    fn the_recipe_is_said_or_inferred_and_must_agree_with_dagger() {
+        let (mut c, _) = TrainConfig::load("smoke").unwrap();
+        assert_eq!(c.recipe(), Recipe::Paper);
+        c.dagger.rounds = 2;
+        assert_eq!(c.recipe(), Recipe::Dagger);
+        c.initialization = Some(Recipe::Paper);
+        assert!(format!("{:#}", c.validate().unwrap_err()).contains("rounds = 2"));
+        c.dagger.rounds = 0;
+        c.initialization = Some(Recipe::Dagger);
+        assert!(c.validate().is_err());
+        c.initialization = Some(Recipe::Paper);
+        c.validate().unwrap();
+    }
 }

@@ -35,7 +35,7 @@ pub fn initialize(setup: &Setup, set: &SampleSet) -> Result<Initialization> {
     let policy = Policy::new(setup.config.policy, normalization, &setup.device);
     let (mut policy, mut report) = supervised_fit(setup, policy, set)?;
     let initial_loss = report.initial_loss;
-    if setup.config.dagger.rounds > 0 {
+    if setup.config.recipe() == super::config::Recipe::Dagger {
         (policy, report) = dagger(setup, policy, set)?;
     }
     if let Some(std) = setup.config.gps.policy_std {

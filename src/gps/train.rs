@@ -32,6 +32,8 @@ use crate::seeds::Purpose;
 pub struct Summary {
     pub run: String,
     pub architecture: String,
+    /// The initialization's recipe: `paper` or `dagger`.
+    pub recipe: String,
     pub train_terrains: usize,
     pub iterations: usize,
     pub train_success: f64,
@@ -280,6 +282,7 @@ fn finish(
     Ok(Summary {
         run: setup.config.name.clone(),
         architecture: architecture_name(&setup.config),
+        recipe: setup.config.recipe().name().to_string(),
         train_terrains: setup.train.len(),
         iterations: state.completed,
         train_success: rate(&reports.train),

@@ -75,6 +75,8 @@ pub struct CellResult {
     pub config: String,
     /// e.g. `deep50-softplus`.
     pub architecture: String,
+    /// The initialization's recipe: `paper` or `dagger`.
+    pub recipe: String,
     pub train_terrains: usize,
     pub seed: u64,
     pub train_success: f64,
@@ -249,6 +251,7 @@ impl Grid {
             id: cell.id.clone(),
             config: cell.config_name.clone(),
             architecture: summary.architecture.clone(),
+            recipe: summary.recipe.clone(),
             train_terrains: cell.train_terrains,
             seed: cell.seed,
             train_success: summary.train_success,
@@ -285,10 +288,7 @@ impl Cell {
             .and_then(|s| s.to_str())
             .context("a config file has no name")?
             .to_string();
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read config {}", path.display()))?;
-        let mut table: toml::Table = toml::from_str(&text)
-            .with_context(|| format!("config {} is not valid TOML", path.display()))?;
+        let mut table = TrainConfig::load_table(&path)?;
         for (key, value) in grid_overrides.iter().chain(block_overrides) {
             set_dotted(&mut table, key, value.clone())?;
         }

@@ -66,6 +66,8 @@ pub struct Group {
     pub network: String,
     /// `softplus` or `relu`.
     pub units: String,
+    /// The initialization's recipe: `paper` or `dagger`.
+    pub recipe: String,
     pub train_terrains: usize,
     pub seeds: Vec<u64>,
     pub train_success: Interval,
@@ -104,6 +106,7 @@ pub fn groups(results: &[CellResult]) -> Vec<Group> {
                 config: key.0.clone(),
                 network,
                 units,
+                recipe: cells[0].recipe.clone(),
                 train_terrains: key.1,
                 seeds: cells.iter().map(|c| c.seed).collect(),
                 train_success: Interval::of(&values(|c| c.train_success), true),
@@ -127,14 +130,15 @@ pub fn markdown(groups: &[Group]) -> String {
         }
     };
     let mut s = String::from(
-        "| network | units | training terrains | seeds | train success | validation success | test success | test speed (m/s) | median wall time (s) | peak memory (GB) |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| network | units | recipe | training terrains | seeds | train success | validation success | test success | test speed (m/s) | median wall time (s) | peak memory (GB) |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for g in groups {
         let n = g.seeds.len();
         s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.0} | {:.2} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.0} | {:.2} |\n",
             g.network,
             g.units,
+            g.recipe,
             g.train_terrains,
             n,
             cell(&g.train_success, n),
@@ -368,6 +372,7 @@ mod tests {
             id: format!("{config}-t{k}-s{seed}"),
             config: config.into(),
             architecture: arch.into(),
+            recipe: "dagger".into(),
             train_terrains: k,
             seed,
             train_success: 1.0,
@@ -411,6 +416,6 @@ mod tests {
         );
         let table = markdown(&g);
         assert_eq!(table.lines().count(), 2 + 3);
-        assert!(table.contains("| deep50 | softplus | 10 | 2 |"), "{table}");
+        assert!(table.contains("| deep50 | softplus | dagger | 10 | 2 |"), "{table}");
     }
 }
