@@ -241,7 +241,10 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
     assert_eq!(results["cells_finished"], 4);
     assert_eq!(results["groups"][0]["seeds"].as_array().unwrap().len(), 4);
     let table = std::fs::read_to_string(report_a.join("table.md")).unwrap();
-    assert!(table.contains("| deep20 | softplus | paper | 1 | 4 |"), "{table}");
+    assert!(
+        table.contains("| deep20 | softplus | paper | 1 | 4 |"),
+        "{table}"
+    );
     assert!(
         std::fs::read(report_a.join("chart.png"))
             .unwrap()

@@ -731,11 +731,19 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         .filter(|n| n.ends_with(".toml") && !n.starts_with("simbicon"))
         .collect();
     names.sort();
-    assert_eq!(names.len(), 13, "{names:?}");
+    assert_eq!(names.len(), 25, "{names:?}");
     for name in &names {
         let out = train(&["--config", name, "--describe"]);
         ok(&out);
-        assert!(last_json(&out)["weights_and_biases"].as_u64().unwrap() > 1000);
+        let json = last_json(&out);
+        assert!(json["weights_and_biases"].as_u64().unwrap() > 1000);
+        // The twelve networks come in both recipes: `<net>-paper.toml` is the paper's.
+        let recipe = if name.ends_with("-paper.toml") || name == "smoke.toml" {
+            "paper"
+        } else {
+            "dagger"
+        };
+        assert_eq!(json["recipe"], recipe, "{name}");
     }
     let eval = |model: &Path| {
         Command::new(env!("CARGO_BIN_EXE_eval"))

@@ -80,6 +80,7 @@ fn run(args: Args) -> Result<()> {
                 "weights_and_biases": net.weights_and_biases(),
                 "noise_parameters": net.parameters() - net.weights_and_biases(),
                 "optimizer": config.optimizer.method,
+                "recipe": config.recipe().name(),
                 "device": config.device.name(),
             })
         );

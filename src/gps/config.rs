@@ -244,9 +244,9 @@ impl TrainConfig {
             let base = table.remove("base");
             tables.push(table);
             let Some(base) = base else { break };
-            let base = base
-                .as_str()
-                .with_context(|| format!("in {}: base must be a config file name", here.display()))?;
+            let base = base.as_str().with_context(|| {
+                format!("in {}: base must be a config file name", here.display())
+            })?;
             let beside = here.with_file_name(base);
             let next = if beside.is_file() {
                 beside
@@ -474,7 +474,11 @@ mod tests {
             "base = \"smoke.toml\"\nname = \"child\"\n[gps]\niterations = 7\n",
         )
         .unwrap();
-        std::fs::write(d.join("grandchild.toml"), "base = \"child.toml\"\nseed = 5\n").unwrap();
+        std::fs::write(
+            d.join("grandchild.toml"),
+            "base = \"child.toml\"\nseed = 5\n",
+        )
+        .unwrap();
         let (base, _) = TrainConfig::load(smoke.to_str().unwrap()).unwrap();
         let (child, _) = TrainConfig::load(d.join("grandchild.toml").to_str().unwrap()).unwrap();
         // Exactly the three keys differ; the rest of [gps] is the base's.

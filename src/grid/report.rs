@@ -416,6 +416,9 @@ mod tests {
         );
         let table = markdown(&g);
         assert_eq!(table.lines().count(), 2 + 3);
-        assert!(table.contains("| deep50 | softplus | dagger | 10 | 2 |"), "{table}");
+        assert!(
+            table.contains("| deep50 | softplus | dagger | 10 | 2 |"),
+            "{table}"
+        );
     }
 }
