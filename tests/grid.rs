@@ -7,15 +7,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+mod common;
+use common::{fails_with, ok, repo};
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("gps-grid-{name}-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("grid", name)
 }
 
 /// `grid` run from the repository (so the DDP cache is the one the other tests fill).
@@ -29,19 +25,16 @@ fn output(mut cmd: impl std::borrow::BorrowMut<Command>) -> Output {
     cmd.borrow_mut().output().unwrap()
 }
 
-fn ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "stdout:\n{}\nstderr:\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-fn fails_with(out: &Output, text: &str) {
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "should have failed: {stderr}");
-    assert!(stderr.contains(text), "expected '{text}' in: {stderr}");
+/// `grid report` of the smoke grid in `root` to `out`.
+fn report(root: &str, out: &Path) {
+    ok(&output(grid(&[
+        "report",
+        SMOKE,
+        "--root",
+        root,
+        "--out",
+        out.to_str().unwrap(),
+    ])));
 }
 
 const SMOKE: &str = "experiments/grids/smoke.toml";
@@ -150,14 +143,7 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
         4
     );
     let report_a = dir.join("report-a");
-    ok(&output(grid(&[
-        "report",
-        SMOKE,
-        "--root",
-        a_s,
-        "--out",
-        report_a.to_str().unwrap(),
-    ])));
+    report(a_s, &report_a);
 
     // Cell 0 alone, as a Slurm task would; then the whole grid, whose next cell stops
     // at a kill point after its initialization was committed; the runner is SIGKILLed
@@ -219,14 +205,7 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
     let stdout = String::from_utf8_lossy(&rerun.stdout);
     assert!(stdout.contains("1 finished, 3 to train"), "{stdout}");
     let report_b = dir.join("report-b");
-    ok(&output(grid(&[
-        "report",
-        SMOKE,
-        "--root",
-        b_s,
-        "--out",
-        report_b.to_str().unwrap(),
-    ])));
+    report(b_s, &report_b);
     assert_eq!(
         comparable(&report_a.join("results.json")),
         comparable(&report_b.join("results.json"))

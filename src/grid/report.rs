@@ -334,14 +334,7 @@ where
 }
 
 /// The paper's order of the networks in its legend.
-const NETWORK_ORDER: [&str; 6] = [
-    "shallow50",
-    "shallow100",
-    "deep20",
-    "deep50",
-    "rnn20",
-    "rnn50",
-];
+const NETWORK_ORDER: [&str; 6] = crate::policy::PolicyConfig::PRESETS;
 
 #[cfg(test)]
 mod tests {

@@ -66,6 +66,16 @@ impl PolicyConfig {
 
     /// The paper's six networks by name: `shallow50`, `shallow100`, `deep20`, `deep50`,
     /// `rnn20` (or `recurrent20`), `rnn50`, with softplus units.
+    /// The paper's six networks, in its order.
+    pub const PRESETS: [&'static str; 6] = [
+        "shallow50",
+        "shallow100",
+        "deep20",
+        "deep50",
+        "rnn20",
+        "rnn50",
+    ];
+
     pub fn preset(name: &str) -> Result<Self> {
         let (arch, hidden) = match name {
             "shallow50" => (Architecture::Shallow, 50),

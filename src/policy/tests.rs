@@ -9,17 +9,10 @@ use super::*;
 use crate::rollout::{Outcome, Trajectory};
 
 pub(crate) fn presets() -> Vec<PolicyConfig> {
-    [
-        "shallow50",
-        "shallow100",
-        "deep20",
-        "deep50",
-        "rnn20",
-        "rnn50",
-    ]
-    .iter()
-    .map(|n| PolicyConfig::preset(n).unwrap())
-    .collect()
+    PolicyConfig::PRESETS
+        .iter()
+        .map(|n| PolicyConfig::preset(n).unwrap())
+        .collect()
 }
 
 /// A deterministic pseudo-random value in [-1, 1).
