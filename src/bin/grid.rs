@@ -81,8 +81,23 @@ enum What {
     },
 }
 
+/// This binary's path, read at start: once a rebuild replaces the file, the running
+/// process's own link names a deleted file, and new cells start from the path.
+static EXE: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+
+fn exe() -> Result<&'static PathBuf> {
+    if let Some(p) = EXE.get() {
+        return Ok(p);
+    }
+    let p = std::env::current_exe().context("cannot find this program's path")?;
+    Ok(EXE.get_or_init(|| p))
+}
+
 fn main() -> ExitCode {
     gps_biped::memory::retain_freed_memory();
+    if let Err(e) = exe() {
+        return gps_biped::cli::finish(Err(e));
+    }
     gps_biped::cli::finish(run(Args::parse()))
 }
 
@@ -152,7 +167,7 @@ fn run(args: Args) -> Result<()> {
 
 /// The command line that trains cell `index` in a process of its own.
 fn cell_command(grid: &GridArgs, root: &Path, index: usize) -> Result<Command> {
-    let mut cmd = Command::new(std::env::current_exe()?);
+    let mut cmd = Command::new(exe()?);
     if let Ok(data) = gps_biped::data::dir() {
         cmd.arg("--data-dir").arg(data);
     }
@@ -223,10 +238,13 @@ fn run_all(g: &Grid, args: &GridArgs, jobs: Option<usize>) -> Result<()> {
                 .stdout(log.try_clone()?)
                 .stderr(log);
             die_with_parent(&mut cmd);
-            let child = cmd
-                .spawn()
-                .with_context(|| format!("cannot start cell {}", cell.id))?;
-            running.push((i, child, Instant::now()));
+            match cmd.spawn() {
+                Ok(child) => running.push((i, child, Instant::now())),
+                Err(e) => {
+                    println!("FAILED {}: cannot start its process ({e})", cell.id);
+                    failed.push(cell.id.clone());
+                }
+            }
         }
         if running.is_empty() {
             break;
@@ -323,7 +341,7 @@ fn slurm(
     let out = abs(&out)?;
     let report_out =
         abs(&report_out.unwrap_or_else(|| PathBuf::from("experiments/results").join(&g.name)))?;
-    let exe = std::env::current_exe()?;
+    let exe = exe()?;
     let cwd = std::env::current_dir()?;
     let file = abs(&args.file)?;
     let data = match gps_biped::data::dir() {
