@@ -570,13 +570,7 @@ fn fit(
     let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(3);
     let start = Instant::now();
     minimize_stochastic(&optimizer, net, |m, _| {
-        let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, batch.count, size)
-            .into_iter()
-            .map(|i| i as i64)
-            .collect();
-        let index =
-            Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(chosen, [size]), &device);
-        let mini = batch.columns(index);
+        let mini = batch.random_columns(&mut rng, size);
         loss_and_gradient_by_chunks(
             m,
             &mini.split(chunks),

@@ -83,18 +83,14 @@ fn supervised_fit(
     let (net, report) = if config.minibatch_steps > 0 {
         let steps = TrajectoryBatch::steps_of(&samples, &norm, &setup.device)?;
         let size = config.minibatch_steps;
-        fit_minibatches(
-            setup, policy.net, &norm, &steps, size, config, seed, &progress,
-        )
-        .context("supervised initialization")?
+        fit_minibatches(policy.net, &norm, &steps, size, config, seed, &progress)
+            .context("supervised initialization")?
     } else {
         let batch = TrajectoryBatch::new(&samples, set.steps, &norm, &setup.device)?;
         if config.minibatch > 0 {
             let size = config.minibatch;
-            fit_minibatches(
-                setup, policy.net, &norm, &batch, size, config, seed, &progress,
-            )
-            .context("supervised initialization")?
+            fit_minibatches(policy.net, &norm, &batch, size, config, seed, &progress)
+                .context("supervised initialization")?
         } else {
             let chunks = batch.split(super::objective::CHUNKS);
             minimize_with(config, policy.net, |m| {
@@ -118,9 +114,7 @@ fn supervised_fit(
 /// [`TrajectoryBatch::steps_of`] batch (feed-forward nets) or whole trajectories
 /// (recurrent nets need them); padded steps (the batch's mask) count for nothing. The
 /// report's final loss is on every real step.
-#[allow(clippy::too_many_arguments)]
 fn fit_minibatches(
-    setup: &Setup,
     net: PolicyNet,
     norm: &Normalization,
     batch: &TrajectoryBatch,
@@ -130,18 +124,9 @@ fn fit_minibatches(
     progress: &Progress,
 ) -> Result<(PolicyNet, OptimizeReport)> {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
-    let size = size.min(batch.count);
     let (net, mut report) = minimize_stochastic(config, net, |m, _| {
         progress.inc();
-        let chosen: Vec<i64> = rand::seq::index::sample(&mut rng, batch.count, size)
-            .into_iter()
-            .map(|i| i as i64)
-            .collect();
-        let index = Tensor::<1, burn::tensor::Int>::from_data(
-            burn::tensor::TensorData::new(chosen, [size]),
-            &setup.device,
-        );
-        let mini = batch.columns(index);
+        let mini = batch.random_columns(&mut rng, size);
         // Both cores on every step: the minibatch's columns in parallel chunks.
         loss_and_gradient_by_chunks(
             m,
@@ -198,9 +183,7 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
             (batch, optimizer.minibatch)
         };
         let seed = seeds::stream(setup.config.seed, Purpose::Minibatches, round as u64);
-        let fitted = fit_minibatches(
-            setup, policy.net, norm, &batch, size, optimizer, seed, &progress,
-        );
+        let fitted = fit_minibatches(policy.net, norm, &batch, size, optimizer, seed, &progress);
         let (net, report) = fitted.with_context(|| format!("DAgger round {round}"))?;
         progress.finish();
         policy.net = net;

@@ -201,17 +201,6 @@ impl Grid {
         })
     }
 
-    /// Every finished cell's result, in the grid's order.
-    pub fn results(&self) -> Result<Vec<CellResult>> {
-        let mut out = Vec::new();
-        for cell in &self.cells {
-            if let Status::Done(r) = self.status(cell)? {
-                out.push(r);
-            }
-        }
-        Ok(out)
-    }
-
     /// Trains one cell in this process (resuming it if it started), then writes its
     /// `result.json` atomically. A finished cell is left as it is. Another process
     /// running the same cell is an error (a lock file in the cell's directory).

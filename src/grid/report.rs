@@ -157,19 +157,24 @@ pub fn markdown(groups: &[Group]) -> String {
 /// number of finished cells and of all cells.
 pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let results = grid.results()?;
+    // Every cell's status read once, so a cell finishing meanwhile cannot make the
+    // checkpoints disagree with the results.
+    let (mut results, mut finished, mut missing) = (Vec::new(), Vec::new(), Vec::new());
+    for cell in &grid.cells {
+        match grid.status(cell)? {
+            Status::Done(r) => {
+                results.push(r);
+                finished.push(cell);
+            }
+            _ => missing.push(cell.id.as_str()),
+        }
+    }
     ensure!(
         !results.is_empty(),
         "no cell of grid {} has finished",
         grid.name
     );
     let groups = groups(&results);
-    let missing: Vec<&str> = grid
-        .cells
-        .iter()
-        .filter(|c| !matches!(grid.status(c), Ok(Status::Done(_))))
-        .map(|c| c.id.as_str())
-        .collect();
     let json = serde_json::json!({
         "grid": grid.name,
         "cells_total": grid.cells.len(),
@@ -186,10 +191,7 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
     crate::io::write_atomic(&out.join("table.md"), markdown(&groups).as_bytes())?;
     chart(&out.join("chart.png"), &groups)?;
     chart(&out.join("chart.svg"), &groups)?;
-    for cell in &grid.cells {
-        if !matches!(grid.status(cell)?, Status::Done(_)) {
-            continue;
-        }
+    for cell in finished {
         let dir = out.join("cells").join(&cell.id);
         std::fs::create_dir_all(&dir)?;
         for file in ["best.bpk", "policy.json"] {

@@ -292,6 +292,20 @@ impl TrajectoryBatch {
         })
     }
 
+    /// `size` distinct columns drawn at random (a minibatch), on the batch's device.
+    pub fn random_columns(&self, rng: &mut impl rand::Rng, size: usize) -> Self {
+        let size = size.min(self.count);
+        let chosen: Vec<i64> = rand::seq::index::sample(rng, self.count, size)
+            .into_iter()
+            .map(|i| i as i64)
+            .collect();
+        let index = Tensor::<1, burn::tensor::Int>::from_data(
+            TensorData::new(chosen, [size]),
+            &self.features.device(),
+        );
+        self.columns(index)
+    }
+
     /// The trajectories (columns) at `index`, in that order.
     pub fn columns(&self, index: Tensor<1, burn::tensor::Int>) -> Self {
         let count = index.dims()[0];

@@ -276,13 +276,9 @@ fn forward_kernel(
         DType::F64 => {
             let b = values_f64(&bias);
             let v: Vec<f64> = values_f64(&z)
-                .chunks_exact(h)
-                .flat_map(|row| {
-                    row.iter()
-                        .zip(&b)
-                        .map(|(z, b)| unit_f64(z + b))
-                        .collect::<Vec<_>>()
-                })
+                .iter()
+                .enumerate()
+                .map(|(k, z)| unit_f64(z + b[k % h]))
                 .collect();
             FlexTensor::from_data(TensorData::new(v, shape))
         }
