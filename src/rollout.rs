@@ -98,6 +98,17 @@ impl Trajectory {
     pub fn total_reward(&self) -> f64 {
         self.rewards.iter().sum()
     }
+
+    /// What the controller saw at step `t` (the rollout's own observation, rebuilt).
+    pub fn observation(&self, t: usize) -> Observation<'_> {
+        Observation {
+            step: t,
+            time: t as f64 * self.control_dt,
+            state: &self.states[t],
+            features: &self.features[t],
+            foot_contact: self.foot_contacts[t],
+        }
+    }
 }
 
 /// Runs `controller` on `sim` from its current state for `config.steps` steps.

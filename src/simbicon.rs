@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::biped::{self, ACTION_DIM, Action, Joint, Leg, NQ, Skeleton};
 use std::sync::Arc;
 
-use crate::rollout::{Controller, Observation};
+use crate::rollout::{Controller, Observation, Trajectory};
 use crate::terrain::Terrain;
 
 /// Proportional and derivative gains of one PD servo.
@@ -229,6 +229,24 @@ impl Simbicon {
     /// The machine's state, 0..4.
     pub fn fsm_state(&self) -> usize {
         self.fsm
+    }
+
+    pub fn gait(&self) -> Gait {
+        self.gait
+    }
+
+    /// The torques SIMBICON would have commanded at each of the first `steps` steps of
+    /// a recorded trajectory, its machine switching on that trajectory's states.
+    pub fn replay(
+        gait: Gait,
+        terrain: Arc<Terrain>,
+        trajectory: &Trajectory,
+        steps: usize,
+    ) -> Vec<Action> {
+        let mut machine = Simbicon::new(gait, terrain);
+        (0..steps.min(trajectory.len()))
+            .map(|t| machine.act(&trajectory.observation(t)))
+            .collect()
     }
 
     fn advance(&mut self, obs: &Observation) {

@@ -111,7 +111,53 @@ fn committed_terrains_obey_the_rules() {
 }
 
 #[test]
+fn on_simbicon_itself_the_guiding_samples_walk_where_on_its_linearization_they_fall() {
+    // train-08 over 250 steps: by then the samples' touchdowns have drifted from the
+    // demonstration's under motor noise. A law on SIMBICON's feedback linearized in time
+    // keeps the old stance's feedback and most samples fall; on SIMBICON itself, its
+    // machine switching on each sample, they walk as often as SIMBICON does.
+    let dir = std::env::temp_dir().join(format!("ddp-base-{}", std::process::id()));
+    let run = |base: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_ddp"))
+            .args([
+                "--terrain",
+                "train-08",
+                "--steps",
+                "250",
+                "--iterations",
+                "1",
+            ])
+            .args(["--samples", "16", "--robust-trials", "8", "--base", base])
+            .args(["--cache-dir", dir.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        last_json(&out)
+    };
+    let on_simbicon = run("demonstrator");
+    assert_eq!(on_simbicon["base"], "demonstrator");
+    let rate = on_simbicon["sample_success_rate"].as_f64().unwrap();
+    assert!(
+        rate >= on_simbicon["demo_sample_success_rate"].as_f64().unwrap() - 1.0 / 16.0,
+        "{on_simbicon}"
+    );
+    assert!(rate >= 0.9, "{on_simbicon}");
+    let linearized = run("linearized");
+    assert!(
+        linearized["sample_success_rate"].as_f64().unwrap() < 0.75,
+        "this case should be one where the linearized base's samples fall: {linearized}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn ddp_samples_beat_the_demonstrator_under_noise_it_never_scored_with() {
+    // On SIMBICON's linearized feedback, over 80 steps (too short for the samples'
+    // timing to drift from the demonstration's), DDP has a smooth closed loop to work on.
     let dir = std::env::temp_dir().join(format!("ddp-cli-{}", std::process::id()));
     let run_ddp = || {
         Command::new(env!("CARGO_BIN_EXE_ddp"))
@@ -122,6 +168,8 @@ fn ddp_samples_beat_the_demonstrator_under_noise_it_never_scored_with() {
                 "80",
                 "--iterations",
                 "2",
+                "--base",
+                "linearized",
             ])
             .args(["--samples", "8", "--cache-dir", dir.to_str().unwrap()])
             .output()

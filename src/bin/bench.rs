@@ -174,6 +174,7 @@ fn dynamics(terrain: &str, train: usize, test: usize, window: usize) -> Result<(
             trajs
                 .iter()
                 .map(|tr| {
+                    let offsets = problem.offsets(tr);
                     let end = tr
                         .outcome
                         .failure
@@ -182,8 +183,7 @@ fn dynamics(terrain: &str, train: usize, test: usize, window: usize) -> Result<(
                     (0..end)
                         .map(|t| {
                             let x = Vector::from_column_slice(&tr.states[t]);
-                            let u = Vector::from_column_slice(&tr.actions[t]);
-                            let v = problem.offset(t, &x, &u);
+                            let v = offsets[t].clone();
                             let x1 = Vector::from_column_slice(&tr.states[t + 1]);
                             (
                                 x - &demo.states[t],

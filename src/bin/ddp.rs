@@ -10,7 +10,8 @@ use std::time::Instant;
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
 use gps_biped::ddp::biped::{
-    DdpSettings, DynamicsModel, cached_distribution, guiding_samples, mean_trajectory, optimize,
+    BaseLaw, DdpSettings, DynamicsModel, cached_distribution, guiding_samples, mean_trajectory,
+    optimize,
 };
 use gps_biped::ddp::cache;
 use gps_biped::render::{check_path, render};
@@ -65,11 +66,22 @@ struct Args {
     #[arg(long, default_value_t = 2)]
     ls_window: usize,
     /// Recompute even if the cache has this terrain's distribution.
+    /// What DDP's offsets add to: SIMBICON itself, its state machine switching on each
+    /// trajectory, or its feedback linearized once along the demonstration (as first
+    /// built; its samples fall more under motor noise)
+    #[arg(long, value_enum, default_value = "demonstrator")]
+    base: Base,
     #[arg(long)]
     no_cache: bool,
     /// Where cached distributions live.
     #[arg(long)]
     cache_dir: Option<PathBuf>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum Base {
+    Demonstrator,
+    Linearized,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -95,6 +107,10 @@ fn run(args: Args) -> Result<()> {
     settings.solver.iterations = args.iterations;
     settings.temperature = args.temperature;
     settings.robust_trials = args.robust_trials;
+    settings.base = match args.base {
+        Base::Demonstrator => BaseLaw::Demonstrator,
+        Base::Linearized => BaseLaw::Linearized,
+    };
     settings.dynamics = match args.dynamics {
         Dynamics::Fd => DynamicsModel::FiniteDifferences,
         Dynamics::Ls => {
@@ -212,6 +228,7 @@ fn run(args: Args) -> Result<()> {
         "seconds": seconds,
         "temperature": args.temperature,
         "dynamics": settings.dynamics,
+        "base": settings.base,
     });
     println!("{summary}");
     Ok(())

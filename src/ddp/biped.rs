@@ -6,10 +6,12 @@
 //!
 //! Open loop, a walker is unstable, and a linearization through switching contacts is
 //! a poor guide over 700 steps. So DDP's action is a torque *offset* `v_t` on top of the
-//! demonstrator's own feedback linearized along the demonstration,
-//! `u = v_t + K^s_t (x − x̄_t)` ([`BaseFeedback`]): the closed loop it differentiates is
-//! stable, and at `v_t = ū_t` it replays the demonstration exactly. The distribution is
-//! converted back to torques at the end ([`BipedProblem::torque_distribution`]).
+//! demonstrator's own feedback ([`BaseLaw`]): by default SIMBICON itself,
+//! `u = S(x_{1:t}) + v_t`, its state machine switching on the trajectory, so that at
+//! `v = 0` it replays the demonstration and under motor noise its touchdowns move with
+//! the trajectory's; or, as first built, SIMBICON's feedback linearized once along the
+//! demonstration, `u = v_t + K^s_t (x − x̄_t)` ([`BaseFeedback`]). Either way the closed
+//! loop DDP differentiates (the machine frozen at each step) is stable.
 
 use std::sync::Arc;
 
@@ -26,6 +28,28 @@ use crate::simbicon::Simbicon;
 use crate::simulator::{SimConfig, Simulator, Snapshot};
 use crate::task::{self, RewardConfig};
 use crate::terrain::Terrain;
+
+/// What DDP's offsets are added to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BaseLaw {
+    /// SIMBICON's feedback linearized once along its demonstration, indexed by time.
+    /// Under motor noise a sample's touchdowns drift from the demonstration's, and this
+    /// law keeps applying the old stance's feedback: most samples fall on some terrains.
+    Linearized,
+    /// SIMBICON itself, its state machine running on the trajectory.
+    Demonstrator,
+}
+
+/// The closed loop DDP's offsets act in, set by [`BipedProblem::demonstration`].
+#[derive(Debug, Clone)]
+pub enum Base {
+    /// Offsets are torques.
+    None,
+    Linearized(BaseFeedback),
+    /// A fresh machine, cloned for every rollout.
+    Demonstrator(Box<Simbicon>),
+}
 
 /// The demonstrator's feedback linearized along its own trajectory:
 /// `u ≈ ū_t + K^s_t (x − x̄_t)`.
@@ -66,11 +90,15 @@ impl Controller for Recording {
 }
 
 /// What a biped rollout keeps beyond states and actions: the simulator's snapshot
-/// before every step (for finite differences) and the torques actually commanded.
+/// before every step (for finite differences), the torques actually commanded, the
+/// feet's contacts and, with the demonstrator as the base, its machine after each
+/// step's switch (what its feedback is differentiated with).
 #[derive(Clone)]
 pub struct Steps {
     pub snapshots: Vec<Snapshot>,
     pub torques: Vec<Vector>,
+    pub contacts: Vec<[bool; 2]>,
+    pub machines: Vec<Simbicon>,
 }
 
 /// How the dynamics are linearized around a nominal trajectory.
@@ -94,8 +122,10 @@ pub struct BipedProblem {
     /// Finite-difference steps for states and torques.
     pub eps_state: f64,
     pub eps_action: f64,
-    /// The demonstrator's linearized feedback, once [`Self::demonstration`] ran.
-    pub base: Option<BaseFeedback>,
+    /// Which base [`Self::demonstration`] sets up.
+    pub base_law: BaseLaw,
+    /// The base the offsets act on, once [`Self::demonstration`] ran.
+    pub base: Base,
     /// Noisy trials that score each line-search candidate (0: the noise-free return).
     pub robust_trials: usize,
     pub dynamics: DynamicsModel,
@@ -111,20 +141,55 @@ fn action_of(u: &Vector) -> Action {
     std::array::from_fn(|i| u[i])
 }
 
-/// A DDP feedback law (on top of the base feedback, if any) driving the biped through
-/// the shared rollout path.
+/// A DDP feedback law on top of the base driving the biped through the shared rollout
+/// path. With the demonstrator as the base and `record`, it keeps the machine after
+/// each step's switch and the machine's torques.
 struct FeedbackController<'a> {
     law: &'a Feedback<'a>,
-    base: Option<&'a BaseFeedback>,
+    base: &'a Base,
+    machine: Option<Simbicon>,
+    record: bool,
+    recorded: Vec<(Simbicon, Vector)>,
+}
+
+impl<'a> FeedbackController<'a> {
+    fn new(law: &'a Feedback<'a>, base: &'a Base, record: bool) -> Self {
+        let machine = match base {
+            Base::Demonstrator(m) => Some(m.as_ref().clone()),
+            _ => None,
+        };
+        Self {
+            law,
+            base,
+            machine,
+            record,
+            recorded: Vec::new(),
+        }
+    }
 }
 
 impl Controller for FeedbackController<'_> {
+    fn reset(&mut self) {
+        if let Some(m) = &mut self.machine {
+            m.reset();
+        }
+        self.recorded.clear();
+    }
+
     fn act(&mut self, obs: &Observation) -> Action {
         let x = Vector::from_column_slice(obs.state);
         let v = self.law.action(obs.step, &x);
-        match self.base {
-            Some(base) => action_of(&base.torque(obs.step, &v, &x)),
-            None => action_of(&v),
+        match (self.base, &mut self.machine) {
+            (Base::Linearized(base), _) => action_of(&base.torque(obs.step, &v, &x)),
+            (Base::Demonstrator(_), Some(machine)) => {
+                let s = Vector::from_column_slice(&machine.act(obs));
+                let u = action_of(&(&s + v));
+                if self.record {
+                    self.recorded.push((machine.clone(), s));
+                }
+                u
+            }
+            _ => action_of(&v),
         }
     }
 }
@@ -146,7 +211,8 @@ impl BipedProblem {
             horizon,
             eps_state: 1e-2,
             eps_action: 5.0,
-            base: None,
+            base_law: BaseLaw::Demonstrator,
+            base: Base::None,
             robust_trials: 32,
             dynamics: DynamicsModel::FiniteDifferences,
             motor_noise: sim.motor_noise,
@@ -161,6 +227,7 @@ impl BipedProblem {
             eps_action: settings.eps_action,
             robust_trials: settings.robust_trials,
             dynamics: settings.dynamics,
+            base_law: settings.base,
             ..self
         }
     }
@@ -171,16 +238,32 @@ impl BipedProblem {
         Ok(sim)
     }
 
-    /// Runs SIMBICON noise-free from the start state, linearizes its feedback along the
-    /// way (the problem's [`BaseFeedback`] from then on) and returns the rollout DDP
-    /// starts from, in offset actions (equal to the demonstration's torques).
+    /// Runs SIMBICON noise-free from the start state, sets up the base (SIMBICON itself,
+    /// or its feedback linearized along the way) and returns the rollout DDP starts
+    /// from, in offset actions (zero on SIMBICON itself; the demonstration's torques on
+    /// its linearization).
     pub fn demonstration(&mut self, simbicon: Simbicon) -> Result<Rollout<Steps>> {
+        if self.base_law == BaseLaw::Demonstrator {
+            self.base = Base::Demonstrator(Box::new(simbicon));
+            let h = self.horizon;
+            let (n, m) = (STATE_DIM, ACTION_DIM);
+            let zeros_x = vec![Vector::zeros(n); h];
+            let zeros_v = vec![Vector::zeros(m); h];
+            let zeros_k = vec![Matrix::zeros(m, n); h];
+            return self.rollout(&Feedback {
+                states: &zeros_x,
+                actions: &zeros_v,
+                k: &zeros_v,
+                gains: &zeros_k,
+                alpha: 0.0,
+            });
+        }
         let mut recording = Recording {
             inner: simbicon,
             after_switch: Vec::new(),
             observations: Vec::new(),
         };
-        self.base = None;
+        self.base = Base::None;
         let demo = self.rollout_controller(&mut recording)?;
         let gains = recording
             .after_switch
@@ -207,23 +290,27 @@ impl BipedProblem {
                 )
             })
             .collect::<Result<Vec<_>>>()?;
-        self.base = Some(BaseFeedback {
+        self.base = Base::Linearized(BaseFeedback {
             states: demo.states[..demo.actions.len()].to_vec(),
             gains,
         });
         Ok(demo)
     }
 
-    /// Converts a distribution over offsets `v` into one over torques:
-    /// `u = v + K^s (x − x̄)` adds the base gains, and the mean action at the nominal
-    /// state becomes the torque the nominal rollout commanded (`torques`, exactly, so
-    /// the mean replays the nominal bit for bit).
+    /// Converts a distribution over offsets `v` into one over torques. On the
+    /// linearized base, `u = v + K^s (x − x̄)` adds the base gains, and the mean action
+    /// at the nominal state becomes the torque the nominal rollout commanded (`torques`,
+    /// exactly, so the mean replays the nominal bit for bit). On SIMBICON itself the
+    /// distribution stays one of offsets, marked as adding to SIMBICON's torques.
     pub fn torque_distribution(
         &self,
         mut dist: super::LinearGaussian,
         torques: &[Vector],
     ) -> super::LinearGaussian {
-        if let Some(base) = &self.base {
+        if let Base::Demonstrator(machine) = &self.base {
+            dist.demonstrator = Some(machine.gait());
+        }
+        if let Base::Linearized(base) = &self.base {
             let n = dist.state_dim;
             let steps = dist.actions.iter_mut().zip(dist.gains.iter_mut());
             for (t, (action, gains)) in steps.enumerate() {
@@ -258,10 +345,7 @@ impl BipedProblem {
         (0..count)
             .into_par_iter()
             .map(|k| {
-                let mut controller = FeedbackController {
-                    law: policy,
-                    base: self.base.as_ref(),
-                };
+                let mut controller = FeedbackController::new(policy, &self.base, false);
                 crate::rollout::run_trial(
                     &self.terrain,
                     &sim,
@@ -273,11 +357,79 @@ impl BipedProblem {
             .collect()
     }
 
-    /// The offset action a torque `u` at state `x` and step `t` corresponds to.
-    pub fn offset(&self, t: usize, x: &Vector, u: &Vector) -> Vector {
+    /// The offset actions a recorded trajectory's torques correspond to (SIMBICON
+    /// replayed along it, when it is the base).
+    pub fn offsets(&self, trajectory: &crate::rollout::Trajectory) -> Vec<Vector> {
+        let torques = trajectory
+            .actions
+            .iter()
+            .map(|u| Vector::from_column_slice(u));
         match &self.base {
-            Some(base) => u - &base.gains[t] * (x - &base.states[t]),
-            None => u.clone(),
+            Base::None => torques.collect(),
+            Base::Linearized(base) => torques
+                .enumerate()
+                .map(|(t, u)| {
+                    let x = Vector::from_column_slice(&trajectory.states[t]);
+                    u - &base.gains[t] * (x - &base.states[t])
+                })
+                .collect(),
+            Base::Demonstrator(machine) => {
+                let s = Simbicon::replay(
+                    machine.gait(),
+                    self.terrain.clone(),
+                    trajectory,
+                    trajectory.len(),
+                );
+                torques
+                    .zip(s)
+                    .map(|(u, s)| u - Vector::from_column_slice(&s))
+                    .collect()
+            }
+        }
+    }
+
+    /// The torque of offset `v` at state `x` and step `t` of `rollout`: the base's
+    /// feedback (SIMBICON's machine as it was at that step) plus `v`.
+    fn torque(&self, rollout: &Rollout<Steps>, t: usize, x: &Vector, v: &Vector) -> Vector {
+        match &self.base {
+            Base::None => v.clone(),
+            Base::Linearized(base) => base.torque(t, v, x),
+            Base::Demonstrator(_) => {
+                let s = state_of(x);
+                let contact = rollout.aux.contacts[t];
+                let features = task::features(&s, contact, &self.terrain);
+                let obs = Observation {
+                    step: t,
+                    time: t as f64 * self.sim.control_dt,
+                    state: &s,
+                    features: &features,
+                    foot_contact: contact,
+                };
+                v + Vector::from_column_slice(&rollout.aux.machines[t].torques(&obs))
+            }
+        }
+    }
+
+    /// `∂u/∂x` of the base at every step of `rollout` (none without a base): SIMBICON's
+    /// feedback by central differences with its machine frozen, or the linearization.
+    fn base_gains(&self, rollout: &Rollout<Steps>) -> Option<Vec<Matrix>> {
+        match &self.base {
+            Base::None => None,
+            Base::Linearized(base) => Some(base.gains.clone()),
+            Base::Demonstrator(_) => {
+                let zero = Vector::zeros(ACTION_DIM);
+                (0..rollout.actions.len())
+                    .into_par_iter()
+                    .map(|t| {
+                        central_differences(
+                            |x| Ok(self.torque(rollout, t, x, &zero)),
+                            &rollout.states[t],
+                            1e-6,
+                        )
+                    })
+                    .collect::<Result<Vec<_>>>()
+                    .ok()
+            }
         }
     }
 
@@ -294,6 +446,7 @@ impl BipedProblem {
         let traj = rollout_observed(&mut sim, controller, &config, |s| {
             snapshots.push(s.snapshot())
         })?;
+        let contacts = traj.foot_contacts.clone();
         Ok(Rollout {
             states: traj
                 .states
@@ -313,6 +466,8 @@ impl BipedProblem {
                     .iter()
                     .map(|u| Vector::from_column_slice(u))
                     .collect(),
+                contacts,
+                machines: Vec::new(),
             },
         })
     }
@@ -326,15 +481,22 @@ impl Problem for BipedProblem {
     }
 
     fn rollout(&self, policy: &Feedback) -> Result<Rollout<Steps>> {
-        let mut rollout = self.rollout_controller(&mut FeedbackController {
-            law: policy,
-            base: self.base.as_ref(),
-        })?;
-        if let Some(base) = &self.base {
-            // Record the offsets, the actions DDP optimizes.
-            for t in 0..rollout.actions.len() {
-                let dx = &rollout.states[t] - &base.states[t];
-                rollout.actions[t] -= &base.gains[t] * dx;
+        let mut controller = FeedbackController::new(policy, &self.base, true);
+        let mut rollout = self.rollout_controller(&mut controller)?;
+        // Record the offsets, the actions DDP optimizes.
+        match &self.base {
+            Base::None => {}
+            Base::Linearized(base) => {
+                for t in 0..rollout.actions.len() {
+                    let dx = &rollout.states[t] - &base.states[t];
+                    rollout.actions[t] -= &base.gains[t] * dx;
+                }
+            }
+            Base::Demonstrator(_) => {
+                for (v, (_, s)) in rollout.actions.iter_mut().zip(&controller.recorded) {
+                    *v -= s;
+                }
+                rollout.aux.machines = controller.recorded.into_iter().map(|r| r.0).collect();
             }
         }
         Ok(rollout)
@@ -380,13 +542,11 @@ impl Problem for BipedProblem {
 
     fn quadratize(&self, rollout: &Rollout<Steps>) -> Vec<QuadraticReward> {
         let w = &self.reward;
+        let base_gains = self.base_gains(rollout);
         (0..rollout.actions.len())
             .map(|t| {
-                let (x, v) = (&rollout.states[t], &rollout.actions[t]);
-                let u = &match &self.base {
-                    Some(base) => base.torque(t, v, x),
-                    None => v.clone(),
-                };
+                let x = &rollout.states[t];
+                let u = &rollout.aux.torques[t];
                 let state = state_of(x);
                 let py = task::head_height(&state, &self.terrain);
                 // ∂p_y/∂x by central differences of the kinematics (positions only).
@@ -413,10 +573,10 @@ impl Problem for BipedProblem {
                     - 2.0 * w.height_weight * &grad_py * grad_py.transpose();
                 let ru = -2.0 * w.torque_weight * u;
                 let ruu = Matrix::identity(ACTION_DIM, ACTION_DIM) * (-2.0 * w.torque_weight);
-                match &self.base {
-                    // Chain rule through u = v + K^s (x − x̄).
-                    Some(base) => {
-                        let ks = &base.gains[t];
+                match &base_gains {
+                    // Chain rule through u = v + S(x) (or its linearization K^s).
+                    Some(gains) => {
+                        let ks = &gains[t];
                         QuadraticReward {
                             rx: rx + ks.transpose() * &ru,
                             rxx: rxx + ks.transpose() * &ruu * ks,
@@ -449,10 +609,7 @@ impl BipedProblem {
                     let snapshot = &rollout.aux.snapshots[t];
                     let (x, u) = (&rollout.states[t], &rollout.actions[t]);
                     let mut step = |x: &Vector, v: &Vector| -> Result<Vector> {
-                        let u = match &self.base {
-                            Some(base) => base.torque(t, v, x),
-                            None => v.clone(),
-                        };
+                        let u = self.torque(rollout, t, x, v);
                         sim.restore(snapshot);
                         sim.set_state(&state_of(x));
                         sim.step(&action_of(&u))?;
@@ -496,15 +653,14 @@ impl BipedProblem {
                 .failure
                 .map_or(h, |f| f.1.min(h))
                 .saturating_sub(1);
-            for s in 0..end {
+            for (s, v) in self.offsets(tr).iter().enumerate().take(end) {
                 let x = Vector::from_column_slice(&tr.states[s]);
-                let v = self.offset(s, &x, &Vector::from_column_slice(&tr.actions[s]));
                 let dx1 = Vector::from_column_slice(&tr.states[s + 1]) - &rollout.states[s + 1];
                 let z = Vector::from_iterator(
                     dim,
                     (&x - &rollout.states[s])
                         .iter()
-                        .chain((&v - &rollout.actions[s]).iter())
+                        .chain((v - &rollout.actions[s]).iter())
                         .copied()
                         .chain([1.0]),
                 );
@@ -537,7 +693,7 @@ impl BipedProblem {
 
 /// Bumped whenever the code that computes a distribution changes, so cached
 /// distributions from older code are never reused.
-pub const ALGORITHM_VERSION: u32 = 9;
+pub const ALGORITHM_VERSION: u32 = 10;
 
 /// Everything that determines a terrain's distribution besides the terrain, the gait
 /// and the simulator: what the cache is keyed on, with them.
@@ -554,6 +710,8 @@ pub struct DdpSettings {
     /// Noisy trials scoring each line-search candidate.
     pub robust_trials: usize,
     pub dynamics: DynamicsModel,
+    /// What the offsets are added to.
+    pub base: BaseLaw,
 }
 
 impl Default for DdpSettings {
@@ -565,6 +723,7 @@ impl Default for DdpSettings {
             eps_action: 5.0,
             robust_trials: 32,
             dynamics: DynamicsModel::FiniteDifferences,
+            base: BaseLaw::Demonstrator,
         }
     }
 }
@@ -660,7 +819,7 @@ pub fn guiding_samples(
         .map(|k| {
             let seed = seeds::trial(stream, &terrain.name, k);
             let mut controller =
-                super::LinearGaussianController::new(dist, true, seeds::controller(seed));
+                super::LinearGaussianController::new(dist, terrain, true, seeds::controller(seed));
             crate::rollout::run_trial(terrain, sim, &mut controller, rollout, seed)
         })
         .collect()
@@ -677,7 +836,7 @@ pub fn mean_trajectory(
         motor_noise: 0.0,
         ..*sim
     };
-    let mut controller = super::LinearGaussianController::new(dist, false, 0);
+    let mut controller = super::LinearGaussianController::new(dist, terrain, false, 0);
     crate::rollout::run_trial(terrain, &quiet, &mut controller, rollout, 0)
 }
 
@@ -700,7 +859,7 @@ mod tests {
                 })
             })
             .collect();
-        p.base = Some(BaseFeedback {
+        p.base = Base::Linearized(BaseFeedback {
             states: base_x.clone(),
             gains: base_k.clone(),
         });
@@ -723,6 +882,7 @@ mod tests {
                         .collect()
                 })
                 .collect(),
+            demonstrator: None,
         };
         // The nominal torques: the offset law plus the base feedback at the nominal state.
         let nominal: Vec<Vector> = (0..2)

@@ -63,6 +63,7 @@ mod tests {
             actions: vec![vec![a]],
             gains: vec![vec![0.0]],
             cov_chol: vec![vec![1.0]],
+            demonstrator: None,
         }
     }
 

@@ -1,7 +1,12 @@
 //! The maximum-entropy result of DDP: the time-varying linear-Gaussian controller
-//! `p(u_t | x_t) = N(û_t + K_t (x_t − x̂_t), Σ_t)`, `Σ_t = T · (−Q_uu)⁻¹` for a temperature T.
+//! `p(u_t | x_t) = N(û_t + K_t (x_t − x̂_t), Σ_t)`, `Σ_t = T · (−Q_uu)⁻¹` for a temperature T,
+//! optionally on top of the demonstrator's own torques: `p(u_t | x_{1:t}) =
+//! N(S(x_{1:t}) + û_t + K_t (x_t − x̂_t), Σ_t)` with S SIMBICON, its state machine switching
+//! on the trajectory itself. Both are densities of a sample given its history, which is
+//! all importance sampling needs.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use anyhow::{Context, Result, ensure};
 use nalgebra::{DMatrix, DVector};
@@ -11,7 +16,9 @@ use serde::{Deserialize, Serialize};
 
 use super::{Gains, Matrix, Rollout};
 use crate::biped::{ACTION_DIM, Action};
-use crate::rollout::{Controller, Observation};
+use crate::rollout::{Controller, Observation, Trajectory};
+use crate::simbicon::{Gait, Simbicon};
+use crate::terrain::Terrain;
 
 /// A linear-Gaussian trajectory distribution, stored row-major so it serializes plainly.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -27,6 +34,10 @@ pub struct LinearGaussian {
     pub gains: Vec<Vec<f64>>,
     /// Lower Cholesky factors of Σ_t, `action_dim × action_dim`, row-major.
     pub cov_chol: Vec<Vec<f64>>,
+    /// The demonstrator whose torques the law adds to, if any: then `actions` and the
+    /// gains are offsets from SIMBICON's torques.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub demonstrator: Option<Gait>,
 }
 
 fn row_major(m: &Matrix) -> Vec<f64> {
@@ -71,6 +82,7 @@ impl LinearGaussian {
                 .collect(),
             gains: gains.gains.iter().map(row_major).collect(),
             cov_chol,
+            demonstrator: None,
         };
         dist.validate()?;
         Ok(dist)
@@ -122,13 +134,14 @@ impl LinearGaussian {
         DMatrix::from_row_slice(self.action_dim, self.action_dim, &self.cov_chol[t])
     }
 
-    /// The mean action at step t for state x.
+    /// The mean action at step t for state x (the offset from the demonstrator's
+    /// torques, if the law has one).
     pub fn mean(&self, t: usize, x: &[f64]) -> DVector<f64> {
         let dx = DVector::from_column_slice(x) - DVector::from_column_slice(&self.states[t]);
         DVector::from_column_slice(&self.actions[t]) + self.gain(t) * dx
     }
 
-    /// `log p(u | x)` at step t.
+    /// `log p(u | x)` at step t (u an offset, if the law has a demonstrator).
     pub fn log_prob(&self, t: usize, x: &[f64], u: &[f64]) -> f64 {
         let l = self.chol(t);
         let diff = DVector::from_column_slice(u) - self.mean(t, x);
@@ -145,6 +158,33 @@ impl LinearGaussian {
     pub fn sample(&self, t: usize, x: &[f64], rng: &mut impl rand::Rng) -> DVector<f64> {
         let z = DVector::from_fn(self.action_dim, |_, _| StandardNormal.sample(rng));
         self.mean(t, x) + self.chol(t) * z
+    }
+
+    /// `log p(u_t | x_{1:t})` of every one of the first `steps` steps of a trajectory on
+    /// `terrain`, the demonstrator (if any) replayed along it.
+    pub fn log_density(
+        &self,
+        trajectory: &Trajectory,
+        terrain: &Arc<Terrain>,
+        steps: usize,
+    ) -> Vec<f64> {
+        let base = self
+            .demonstrator
+            .map(|gait| Simbicon::replay(gait, terrain.clone(), trajectory, steps));
+        (0..steps)
+            .map(|t| {
+                let u = &trajectory.actions[t];
+                let t_law = t.min(self.horizon() - 1);
+                match &base {
+                    Some(b) => {
+                        let offset: Vec<f64> =
+                            (0..self.action_dim).map(|i| u[i] - b[t][i]).collect();
+                        self.log_prob(t_law, &trajectory.states[t], &offset)
+                    }
+                    None => self.log_prob(t_law, &trajectory.states[t], &u[..self.action_dim]),
+                }
+            })
+            .collect()
     }
 
     /// Reads a saved distribution, checking it.
@@ -164,20 +204,29 @@ impl LinearGaussian {
     }
 }
 
-/// The distribution as a biped controller: samples `u_t ~ p(u_t | x_t)` (or plays the
-/// mean with `stochastic = false`), with its own seeded generator.
+/// The distribution as a biped controller on a terrain: samples `u_t ~ p(u_t | x_{1:t})`
+/// (or plays the mean with `stochastic = false`), with its own seeded generator.
 pub struct LinearGaussianController<'a> {
     pub dist: &'a LinearGaussian,
     pub stochastic: bool,
+    demonstrator: Option<Simbicon>,
     rng: Xoshiro256PlusPlus,
     seed: u64,
 }
 
 impl<'a> LinearGaussianController<'a> {
-    pub fn new(dist: &'a LinearGaussian, stochastic: bool, seed: u64) -> Self {
+    pub fn new(
+        dist: &'a LinearGaussian,
+        terrain: &Arc<Terrain>,
+        stochastic: bool,
+        seed: u64,
+    ) -> Self {
         Self {
             dist,
             stochastic,
+            demonstrator: dist
+                .demonstrator
+                .map(|gait| Simbicon::new(gait, terrain.clone())),
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
             seed,
         }
@@ -187,16 +236,23 @@ impl<'a> LinearGaussianController<'a> {
 impl Controller for LinearGaussianController<'_> {
     fn reset(&mut self) {
         self.rng = Xoshiro256PlusPlus::seed_from_u64(self.seed);
+        if let Some(d) = &mut self.demonstrator {
+            d.reset();
+        }
     }
 
     fn act(&mut self, obs: &Observation) -> Action {
+        let base = match &mut self.demonstrator {
+            Some(d) => d.act(obs),
+            None => [0.0; ACTION_DIM],
+        };
         let t = obs.step.min(self.dist.horizon() - 1);
         let u = if self.stochastic {
             self.dist.sample(t, obs.state, &mut self.rng)
         } else {
             self.dist.mean(t, obs.state)
         };
-        std::array::from_fn(|i| if i < ACTION_DIM { u[i] } else { 0.0 })
+        std::array::from_fn(|i| base[i] + if i < u.len() { u[i] } else { 0.0 })
     }
 }
 
@@ -212,6 +268,7 @@ mod tests {
             actions: vec![vec![0.5, 2.0]],
             gains: vec![vec![0.3, -0.2, 0.1, 0.4]],
             cov_chol: vec![vec![2.0, 0.0, 0.6, 0.5]],
+            demonstrator: None,
         }
     }
 
@@ -249,6 +306,81 @@ mod tests {
             .sum::<f64>()
             / n as f64;
         assert!((c12 - 1.2).abs() < 0.03, "covariance {c12}");
+    }
+
+    #[test]
+    fn a_samples_density_on_top_of_simbicon_is_the_density_of_the_draws_that_made_it() {
+        // The controller draws u = S(x_{1:t}) + û_t + K_t (x − x̂_t) + L_t z; the density
+        // of its trajectory must be that of the standard-normal draws z, recomputed from
+        // the same seed: a misaligned replay of SIMBICON's machine would shift u − S.
+        use crate::rollout::{RolloutConfig, run_trial};
+        use crate::simulator::SimConfig;
+        let terrain = Arc::new(crate::terrain::resolve("train-00").unwrap());
+        let (n, m, h) = (crate::biped::STATE_DIM, ACTION_DIM, 80);
+        let dist = LinearGaussian {
+            state_dim: n,
+            action_dim: m,
+            states: vec![vec![0.0; n]; h],
+            actions: (0..h)
+                .map(|t| (0..m).map(|i| ((t + 3 * i) % 7) as f64 - 3.0).collect())
+                .collect(),
+            gains: (0..h)
+                .map(|t| (0..m * n).map(|k| ((k + t) % 5) as f64 * 0.01).collect())
+                .collect(),
+            cov_chol: (0..h)
+                .map(|t| {
+                    let mut l = vec![0.0; m * m];
+                    for i in 0..m {
+                        l[i * m + i] = 1.0 + 0.1 * ((t + i) % 3) as f64;
+                        if i > 0 {
+                            l[i * m + i - 1] = 0.3;
+                        }
+                    }
+                    l
+                })
+                .collect(),
+            demonstrator: Some(Gait::committed().unwrap()),
+        };
+        let rollout = RolloutConfig {
+            steps: h,
+            ..RolloutConfig::default()
+        };
+        let seed = 42;
+        let mut controller = LinearGaussianController::new(&dist, &terrain, true, seed);
+        let traj = run_trial(
+            &terrain,
+            &SimConfig::default(),
+            &mut controller,
+            &rollout,
+            7,
+        )
+        .unwrap();
+        assert_eq!(traj.len(), h, "the sample ran its steps");
+        let mut switches = 0;
+        let mut machine = Simbicon::new(dist.demonstrator.unwrap(), terrain.clone());
+        for t in 0..h {
+            let before = machine.fsm_state();
+            machine.act(&traj.observation(t));
+            switches += usize::from(machine.fsm_state() != before);
+        }
+        assert!(
+            switches >= 2,
+            "the machine switched {switches} times: the test needs switches"
+        );
+
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+        let density = dist.log_density(&traj, &terrain, h);
+        for (t, logp) in density.iter().enumerate() {
+            let z: Vec<f64> = (0..m).map(|_| StandardNormal.sample(&mut rng)).collect();
+            let log_det: f64 = (0..m).map(|i| dist.cov_chol[t][i * m + i].ln()).sum();
+            let expected = -0.5 * z.iter().map(|v| v * v).sum::<f64>()
+                - log_det
+                - 0.5 * m as f64 * (2.0 * std::f64::consts::PI).ln();
+            assert!(
+                (logp - expected).abs() < 1e-8,
+                "step {t}: {logp} vs {expected}"
+            );
+        }
     }
 
     #[test]

@@ -65,7 +65,7 @@ impl TerrainSamples {
     }
 
     fn ddp_log_density(&self, traj: &Trajectory, steps: usize) -> Vec<f64> {
-        cumulative((0..steps).map(|t| self.ddp.log_prob(t, &traj.states[t], &traj.actions[t])))
+        cumulative(self.ddp.log_density(traj, &self.terrain, steps))
     }
 }
 

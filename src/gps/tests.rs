@@ -479,6 +479,7 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
                 l
             })
             .collect(),
+        demonstrator: None,
     };
     let gaussian = |u: &[f64], mean: &[f64], std: &[f64]| -> f64 {
         (0..6)
