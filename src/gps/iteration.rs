@@ -49,6 +49,7 @@ pub fn gps_iteration(
     let new_estimate = estimate(&candidate, set, setup)?;
     let best_estimate = estimate(&best, set, setup)?;
     let accepted = new_estimate > best_estimate;
+    let (spread, guiding_weight) = weight_spread(&candidate, set, setup)?;
     let best = if accepted {
         state.best_iteration = k;
         state.best_checkpoint = name;
@@ -67,7 +68,7 @@ pub fn gps_iteration(
         best
     };
     println!(
-        "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  ({:.0} s optimize, {:.0} s sample)",
+        "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  effective samples {:.1}, on guiding samples {:.2}  ({:.0} s optimize, {:.0} s sample)",
         -report.initial_loss * (set.steps * set.terrains.len()) as f64,
         phi,
         report.evaluations,
@@ -77,6 +78,8 @@ pub fn gps_iteration(
         state.wr,
         set.len(),
         on_policy_success,
+        spread,
+        guiding_weight,
         optimize_seconds,
         sample_seconds
     );
@@ -173,6 +176,41 @@ fn optimize_phi(
         ..start.clone()
     };
     Ok((-report.final_loss * scale, candidate, report))
+}
+
+/// How the importance weights of `policy` spread over all samples, averaged over the
+/// steps and terrains: the effective number of samples `1 / Σ_i (w_t^i)²` (1: all weight
+/// on one sample) and the weight on the terrain's guiding samples.
+pub fn weight_spread(policy: &Policy, set: &SampleSet, setup: &Setup) -> Result<(f64, f64)> {
+    let plain = snapshot(policy, &setup.eval_device);
+    let (batch, importance) = set.batch(&set.everything(), &plain, &setup.eval_device)?;
+    let w = super::objective::normalized_weights(
+        log_prob(&plain.net, &plain.normalization, &batch),
+        &importance,
+    );
+    let [steps, n] = w.dims();
+    let w: Vec<f32> = w
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let (mut ess, mut guiding) = (0.0, 0.0);
+    for (group, ts) in importance.groups.iter().zip(&set.terrains) {
+        for t in 0..steps {
+            let row = &w[t * n + group.start..t * n + group.end];
+            ess += 1.0
+                / row
+                    .iter()
+                    .map(|&v| f64::from(v) * f64::from(v))
+                    .sum::<f64>();
+            guiding += row[..ts.counts[0]]
+                .iter()
+                .map(|&v| f64::from(v))
+                .sum::<f64>();
+        }
+    }
+    let cells = (steps * importance.groups.len()) as f64;
+    Ok((ess / cells, guiding / cells))
 }
 
 /// The estimated return per training terrain (Φ without regularizer, all samples).
