@@ -715,11 +715,12 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         ok(&out);
         let json = last_json(&out);
         assert!(json["weights_and_biases"].as_u64().unwrap() > 1000);
-        // The twelve networks come in both recipes: `<net>-paper.toml` is the paper's.
-        let recipe = if name.ends_with("-paper.toml") || name == "smoke.toml" {
-            "paper"
-        } else {
+        // The twelve networks come in both recipes: `<net>.toml` is the paper's,
+        // `<net>-dagger.toml` adds DAgger.
+        let recipe = if name.ends_with("-dagger.toml") {
             "dagger"
+        } else {
+            "paper"
         };
         assert_eq!(json["recipe"], recipe, "{name}");
     }

@@ -373,7 +373,8 @@ impl TrainConfig {
             "gps.policy_std must be a positive number of N·m"
         );
         ensure!(
-            self.dagger.optimizer.minibatch_steps == 0
+            self.dagger.rounds == 0
+                || self.dagger.optimizer.minibatch_steps == 0
                 || self.policy.architecture != crate::policy::Architecture::Recurrent,
             "in [dagger.optimizer]: minibatch_steps splits trajectories into independent \
              steps, which a recurrent net cannot use (set minibatch_steps = 0 and minibatch)"
