@@ -250,8 +250,26 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
         "init/supervised_loss",
         "time/optimize_seconds",
         "time/sample_seconds",
+        "gps/effective_samples",
+        "gps/guiding_weight",
     ] {
         assert!(scalars.iter().any(|s| s.1 == tag), "no scalar {tag}");
+    }
+    // Normalized weights: a share in [0, 1], and between one sample and all of them
+    // (the smoke run's terrain holds at most 16 guiding + 4 × (3 + 1) policy samples).
+    for s in scalars.iter().filter(|s| s.1 == "gps/guiding_weight") {
+        assert!(
+            (0.0..=1.0 + 1e-6).contains(&f64::from(s.2)),
+            "guiding weight {}",
+            s.2
+        );
+    }
+    for s in scalars.iter().filter(|s| s.1 == "gps/effective_samples") {
+        assert!(
+            (1.0 - 1e-6..=32.0).contains(&f64::from(s.2)),
+            "effective samples {}",
+            s.2
+        );
     }
     let steps: Vec<i64> = scalars
         .iter()

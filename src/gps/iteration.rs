@@ -93,6 +93,8 @@ pub fn gps_iteration(
         accepted,
         samples: set.len(),
         on_policy_success,
+        effective_samples: spread,
+        guiding_weight,
         train_success: f64::NAN,
         val_success: f64::NAN,
         test_success: f64::NAN,

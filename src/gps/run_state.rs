@@ -42,6 +42,13 @@ pub struct IterationLog {
     pub accepted: bool,
     pub samples: usize,
     pub on_policy_success: f64,
+    /// The new policy's effective number of samples per terrain, `1 / Σ_i (w_t^i)²`
+    /// averaged over the steps and terrains (state files from before it: 0).
+    #[serde(default)]
+    pub effective_samples: f64,
+    /// The share of its importance weight on the guiding samples, averaged likewise.
+    #[serde(default)]
+    pub guiding_weight: f64,
     pub train_success: f64,
     pub val_success: f64,
     pub test_success: f64,

@@ -252,6 +252,8 @@ fn iteration_metrics(log: &super::run_state::IterationLog, supervised_loss: f64)
             ("gps/accepted", f64::from(u8::from(log.accepted))),
             ("gps/samples", log.samples as f64),
             ("gps/on_policy_success", log.on_policy_success),
+            ("gps/effective_samples", log.effective_samples),
+            ("gps/guiding_weight", log.guiding_weight),
             ("eval/train_success", log.train_success),
             ("eval/val_success", log.val_success),
             ("eval/test_success", log.test_success),
