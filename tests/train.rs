@@ -710,6 +710,10 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         .replace("hidden = 20", "hidden = 0");
     std::fs::write(&path, text).unwrap();
     fails_with(&train(&["--config", path.to_str().unwrap()]), "hidden");
+    for (ignored, message) in [("[30]", "not a feature index"), ("[29, 29]", "twice")] {
+        let path = smoke_config(&dir, &format!("ignored_features = {ignored}"));
+        fails_with(&train(&["--config", path.to_str().unwrap()]), message);
+    }
     // A recurrent net cannot be fitted on independent time steps.
     let text = std::fs::read_to_string(root().join("experiments/rnn20.toml"))
         .unwrap()

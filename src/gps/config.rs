@@ -155,6 +155,11 @@ pub struct TrainConfig {
     pub motor_noise: f64,
     #[serde(default)]
     pub ddp: DdpSettings,
+    /// Policy inputs the network never sees, as indices of `task::FEATURE_NAMES`
+    /// (e.g. `[29]`, the lowest sole's height above the ground: terrain information
+    /// beyond the paper's list); their standardized inputs are held at 0.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ignored_features: Vec<usize>,
     /// Noisy evaluation trials per terrain (the paper's 5).
     #[serde(default = "default_trials")]
     pub eval_trials: usize,
@@ -336,6 +341,17 @@ impl TrainConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
+        for (i, &k) in self.ignored_features.iter().enumerate() {
+            ensure!(
+                k < crate::task::FEATURE_DIM,
+                "ignored_features: {k} is not a feature index (0 to {})",
+                crate::task::FEATURE_DIM - 1
+            );
+            ensure!(
+                !self.ignored_features[..i].contains(&k),
+                "ignored_features lists {k} twice"
+            );
+        }
         ensure!(
             !self.name.is_empty()
                 && self

@@ -31,7 +31,8 @@ pub struct Initialization {
 /// maximum likelihood, DAgger rounds if configured, then the GPS noise if fixed.
 pub fn initialize(setup: &Setup, set: &SampleSet) -> Result<Initialization> {
     let t0 = Instant::now();
-    let normalization = Normalization::fit(&imitated_samples(setup, set))?;
+    let normalization =
+        Normalization::fit(&imitated_samples(setup, set))?.ignoring(&setup.config.ignored_features);
     let policy = Policy::new(setup.config.policy, normalization, &setup.device);
     let (mut policy, mut report) = supervised_fit(setup, policy, set)?;
     let initial_loss = report.initial_loss;

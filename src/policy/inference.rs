@@ -114,9 +114,7 @@ impl InferencePolicy {
     /// Mean torques for `features`, advancing the recurrent `state`.
     pub fn mean(&self, features: &[f64], state: &mut DVector<f64>) -> [f64; ACTION_DIM] {
         let norm = &self.normalization;
-        let x = DVector::from_fn(FEATURE_DIM, |k, _| {
-            (features[k] - norm.feature_mean[k]) / norm.feature_std[k]
-        });
+        let x = DVector::from_fn(FEATURE_DIM, |k, _| norm.feature(k, features[k]));
         let h = match &self.recurrent {
             Some(u) => {
                 let pre = self.hidden[0].apply(&x) + u * &*state;

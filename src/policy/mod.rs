@@ -124,6 +124,9 @@ pub struct Normalization {
     pub feature_std: Vec<f64>,
     pub action_mean: Vec<f64>,
     pub action_std: Vec<f64>,
+    /// Features the network never sees: their standardized input is held at 0.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ignored_features: Vec<usize>,
 }
 
 impl Normalization {
@@ -134,6 +137,16 @@ impl Normalization {
             feature_std: vec![1.0; FEATURE_DIM],
             action_mean: vec![0.0; ACTION_DIM],
             action_std: vec![1.0; ACTION_DIM],
+            ignored_features: Vec::new(),
+        }
+    }
+
+    /// The network's input for feature `k` of value `v`.
+    pub fn feature(&self, k: usize, v: f64) -> f64 {
+        if self.ignored_features.contains(&k) {
+            0.0
+        } else {
+            (v - self.feature_mean[k]) / self.feature_std[k]
         }
     }
 
@@ -171,7 +184,14 @@ impl Normalization {
             feature_std,
             action_mean,
             action_std,
+            ignored_features: Vec::new(),
         })
+    }
+
+    /// The same maps with `features` hidden from the network.
+    pub fn ignoring(mut self, features: &[usize]) -> Self {
+        self.ignored_features = features.to_vec();
+        self
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -199,6 +219,10 @@ impl Normalization {
                 .all(|&s| s > 0.0),
             "normalization scales must be positive"
         );
+        ensure!(
+            self.ignored_features.iter().all(|&k| k < FEATURE_DIM),
+            "an ignored feature is not one of the {FEATURE_DIM} features"
+        );
         Ok(())
     }
 
@@ -210,7 +234,7 @@ impl Normalization {
 
     pub fn normalize_features(&self, x: &[f64], out: &mut [f32]) {
         for k in 0..FEATURE_DIM {
-            out[k] = ((x[k] - self.feature_mean[k]) / self.feature_std[k]) as f32;
+            out[k] = self.feature(k, x[k]) as f32;
         }
     }
 

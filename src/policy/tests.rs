@@ -119,6 +119,79 @@ fn the_nalgebra_copy_acts_like_the_burn_module() {
 }
 
 #[test]
+fn an_ignored_feature_changes_neither_the_mean_nor_the_likelihood() {
+    // Feature 29 scrambled: with it ignored, the rollout copy's means and the Burn
+    // module's log-likelihoods are unchanged; seen, both change (else the test proves
+    // nothing).
+    let device = Device::flex();
+    let steps = 8;
+    let trajs = trajectories(3, steps);
+    let mut scrambled = trajs.clone();
+    for (j, tr) in scrambled.iter_mut().enumerate() {
+        for (t, f) in tr.features.iter_mut().enumerate() {
+            f[29] += 3.0 + noise(j * 97 + t);
+        }
+    }
+    for recurrent in [false, true] {
+        let name = if recurrent { "rnn20" } else { "deep20" };
+        let seen = random_policy(PolicyConfig::preset(name).unwrap(), &device, 5);
+        let mut hidden = seen.clone();
+        hidden.normalization = hidden.normalization.ignoring(&[29]);
+        let likelihoods = |policy: &Policy, set: &[Trajectory]| {
+            let refs: Vec<&Trajectory> = set.iter().collect();
+            let batch = TrajectoryBatch::new(&refs, steps, &policy.normalization, &device).unwrap();
+            policy.log_prob_values(&batch)
+        };
+        let means = |policy: &Policy, set: &[Trajectory]| -> Vec<f64> {
+            let inference = InferencePolicy::new(policy);
+            set.iter()
+                .flat_map(|tr| {
+                    let mut state = inference.initial_state();
+                    (0..steps)
+                        .flat_map(|t| inference.mean(&tr.features[t], &mut state))
+                        .collect::<Vec<_>>()
+                })
+                .collect()
+        };
+        let gap = |a: Vec<f64>, b: Vec<f64>| {
+            a.iter()
+                .zip(&b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max)
+        };
+        let flat = |rows: Vec<Vec<f64>>| rows.into_iter().flatten().collect::<Vec<_>>();
+        assert_eq!(
+            gap(means(&hidden, &trajs), means(&hidden, &scrambled)),
+            0.0,
+            "{name}"
+        );
+        assert_eq!(
+            gap(
+                flat(likelihoods(&hidden, &trajs)),
+                flat(likelihoods(&hidden, &scrambled))
+            ),
+            0.0,
+            "{name}"
+        );
+        assert!(
+            gap(means(&seen, &trajs), means(&seen, &scrambled)) > 1e-3,
+            "{name}"
+        );
+        assert!(
+            gap(
+                flat(likelihoods(&seen, &trajs)),
+                flat(likelihoods(&seen, &scrambled))
+            ) > 1e-3,
+            "{name}"
+        );
+    }
+    let mut bad = Normalization::identity().ignoring(&[30]);
+    assert!(bad.validate().is_err());
+    bad.ignored_features = vec![29];
+    assert!(bad.validate().is_ok());
+}
+
+#[test]
 fn log_likelihood_is_the_gaussian_density_written_out() {
     let device = Device::flex();
     let steps = 5;
