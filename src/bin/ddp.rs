@@ -65,12 +65,12 @@ struct Args {
     /// Steps on either side pooled by each least-squares fit.
     #[arg(long, default_value_t = 2)]
     ls_window: usize,
-    /// Recompute even if the cache has this terrain's distribution.
     /// What DDP's offsets add to: SIMBICON itself, its state machine switching on each
     /// trajectory, or its feedback linearized once along the demonstration (as first
     /// built; its samples fall more under motor noise)
     #[arg(long, value_enum, default_value = "demonstrator")]
     base: Base,
+    /// Recompute even if the cache has this terrain's distribution.
     #[arg(long)]
     no_cache: bool,
     /// Where cached distributions live.

@@ -6,6 +6,7 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result, ensure};
+use burn::tensor::Tensor;
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 
@@ -46,10 +47,9 @@ pub fn gps_iteration(
     let mut sample_seconds = t0.elapsed().as_secs_f64();
 
     // Compare by the estimate without the regularizer, on every sample.
-    let new_estimate = estimate(&candidate, set, setup)?;
+    let (new_estimate, spread, guiding_weight) = estimate_and_spread(&candidate, set, setup)?;
     let best_estimate = estimate(&best, set, setup)?;
     let accepted = new_estimate > best_estimate;
-    let (spread, guiding_weight) = weight_spread(&candidate, set, setup)?;
     let best = if accepted {
         state.best_iteration = k;
         state.best_checkpoint = name;
@@ -180,16 +180,51 @@ fn optimize_phi(
     Ok((-report.final_loss * scale, candidate, report))
 }
 
-/// How the importance weights of `policy` spread over all samples, averaged over the
-/// steps and terrains: the effective number of samples `1 / Σ_i (w_t^i)²` (1: all weight
-/// on one sample) and the weight on the terrain's guiding samples.
-pub fn weight_spread(policy: &Policy, set: &SampleSet, setup: &Setup) -> Result<(f64, f64)> {
+/// `log π` of every sample under `policy` (evaluated without a graph) and the
+/// importance-sampling inputs they go with.
+fn log_pi_of_everything(
+    policy: &Policy,
+    set: &SampleSet,
+    setup: &Setup,
+) -> Result<(Tensor<2>, ImportanceBatch)> {
     let plain = snapshot(policy, &setup.eval_device);
     let (batch, importance) = set.batch(&set.everything(), &plain, &setup.eval_device)?;
-    let w = super::objective::normalized_weights(
+    Ok((
         log_prob(&plain.net, &plain.normalization, &batch),
-        &importance,
+        importance,
+    ))
+}
+
+/// Φ without the regularizer per training terrain, from `log π`.
+fn estimate_from(log_pi: Tensor<2>, importance: &ImportanceBatch, terrains: usize) -> Result<f64> {
+    let value = gps_objective(log_pi, importance, 0.0)
+        .estimate
+        .into_scalar::<f64>();
+    ensure!(
+        value.is_finite(),
+        "the GPS objective is not finite ({value}); the run stops here, its checkpoints are intact"
     );
+    Ok(value / terrains as f64)
+}
+
+/// The estimated return per training terrain (Φ without regularizer, all samples).
+pub fn estimate(policy: &Policy, set: &SampleSet, setup: &Setup) -> Result<f64> {
+    let (log_pi, importance) = log_pi_of_everything(policy, set, setup)?;
+    estimate_from(log_pi, &importance, set.terrains.len())
+}
+
+/// [`estimate`], and how `policy`'s importance weights spread over all samples,
+/// averaged over the steps and terrains: the effective number of samples
+/// `1 / Σ_i (w_t^i)²` (1: all weight on one sample) and the share on the terrain's
+/// guiding samples. One pass of the network serves both.
+pub fn estimate_and_spread(
+    policy: &Policy,
+    set: &SampleSet,
+    setup: &Setup,
+) -> Result<(f64, f64, f64)> {
+    let (log_pi, importance) = log_pi_of_everything(policy, set, setup)?;
+    let value = estimate_from(log_pi.clone(), &importance, set.terrains.len())?;
+    let w = super::objective::normalized_weights(log_pi, &importance);
     let [steps, n] = w.dims();
     let w: Vec<f32> = w
         .into_data()
@@ -212,23 +247,5 @@ pub fn weight_spread(policy: &Policy, set: &SampleSet, setup: &Setup) -> Result<
         }
     }
     let cells = (steps * importance.groups.len()) as f64;
-    Ok((ess / cells, guiding / cells))
-}
-
-/// The estimated return per training terrain (Φ without regularizer, all samples).
-pub fn estimate(policy: &Policy, set: &SampleSet, setup: &Setup) -> Result<f64> {
-    let plain = snapshot(policy, &setup.eval_device);
-    let (batch, importance) = set.batch(&set.everything(), &plain, &setup.eval_device)?;
-    let value = gps_objective(
-        log_prob(&plain.net, &plain.normalization, &batch),
-        &importance,
-        0.0,
-    )
-    .estimate
-    .into_scalar::<f64>();
-    ensure!(
-        value.is_finite(),
-        "the GPS objective is not finite ({value}); the run stops here, its checkpoints are intact"
-    );
-    Ok(value / set.terrains.len() as f64)
+    Ok((value, ess / cells, guiding / cells))
 }
