@@ -456,7 +456,12 @@ fn outcome(json: &serde_json::Value, models: &Path) -> serde_json::Value {
     let mut state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(models.join("state.json")).unwrap()).unwrap();
     for it in state["history"].as_array_mut().unwrap() {
-        for key in ["optimize_seconds", "sample_seconds", "eval_seconds"] {
+        for key in [
+            "optimize_seconds",
+            "sample_seconds",
+            "eval_seconds",
+            "adaptive_seconds",
+        ] {
             it.as_object_mut().unwrap().remove(key);
         }
     }
@@ -618,6 +623,78 @@ fn a_run_killed_at_any_of_many_instants_resumes_to_the_uninterrupted_result() {
         seen.len() >= 10,
         "only {} distinct instants: {seen:?}",
         seen.len()
+    );
+    std::fs::remove_dir_all(&base).ok();
+}
+
+#[test]
+fn adaptive_guiding_samples_join_the_mixture_and_a_killed_run_resumes_to_the_same_result() {
+    let base = scratch("adaptive");
+    let cache = base.join("cache");
+    let args_for = |dir: &Path| -> Vec<String> {
+        std::fs::create_dir_all(dir).unwrap();
+        let config = smoke_config(dir, "");
+        let text = std::fs::read_to_string(&config).unwrap().replace(
+            "[gps]\n",
+            "[gps]\nadaptive_guiding = true\nadaptive_samples = 4\nadaptive_ddp_iterations = 2\n",
+        );
+        std::fs::write(&config, text).unwrap();
+        vec![
+            "--config".into(),
+            config.to_str().unwrap().into(),
+            "--cache-dir".into(),
+            cache.to_str().unwrap().into(),
+        ]
+    };
+    let whole = base.join("whole");
+    let (points, json) = kill_points(&strs(&args_for(&whole)));
+    let models = whole.join("models/smoke");
+    let expected = outcome(&json, &models);
+    // Every iteration added one DDP source pulled toward its candidate, its
+    // distribution saved in the run before the state named it.
+    let guiding: Vec<&str> = expected["sampled"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|s| s["guiding"].as_str())
+        .collect();
+    assert_eq!(guiding, ["guiding-001", "guiding-002", "guiding-003"]);
+    for g in &guiding {
+        let text = std::fs::read_to_string(models.join(g).join("train-00.json")).unwrap();
+        let dist: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(dist["states"].as_array().unwrap().len(), 200);
+    }
+    let mut previous = 0;
+    for it in expected["history"].as_array().unwrap() {
+        let success = it["adaptive_guiding_success"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&success), "{success}");
+        // 4 on-policy and 4 adaptive guiding samples per iteration (and θ*'s 4 again
+        // after a rejection).
+        let samples = it["samples"].as_u64().unwrap();
+        let rejected = u64::from(!it["accepted"].as_bool().unwrap());
+        if previous > 0 {
+            assert_eq!(samples, previous + 8 + 4 * rejected, "{it}");
+        }
+        previous = samples;
+    }
+    check_logs(&whole.join("runs/smoke"), 3);
+
+    // Killed inside an adaptive DDP, then resumed: the same run.
+    let adaptive: Vec<usize> = (0..points.len())
+        .filter(|&i| points[i].contains("adaptive DDP iteration"))
+        .collect();
+    assert!(!adaptive.is_empty(), "no adaptive DDP in {points:?}");
+    let killed = base.join("killed");
+    let args = args_for(&killed);
+    let line = kill_at(&strs(&args), adaptive[adaptive.len() / 2] + 1);
+    let mut resume = args.clone();
+    resume.push("--resume".into());
+    let out = train(&strs(&resume));
+    ok(&out);
+    assert_eq!(
+        outcome(&last_json(&out), &killed.join("models/smoke")),
+        expected,
+        "killed at {line}"
     );
     std::fs::remove_dir_all(&base).ok();
 }

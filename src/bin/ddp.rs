@@ -10,10 +10,12 @@ use std::time::Instant;
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
 use gps_biped::ddp::biped::{
-    BaseLaw, DdpSettings, DynamicsModel, cached_distribution, guiding_samples, mean_trajectory,
-    optimize,
+    BaseLaw, DdpSettings, DynamicsModel, PolicyPrior, adapt, cached_distribution, guiding_samples,
+    mean_trajectory, optimize, policy_distance,
 };
 use gps_biped::ddp::cache;
+use gps_biped::gps::GpsSettings;
+use gps_biped::policy::{InferencePolicy, Policy};
 use gps_biped::render::{check_path, render};
 use gps_biped::rollout::{RolloutConfig, Trajectory};
 use gps_biped::seeds;
@@ -76,6 +78,20 @@ struct Args {
     /// Where cached distributions live.
     #[arg(long)]
     cache_dir: Option<PathBuf>,
+    /// Then run DDP again from the distribution, rewarded also by λ log π of this
+    /// policy (a checkpoint, `…/best.bpk`): GPS's adaptive guiding step. The samples
+    /// are drawn from the adapted distribution.
+    #[arg(long)]
+    toward: Option<PathBuf>,
+    /// λ, the weight of log π in that reward.
+    #[arg(long, default_value_t = GpsSettings::default().adaptive_weight)]
+    weight: f64,
+    /// DDP iterations of the adaptive step.
+    #[arg(long, default_value_t = GpsSettings::default().adaptive_ddp_iterations)]
+    adapt_iterations: usize,
+    /// Noisy trials scoring the adaptive step's line-search candidates.
+    #[arg(long, default_value_t = GpsSettings::default().adaptive_robust_trials)]
+    adapt_robust_trials: usize,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -125,7 +141,7 @@ fn run(args: Args) -> Result<()> {
 
     let start = Instant::now();
     let mut history = Vec::new();
-    let report = |it: &gps_biped::ddp::Iteration| {
+    let mut report = |it: &gps_biped::ddp::Iteration| {
         history.push(*it);
         println!(
             "iteration {:>3}: return {:>10.2}  noisy return {:>10.2} ({} walked)  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
@@ -139,7 +155,7 @@ fn run(args: Args) -> Result<()> {
             it.seconds
         );
     };
-    let (dist, demo_return, cached) = if args.no_cache {
+    let (mut dist, demo_return, cached) = if args.no_cache {
         let result = optimize(
             &terrain,
             gait,
@@ -147,12 +163,12 @@ fn run(args: Args) -> Result<()> {
             rollout.reward,
             args.steps,
             &settings,
-            report,
+            &mut report,
         )?;
         (result.dist, Some(result.demo_return), false)
     } else {
         let dir = args.cache_dir.clone().unwrap_or_else(cache::default_dir);
-        cached_distribution(&terrain, gait, sim, &rollout, &settings, &dir, report)?
+        cached_distribution(&terrain, gait, sim, &rollout, &settings, &dir, &mut report)?
     };
     if let Some(r) = demo_return {
         println!("demonstration: return {r:.1}");
@@ -161,6 +177,44 @@ fn run(args: Args) -> Result<()> {
     if cached {
         println!("distribution for {} from the cache", terrain.name);
     }
+    let toward = match &args.toward {
+        None => None,
+        Some(path) => {
+            ensure!(
+                args.weight > 0.0 && args.weight.is_finite(),
+                "--weight must be positive"
+            );
+            let policy = Policy::load(path, &burn::tensor::Device::flex())?;
+            let policy = Arc::new(InferencePolicy::new(&policy));
+            let before = policy_distance(&dist, &terrain, &sim, &rollout, policy.as_ref())?;
+            let prior = PolicyPrior {
+                policy: policy.clone(),
+                weight: args.weight,
+            };
+            let t0 = Instant::now();
+            let mut adapt_settings = settings;
+            adapt_settings.solver.iterations = args.adapt_iterations;
+            adapt_settings.robust_trials = args.adapt_robust_trials;
+            let adapted = adapt(
+                &dist,
+                &terrain,
+                gait,
+                sim,
+                rollout.reward,
+                &adapt_settings,
+                Some(prior),
+                &mut report,
+            )?;
+            let after = policy_distance(&adapted.dist, &terrain, &sim, &rollout, policy.as_ref())?;
+            println!(
+                "toward {}: mean |u − μ_θ(x)| {before:.2} → {after:.2} N·m per joint ({:.1} s)",
+                path.display(),
+                t0.elapsed().as_secs_f64()
+            );
+            dist = adapted.dist;
+            Some((before, after))
+        }
+    };
     if let Some(path) = &args.out {
         dist.save(path)
             .with_context(|| format!("cannot save {}", path.display()))?;
@@ -229,6 +283,8 @@ fn run(args: Args) -> Result<()> {
         "temperature": args.temperature,
         "dynamics": settings.dynamics,
         "base": settings.base,
+        "policy_distance_before": toward.map(|t| t.0),
+        "policy_distance_after": toward.map(|t| t.1),
     });
     println!("{summary}");
     Ok(())

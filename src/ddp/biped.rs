@@ -26,8 +26,61 @@ use crate::rollout::{Controller, Observation, RolloutConfig, rollout_observed};
 use crate::seeds::{self, Purpose};
 use crate::simbicon::Simbicon;
 use crate::simulator::{SimConfig, Simulator, Snapshot};
-use crate::task::{self, RewardConfig};
+use crate::task::{self, Features, RewardConfig};
 use crate::terrain::Terrain;
+
+/// A policy DDP can be rewarded for agreeing with, as adaptive guiding samples need
+/// (GPS 2013): the policy's mean torques, advancing a recurrent memory (empty for
+/// feed-forward nets), and its Gaussian noise.
+pub trait ActionPrior: Send + Sync {
+    fn initial_memory(&self) -> Vector;
+    fn mean(&self, features: &Features, memory: &mut Vector) -> Action;
+    fn torque_std(&self) -> Action;
+}
+
+/// The reward term `λ log π(u_t | x_t)` that pulls DDP's trajectories toward a policy.
+/// Its expansion is Gauss–Newton in `e = u − μ(x)`, the policy's memory frozen at
+/// each step as SIMBICON's machine is.
+#[derive(Clone)]
+pub struct PolicyPrior {
+    pub policy: Arc<dyn ActionPrior>,
+    /// λ.
+    pub weight: f64,
+}
+
+impl PolicyPrior {
+    /// The policy's memory before each step and its mean torques along a trajectory.
+    fn along(&self, features: &[Features]) -> (Vec<Vector>, Vec<Action>) {
+        let mut memory = self.policy.initial_memory();
+        features
+            .iter()
+            .map(|f| {
+                let before = memory.clone();
+                (before, self.policy.mean(f, &mut memory))
+            })
+            .unzip()
+    }
+
+    /// `λ log π(u_t | x_t)` at every step of a trajectory.
+    pub fn rewards(&self, features: &[Features], torques: &[Action]) -> Vec<f64> {
+        let std = self.policy.torque_std();
+        let log_norm: f64 = std
+            .iter()
+            .map(|s| -0.5 * (2.0 * std::f64::consts::PI).ln() - s.ln())
+            .sum();
+        let (_, means) = self.along(features);
+        means
+            .iter()
+            .zip(torques)
+            .map(|(mu, u)| {
+                let quad: f64 = (0..ACTION_DIM)
+                    .map(|k| ((u[k] - mu[k]) / std[k]).powi(2))
+                    .sum();
+                self.weight * (log_norm - 0.5 * quad)
+            })
+            .collect()
+    }
+}
 
 /// What DDP's offsets are added to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -98,6 +151,8 @@ pub struct Steps {
     pub snapshots: Vec<Snapshot>,
     pub torques: Vec<Vector>,
     pub contacts: Vec<[bool; 2]>,
+    /// The observed features, what a policy prior sees.
+    pub features: Vec<Features>,
     pub machines: Vec<Simbicon>,
 }
 
@@ -131,6 +186,8 @@ pub struct BipedProblem {
     pub dynamics: DynamicsModel,
     /// The motor noise of those trials, N·m.
     pub motor_noise: f64,
+    /// A policy the reward also asks the torques to agree with (adaptive guiding).
+    pub prior: Option<PolicyPrior>,
 }
 
 fn state_of(x: &Vector) -> State {
@@ -216,6 +273,7 @@ impl BipedProblem {
             robust_trials: 32,
             dynamics: DynamicsModel::FiniteDifferences,
             motor_noise: sim.motor_noise,
+            prior: None,
         }
     }
 
@@ -447,6 +505,11 @@ impl BipedProblem {
             snapshots.push(s.snapshot())
         })?;
         let contacts = traj.foot_contacts.clone();
+        let mut rewards = traj.rewards;
+        if let Some(prior) = &self.prior {
+            let extra = prior.rewards(&traj.features, &traj.actions);
+            rewards.iter_mut().zip(extra).for_each(|(r, p)| *r += p);
+        }
         Ok(Rollout {
             states: traj
                 .states
@@ -458,7 +521,7 @@ impl BipedProblem {
                 .iter()
                 .map(|u| Vector::from_column_slice(u))
                 .collect(),
-            rewards: traj.rewards,
+            rewards,
             aux: Steps {
                 snapshots,
                 torques: traj
@@ -467,6 +530,7 @@ impl BipedProblem {
                     .map(|u| Vector::from_column_slice(u))
                     .collect(),
                 contacts,
+                features: traj.features,
                 machines: Vec::new(),
             },
         })
@@ -532,7 +596,7 @@ impl Problem for BipedProblem {
                 seeds::stream(seeds::DDP_SEED, Purpose::DdpScoring, round as u64),
             )?
             .iter()
-            .map(|t| (t.total_reward(), t.outcome.success))
+            .map(|t| (self.total_reward(t), t.outcome.success))
             .collect();
         Ok(super::Score {
             value: returns.iter().map(|r| r.0).sum::<f64>() / returns.len() as f64,
@@ -543,7 +607,7 @@ impl Problem for BipedProblem {
     fn quadratize(&self, rollout: &Rollout<Steps>) -> Vec<QuadraticReward> {
         let w = &self.reward;
         let base_gains = self.base_gains(rollout);
-        (0..rollout.actions.len())
+        let mut quad: Vec<QuadraticReward> = (0..rollout.actions.len())
             .map(|t| {
                 let x = &rollout.states[t];
                 let u = &rollout.aux.torques[t];
@@ -594,11 +658,75 @@ impl Problem for BipedProblem {
                     },
                 }
             })
-            .collect()
+            .collect();
+        if let Some(prior) = &self.prior {
+            self.add_prior_expansion(prior, rollout, base_gains.as_deref(), &mut quad);
+        }
+        quad
     }
 }
 
 impl BipedProblem {
+    /// A recorded trajectory's return under this problem's reward, the policy prior's
+    /// term included.
+    fn total_reward(&self, trajectory: &crate::rollout::Trajectory) -> f64 {
+        let prior = self.prior.as_ref().map_or(0.0, |p| {
+            p.rewards(&trajectory.features, &trajectory.actions)
+                .iter()
+                .sum()
+        });
+        trajectory.total_reward() + prior
+    }
+
+    /// Adds `λ log π(u | x)`'s expansion in the offsets to `quad`: with
+    /// `e = S(x) + v − μ(x)`, `J = ∂e/∂x = K^s − ∂μ/∂x` and `P = λ Σ_π⁻¹`,
+    /// `r_v = −P e`, `r_x = −Jᵀ P e`, `r_vv = −P`, `r_xx ≈ −Jᵀ P J`, `r_vx = −P J`.
+    fn add_prior_expansion(
+        &self,
+        prior: &PolicyPrior,
+        rollout: &Rollout<Steps>,
+        base_gains: Option<&[Matrix]>,
+        quad: &mut [QuadraticReward],
+    ) {
+        let (memories, means) = prior.along(&rollout.aux.features);
+        let std = prior.policy.torque_std();
+        let precision = Matrix::from_diagonal(&Vector::from_fn(ACTION_DIM, |k, _| {
+            prior.weight / (std[k] * std[k])
+        }));
+        let mean_gains: Vec<Matrix> = (0..quad.len())
+            .into_par_iter()
+            .map(|t| {
+                let contact = rollout.aux.contacts[t];
+                central_differences(
+                    |x| {
+                        let features = task::features(&state_of(x), contact, &self.terrain);
+                        let mut memory = memories[t].clone();
+                        Ok(Vector::from_column_slice(
+                            &prior.policy.mean(&features, &mut memory),
+                        ))
+                    },
+                    &rollout.states[t],
+                    1e-6,
+                )
+                .expect("the policy's mean never fails")
+            })
+            .collect();
+        for (t, q) in quad.iter_mut().enumerate() {
+            let e = &rollout.aux.torques[t] - Vector::from_column_slice(&means[t]);
+            let j = match base_gains {
+                Some(gains) => &gains[t] - &mean_gains[t],
+                None => -&mean_gains[t],
+            };
+            let pe = &precision * e;
+            let pj = &precision * &j;
+            q.ru -= &pe;
+            q.rx -= j.transpose() * &pe;
+            q.ruu -= &precision;
+            q.rxx -= j.transpose() * &pj;
+            q.rux -= pj;
+        }
+    }
+
     fn finite_differences(&self, rollout: &Rollout<Steps>) -> Result<Vec<Linearization>> {
         (0..rollout.actions.len())
             .into_par_iter()
@@ -731,6 +859,7 @@ impl Default for DdpSettings {
 /// The result of DDP on one terrain.
 pub struct Optimized {
     pub dist: super::LinearGaussian,
+    /// The return DDP started from: the demonstration's (or, adapting, the old law's).
     pub demo_return: f64,
     pub history: Vec<super::Iteration>,
 }
@@ -762,6 +891,71 @@ pub fn optimize(
     Ok(Optimized {
         dist,
         demo_return,
+        history: solution.history,
+    })
+}
+
+/// DDP again from `dist`'s law (on `terrain`, with the problem `dist` was made with),
+/// its reward now `r(x, u) + λ log π(u | x)` for `prior`: the adaptive guiding
+/// distribution of GPS 2013, which moves toward trajectories the policy can follow
+/// (without a prior: plain DDP continued from `dist`). Only a distribution on top of
+/// SIMBICON itself can be adapted: the linearized base's is stored in torques.
+#[allow(clippy::too_many_arguments)]
+pub fn adapt(
+    dist: &super::LinearGaussian,
+    terrain: &Arc<Terrain>,
+    gait: crate::simbicon::Gait,
+    sim: SimConfig,
+    reward: RewardConfig,
+    settings: &DdpSettings,
+    prior: Option<PolicyPrior>,
+    report: impl FnMut(&super::Iteration),
+) -> Result<Optimized> {
+    anyhow::ensure!(
+        settings.base == BaseLaw::Demonstrator,
+        "adaptive guiding needs DDP's offsets on SIMBICON itself (ddp.base = \"demonstrator\")"
+    );
+    anyhow::ensure!(
+        dist.demonstrator == Some(gait),
+        "the distribution to adapt was not made on top of this SIMBICON gait"
+    );
+    let horizon = dist.horizon();
+    let mut problem =
+        BipedProblem::new(terrain.clone(), sim, reward, horizon).with_settings(settings);
+    problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
+    problem.prior = prior;
+    let states: Vec<Vector> = dist
+        .states
+        .iter()
+        .map(|x| Vector::from_column_slice(x))
+        .collect();
+    let actions: Vec<Vector> = dist
+        .actions
+        .iter()
+        .map(|u| Vector::from_column_slice(u))
+        .collect();
+    let gains: Vec<Matrix> = (0..horizon).map(|t| dist.gain(t)).collect();
+    let zeros_k = vec![Vector::zeros(ACTION_DIM); horizon];
+    let start = problem.rollout(&Feedback {
+        states: &states,
+        actions: &actions,
+        k: &zeros_k,
+        gains: &gains,
+        alpha: 0.0,
+    })?;
+    let start_return = start.total_reward();
+    let solution = super::solve_from(&problem, start, gains, &settings.solver, report)?;
+    let dist = problem.torque_distribution(
+        super::LinearGaussian::from_solution(
+            &solution.rollout,
+            &solution.gains,
+            settings.temperature,
+        )?,
+        &solution.rollout.aux.torques,
+    );
+    Ok(Optimized {
+        dist,
+        demo_return: start_return,
         history: solution.history,
     })
 }
@@ -825,6 +1019,29 @@ pub fn guiding_samples(
         .collect()
 }
 
+/// How far the distribution's expected trajectory is from what `policy` would do
+/// along it: the mean `|u_t − μ(x_t)|`, N·m per joint and step.
+pub fn policy_distance(
+    dist: &super::LinearGaussian,
+    terrain: &Arc<Terrain>,
+    sim: &SimConfig,
+    rollout: &RolloutConfig,
+    policy: &dyn ActionPrior,
+) -> Result<f64> {
+    let mean = mean_trajectory(dist, terrain, sim, rollout)?;
+    let mut memory = policy.initial_memory();
+    let sum: f64 = mean
+        .features
+        .iter()
+        .zip(&mean.actions)
+        .map(|(f, u)| {
+            let mu = policy.mean(f, &mut memory);
+            (0..ACTION_DIM).map(|k| (u[k] - mu[k]).abs()).sum::<f64>()
+        })
+        .sum();
+    Ok(sum / (mean.actions.len() * ACTION_DIM).max(1) as f64)
+}
+
 /// The distribution's mean played without any noise: its expected trajectory.
 pub fn mean_trajectory(
     dist: &super::LinearGaussian,
@@ -844,6 +1061,111 @@ pub fn mean_trajectory(
 mod tests {
     use super::*;
     use crate::ddp::LinearGaussian;
+
+    /// A policy whose mean is one fixed torque vector.
+    struct Constant(Action);
+
+    impl ActionPrior for Constant {
+        fn initial_memory(&self) -> Vector {
+            Vector::zeros(0)
+        }
+        fn mean(&self, _: &Features, _: &mut Vector) -> Action {
+            self.0
+        }
+        fn torque_std(&self) -> Action {
+            [10.0; ACTION_DIM]
+        }
+    }
+
+    const HORIZON: usize = 60;
+
+    fn short_problem() -> (Arc<Terrain>, crate::simbicon::Gait, DdpSettings) {
+        let terrain = Arc::new(crate::terrain::resolve("train-00").unwrap());
+        let mut settings = DdpSettings {
+            robust_trials: 0,
+            ..DdpSettings::default()
+        };
+        settings.solver.iterations = 3;
+        (
+            terrain,
+            crate::simbicon::Gait::committed().unwrap(),
+            settings,
+        )
+    }
+
+    fn adapted(dist: &LinearGaussian, prior: Option<PolicyPrior>) -> LinearGaussian {
+        let (terrain, gait, settings) = short_problem();
+        let reward = RewardConfig::default();
+        adapt(
+            dist,
+            &terrain,
+            gait,
+            SimConfig::default(),
+            reward,
+            &settings,
+            prior,
+            |_| {},
+        )
+        .unwrap()
+        .dist
+    }
+
+    fn distance_to(dist: &LinearGaussian, policy: &Constant) -> f64 {
+        let (terrain, _, _) = short_problem();
+        let rollout = RolloutConfig {
+            steps: HORIZON,
+            ..RolloutConfig::default()
+        };
+        policy_distance(dist, &terrain, &SimConfig::default(), &rollout, policy).unwrap()
+    }
+
+    fn start() -> LinearGaussian {
+        let (terrain, gait, settings) = short_problem();
+        let reward = RewardConfig::default();
+        optimize(
+            &terrain,
+            gait,
+            SimConfig::default(),
+            reward,
+            HORIZON,
+            &settings,
+            |_| {},
+        )
+        .unwrap()
+        .dist
+    }
+
+    #[test]
+    fn with_a_zero_weight_the_policy_term_leaves_ddp_exactly_as_it_is() {
+        let dist = start();
+        let prior = PolicyPrior {
+            policy: Arc::new(Constant([40.0, -30.0, 20.0, -10.0, 30.0, -40.0])),
+            weight: 0.0,
+        };
+        assert_eq!(adapted(&dist, Some(prior)), adapted(&dist, None));
+    }
+
+    #[test]
+    fn with_a_positive_weight_ddp_moves_its_torques_toward_the_policys() {
+        let dist = start();
+        let policy = Constant([40.0, -30.0, 20.0, -10.0, 30.0, -40.0]);
+        let target = Arc::new(Constant(policy.0));
+        let plain = distance_to(&adapted(&dist, None), &policy);
+        let distances: Vec<f64> = [0.3, 3.0]
+            .iter()
+            .map(|&weight| {
+                let prior = PolicyPrior {
+                    policy: target.clone(),
+                    weight,
+                };
+                distance_to(&adapted(&dist, Some(prior)), &policy)
+            })
+            .collect();
+        assert!(
+            distances.iter().all(|&d| d < 0.95 * plain),
+            "distance without the term {plain:.2} N·m, with λ = 0.3 and 3: {distances:?}"
+        );
+    }
 
     #[test]
     fn torque_distribution_adds_the_base_feedback_exactly() {

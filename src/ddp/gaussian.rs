@@ -126,7 +126,7 @@ impl LinearGaussian {
         Ok(())
     }
 
-    fn gain(&self, t: usize) -> DMatrix<f64> {
+    pub(crate) fn gain(&self, t: usize) -> DMatrix<f64> {
         DMatrix::from_row_slice(self.action_dim, self.state_dim, &self.gains[t])
     }
 

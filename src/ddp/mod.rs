@@ -329,9 +329,30 @@ pub fn solve<P: Problem>(
     problem: &P,
     initial: Rollout<P::Aux>,
     config: &DdpConfig,
+    report: impl FnMut(&Iteration),
+) -> Result<Solution<P::Aux>> {
+    let (m, n) = (initial.actions[0].len(), initial.states[0].len());
+    let open_loop = vec![Matrix::zeros(m, n); initial.actions.len()];
+    solve_from(problem, initial, open_loop, config, report)
+}
+
+/// [`solve`] from a nominal that a feedback law with `gains` produced (an earlier
+/// solution's): the line search scores that law, and without an accepted step the
+/// solution keeps it.
+pub fn solve_from<P: Problem>(
+    problem: &P,
+    initial: Rollout<P::Aux>,
+    initial_gains: Vec<Matrix>,
+    config: &DdpConfig,
     mut report: impl FnMut(&Iteration),
 ) -> Result<Solution<P::Aux>> {
     config.validate()?;
+    ensure!(
+        initial_gains.len() == initial.actions.len(),
+        "{} initial gains for {} steps",
+        initial_gains.len(),
+        initial.actions.len()
+    );
     let mut nominal = initial;
     ensure!(
         nominal.rewards.iter().all(|r| r.is_finite()),
@@ -342,10 +363,10 @@ pub fn solve<P: Problem>(
     let mut last_gains: Option<Gains> = None;
     // The law before the last accepted step, kept so the step can be taken back.
     let mut previous: Option<PreviousLaw<P::Aux>> = None;
-    let (m, n) = (nominal.actions[0].len(), nominal.states[0].len());
+    let m = nominal.actions[0].len();
     let zeros_k = vec![Vector::zeros(m); nominal.actions.len()];
-    // The feedback of the law that produced the nominal: none for the initial one.
-    let mut current_gains = vec![Matrix::zeros(m, n); nominal.actions.len()];
+    // The feedback of the law that produced the nominal.
+    let mut current_gains = initial_gains;
     for iteration in 0..config.iterations {
         let start = Instant::now();
         let mut score = problem.score(
@@ -483,7 +504,7 @@ pub fn solve<P: Problem>(
             let mut mu_final = config.mu_init.max(config.distribution_mu);
             let mut g = regularized_backward_pass(&lin, &quad, &mut mu_final, config)?;
             if last.is_none() && config.distribution_mu == 0.0 {
-                g.gains.iter_mut().for_each(|k| k.fill(0.0));
+                g.gains.clone_from(&current_gains);
                 g.k.iter_mut().for_each(|k| k.fill(0.0));
             }
             g

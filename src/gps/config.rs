@@ -58,8 +58,19 @@ pub struct GpsSettings {
     pub wr_decrease: f64,
     /// … and by this after a rejected one.
     pub wr_increase: f64,
-    /// Rerun DDP against the policy every iteration (adaptive guiding samples).
+    /// Adaptive guiding samples (GPS 2013): after each iteration's on-policy samples,
+    /// DDP runs again on every terrain from its latest distribution with the reward
+    /// `r + λ log π_θk`, and the new distribution's samples join the mixture.
     pub adaptive_guiding: bool,
+    /// λ, the weight of `log π_θk` in that reward.
+    pub adaptive_weight: f64,
+    /// DDP iterations per adaptive step.
+    pub adaptive_ddp_iterations: usize,
+    /// Guiding samples drawn per terrain from each adapted distribution.
+    pub adaptive_samples: usize,
+    /// Noisy trials scoring the adaptive DDP's line-search candidates (0: the
+    /// noise-free return). The 32 of `ddp.robust_trials` accept no step on SIMBICON.
+    pub adaptive_robust_trials: usize,
     /// Draw on-policy samples from the supervised initialization before the first
     /// iteration, so θ* is first judged on its own samples as well as DDP's.
     pub sample_initial: bool,
@@ -90,6 +101,10 @@ impl Default for GpsSettings {
             wr_decrease: 0.1,
             wr_increase: 10.0,
             adaptive_guiding: false,
+            adaptive_weight: 1.0,
+            adaptive_ddp_iterations: 3,
+            adaptive_samples: 10,
+            adaptive_robust_trials: 0,
             sample_initial: true,
             resample_best: true,
             init_successful_only: true,
@@ -433,10 +448,24 @@ impl TrainConfig {
             g.working_set == 0 || g.working_set >= 2,
             "gps.working_set must be 0 (all) or at least 2"
         );
-        ensure!(
-            !g.adaptive_guiding,
-            "gps.adaptive_guiding is not implemented yet; set it to false"
-        );
+        if g.adaptive_guiding {
+            ensure!(
+                g.adaptive_weight > 0.0 && g.adaptive_weight.is_finite(),
+                "gps.adaptive_weight must be positive"
+            );
+            ensure!(
+                g.adaptive_ddp_iterations >= 1,
+                "gps.adaptive_ddp_iterations must be at least 1"
+            );
+            ensure!(
+                g.adaptive_samples >= 1,
+                "gps.adaptive_samples must be at least 1"
+            );
+            ensure!(
+                self.ddp.base == crate::ddp::biped::BaseLaw::Demonstrator,
+                "gps.adaptive_guiding needs ddp.base = \"demonstrator\" (a linearized base's distribution is stored in torques and cannot be adapted)"
+            );
+        }
         ensure!(
             (1..=100_000).contains(&self.steps),
             "steps must be between 1 and 100000"

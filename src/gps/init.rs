@@ -5,6 +5,7 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use burn::module::Module;
 use burn::tensor::Tensor;
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
@@ -136,8 +137,12 @@ fn fit_minibatches(
             |log_pi| masked_supervised_loss(log_pi, mini.mask.as_ref()),
         )
     })?;
-    report.final_loss = masked_supervised_loss(log_prob(&net, norm, batch), batch.mask.as_ref())
-        .into_scalar::<f64>();
+    // Outside autodiff: a graph that is never backpropagated keeps every activation of
+    // the whole batch alive for the rest of the run (heaptrack: 0.67 GB on deep 50).
+    let plain = batch.without_autodiff();
+    report.final_loss =
+        masked_supervised_loss(log_prob(&net.valid(), norm, &plain), plain.mask.as_ref())
+            .into_scalar::<f64>();
     Ok((net, report))
 }
 

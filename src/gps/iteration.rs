@@ -15,7 +15,7 @@ use super::objective::{ImportanceBatch, gps_objective, loss_and_gradient_by_chun
 use super::optimizer::{OptimizeReport, minimize_with};
 use super::run_state::{IterationLog, RunDir, RunState, checkpoint_name};
 use super::samples::SampleSet;
-use super::sampling::{add_policy_samples, success_fraction};
+use super::sampling::{add_adaptive_guiding, add_policy_samples, success_fraction};
 use super::setup::{Progress, Setup, snapshot};
 use crate::policy::{Policy, TrajectoryBatch};
 use crate::seeds::Purpose;
@@ -45,6 +45,16 @@ pub fn gps_iteration(
     let fresh = add_policy_samples(setup, set, state, &candidate, &name, stream)?;
     let on_policy_success = success_fraction(fresh.iter());
     let mut sample_seconds = t0.elapsed().as_secs_f64();
+    // Optionally, guiding samples from DDP pulled toward θ_k (GPS 2013).
+    let t0 = Instant::now();
+    let adaptive_guiding_success = if gps.adaptive_guiding {
+        Some(add_adaptive_guiding(
+            setup, run, set, state, &candidate, &name, k,
+        )?)
+    } else {
+        None
+    };
+    let adaptive_seconds = t0.elapsed().as_secs_f64();
 
     // Compare by the estimate without the regularizer, on every sample.
     let (new_estimate, spread, guiding_weight) = estimate_and_spread(&candidate, set, setup)?;
@@ -67,6 +77,11 @@ pub fn gps_iteration(
         }
         best
     };
+    if let Some(success) = adaptive_guiding_success {
+        println!(
+            "iteration {k:>3}: adaptive guiding samples walk {success:.2} ({adaptive_seconds:.0} s DDP and sampling)"
+        );
+    }
     println!(
         "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  effective samples {:.1}, on guiding samples {:.2}  ({:.0} s optimize, {:.0} s sample)",
         -report.initial_loss * (set.steps * set.terrains.len()) as f64,
@@ -102,6 +117,8 @@ pub fn gps_iteration(
         optimize_seconds,
         sample_seconds,
         eval_seconds: 0.0,
+        adaptive_guiding_success,
+        adaptive_seconds,
     };
     Ok((best, log))
 }
@@ -240,9 +257,11 @@ pub fn estimate_and_spread(
                     .iter()
                     .map(|&v| f64::from(v) * f64::from(v))
                     .sum::<f64>();
-            guiding += row[..ts.counts[0]]
+            guiding += row
                 .iter()
-                .map(|&v| f64::from(v))
+                .enumerate()
+                .filter(|&(i, _)| set.is_guiding(ts, i))
+                .map(|(_, &v)| f64::from(v))
                 .sum::<f64>();
         }
     }

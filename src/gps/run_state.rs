@@ -56,6 +56,11 @@ pub struct IterationLog {
     pub optimize_seconds: f64,
     pub sample_seconds: f64,
     pub eval_seconds: f64,
+    /// The adaptive guiding samples' success and DDP's seconds (none and 0 without).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptive_guiding_success: Option<f64>,
+    #[serde(default)]
+    pub adaptive_seconds: f64,
 }
 
 /// The numbers logged at one step (TensorBoard's scalars and one line of
@@ -76,12 +81,18 @@ impl Metrics {
     }
 }
 
-/// A policy whose on-policy samples are in the set: its checkpoint and their seed.
+/// A source of samples in the set, in the order it joined: a policy's on-policy
+/// samples (its checkpoint and their seed), or, with `guiding`, the adaptive guiding
+/// distributions DDP made against that policy (saved under `guiding/`) and their
+/// samples' seed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SampledPolicy {
     pub checkpoint: String,
     pub seed: u64,
+    /// The directory, in the run's, of the adapted distributions (`<terrain>.json`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guiding: Option<String>,
 }
 
 /// What survives between steps (`state.json`).
@@ -181,6 +192,11 @@ impl RunDir {
         std::fs::create_dir_all(model_dir)
             .with_context(|| format!("cannot create {}", model_dir.display()))?;
         Ok((run, None))
+    }
+
+    /// The directory of adaptive guiding distributions named `name` in a state.
+    pub fn guiding_dir(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
     }
 
     pub fn checkpoint(&self, name: &str) -> PathBuf {

@@ -1,17 +1,19 @@
 //! The sample set of GPS and the density it was drawn from.
 //!
 //! Every sample of a terrain is treated as drawn from the equal-count mixture of all
-//! the distributions that produced samples there — the DDP distribution and each
-//! policy sampled so far:
+//! the distributions that produced samples there — the DDP distributions (the first
+//! from the demonstration, then one per adaptive guiding step) and each policy sampled
+//! so far:
 //! `log q(ζ_{1:t}) = logsumexp_j(log n_j + log q_j(ζ_{1:t})) − log Σ_j n_j`.
 //! Each sample keeps its cumulative log density under every source, so adding a source
-//! costs one pass of the new policy over the samples.
+//! costs one pass of it over the samples.
 
 use std::ops::Range;
 use std::sync::Arc;
 
 use anyhow::{Result, ensure};
 use burn::tensor::Device;
+use rayon::prelude::*;
 
 use super::objective::ImportanceBatch;
 use crate::ddp::LinearGaussian;
@@ -22,13 +24,24 @@ use crate::terrain::Terrain;
 /// Trajectories evaluated by a policy at once (bounds the memory of a forward pass).
 const CHUNK: usize = 256;
 
+/// What drew a source's samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Source {
+    /// Each terrain's `g`-th DDP distribution ([`TerrainSamples::guiding`]).
+    Guiding(usize),
+    /// [`SampleSet::policies`]`[p]`, on every terrain.
+    Policy(usize),
+}
+
 /// One terrain's samples.
 pub struct TerrainSamples {
     pub terrain: Arc<Terrain>,
-    pub ddp: LinearGaussian,
+    /// The terrain's DDP distributions in the order they joined.
+    pub guiding: Vec<LinearGaussian>,
     pub samples: Vec<Trajectory>,
-    /// How many samples each source drew here (source 0 is DDP, source k the k-th
-    /// sampled policy).
+    /// The source (index into [`SampleSet::sources`]) each sample was drawn from.
+    pub source_of: Vec<usize>,
+    /// How many samples each source drew here.
     pub counts: Vec<usize>,
     /// `cum_log_density[i][j][t]` = `log q_j(ζ^i_{1:t+1})`.
     cum_log_density: Vec<Vec<Vec<f64>>>,
@@ -64,8 +77,13 @@ impl TerrainSamples {
             .collect()
     }
 
-    fn ddp_log_density(&self, traj: &Trajectory, steps: usize) -> Vec<f64> {
-        cumulative(self.ddp.log_density(traj, &self.terrain, steps))
+    /// Cumulative log densities of trajectories under the terrain's `g`-th DDP
+    /// distribution, in parallel.
+    fn guiding_log_density(&self, g: usize, trajs: &[&Trajectory], steps: usize) -> Vec<Vec<f64>> {
+        trajs
+            .par_iter()
+            .map(|traj| cumulative(self.guiding[g].log_density(traj, &self.terrain, steps)))
+            .collect()
     }
 }
 
@@ -101,33 +119,35 @@ pub fn policy_log_density(
 /// One terrain's DDP distribution and the guiding samples drawn from it.
 pub type Guiding = (Arc<Terrain>, LinearGaussian, Vec<Trajectory>);
 
-/// All samples of a GPS run, terrain by terrain, with the policies that drew them.
+/// All samples of a GPS run, terrain by terrain, with the sources that drew them.
 pub struct SampleSet {
     pub terrains: Vec<TerrainSamples>,
-    /// The sampled policies, in order (source `k + 1` is `policies[k]`).
+    /// Every source in the order it joined (source 0 is DDP from the demonstrations).
+    pub sources: Vec<Source>,
+    /// The sampled policies, in order.
     pub policies: Vec<Policy>,
     pub steps: usize,
 }
 
 impl SampleSet {
     /// The set after the guiding samples: one DDP source per terrain.
-    pub fn new(
-        guiding: Vec<(Arc<Terrain>, LinearGaussian, Vec<Trajectory>)>,
-        steps: usize,
-    ) -> Self {
+    pub fn new(guiding: Vec<Guiding>, steps: usize) -> Self {
         let terrains = guiding
             .into_iter()
             .map(|(terrain, ddp, samples)| {
                 let mut ts = TerrainSamples {
                     terrain,
-                    ddp,
+                    guiding: vec![ddp],
                     counts: vec![samples.len()],
+                    source_of: vec![0; samples.len()],
                     cum_log_density: Vec::new(),
                     samples: Vec::new(),
                 };
-                ts.cum_log_density = samples
-                    .iter()
-                    .map(|s| vec![ts.ddp_log_density(s, steps)])
+                let refs: Vec<&Trajectory> = samples.iter().collect();
+                ts.cum_log_density = ts
+                    .guiding_log_density(0, &refs, steps)
+                    .into_iter()
+                    .map(|row| vec![row])
                     .collect();
                 ts.samples = samples;
                 ts
@@ -135,6 +155,7 @@ impl SampleSet {
             .collect();
         Self {
             terrains,
+            sources: vec![Source::Guiding(0)],
             policies: Vec::new(),
             steps,
         }
@@ -148,6 +169,11 @@ impl SampleSet {
         self.len() == 0
     }
 
+    /// Whether sample `i` of terrain `ts` came from a DDP distribution.
+    pub fn is_guiding(&self, ts: &TerrainSamples, i: usize) -> bool {
+        matches!(self.sources[ts.source_of[i]], Source::Guiding(_))
+    }
+
     /// Adds `policy` as a new mixture source with the samples it drew on each terrain
     /// (`new_samples[g]` for terrain `g`), and recomputes every density it touches.
     pub fn add_policy(
@@ -156,43 +182,94 @@ impl SampleSet {
         new_samples: Vec<Vec<Trajectory>>,
         device: &Device,
     ) -> Result<()> {
-        ensure!(
-            new_samples.len() == self.terrains.len(),
-            "new samples for {} terrains, the set has {}",
-            new_samples.len(),
-            self.terrains.len()
-        );
-        let steps = self.steps;
+        self.check_terrains(&new_samples)?;
         // The new source's density of every existing sample.
         let existing: Vec<&Trajectory> = self
             .terrains
             .iter()
             .flat_map(|t| t.samples.iter())
             .collect();
-        let mut new_rows = policy_log_density(&policy, &existing, steps, device)?.into_iter();
+        let mut rows = policy_log_density(&policy, &existing, self.steps, device)?.into_iter();
         for ts in &mut self.terrains {
-            for rows in &mut ts.cum_log_density {
-                rows.push(new_rows.next().expect("one row per sample"));
+            for cum in &mut ts.cum_log_density {
+                cum.push(rows.next().expect("one row per sample"));
             }
         }
-        // Every source's density of the new samples.
+        self.sources.push(Source::Policy(self.policies.len()));
+        self.policies.push(policy);
+        self.append(new_samples, device)
+    }
+
+    /// Adds each terrain's new DDP distribution (`distributions[g]` for terrain `g`) as
+    /// one new mixture source, with the guiding samples it drew there.
+    pub fn add_guiding(
+        &mut self,
+        distributions: Vec<LinearGaussian>,
+        new_samples: Vec<Vec<Trajectory>>,
+        device: &Device,
+    ) -> Result<()> {
+        self.check_terrains(&new_samples)?;
+        ensure!(
+            distributions.len() == self.terrains.len(),
+            "{} distributions for {} terrains",
+            distributions.len(),
+            self.terrains.len()
+        );
+        let g = self.terrains[0].guiding.len();
+        let steps = self.steps;
+        for (ts, dist) in self.terrains.iter_mut().zip(distributions) {
+            ts.guiding.push(dist);
+            let existing: Vec<&Trajectory> = ts.samples.iter().collect();
+            let rows = ts.guiding_log_density(g, &existing, steps);
+            for (cum, row) in ts.cum_log_density.iter_mut().zip(rows) {
+                cum.push(row);
+            }
+        }
+        self.sources.push(Source::Guiding(g));
+        self.append(new_samples, device)
+    }
+
+    fn check_terrains(&self, new_samples: &[Vec<Trajectory>]) -> Result<()> {
+        ensure!(
+            new_samples.len() == self.terrains.len(),
+            "new samples for {} terrains, the set has {}",
+            new_samples.len(),
+            self.terrains.len()
+        );
+        Ok(())
+    }
+
+    /// Appends the newest source's samples with their densities under every source.
+    fn append(&mut self, new_samples: Vec<Vec<Trajectory>>, device: &Device) -> Result<()> {
+        let steps = self.steps;
+        let source = self.sources.len() - 1;
         let fresh: Vec<&Trajectory> = new_samples.iter().flatten().collect();
         let mut per_policy: Vec<std::vec::IntoIter<Vec<f64>>> = self
             .policies
             .iter()
-            .chain(std::iter::once(&policy))
             .map(|p| policy_log_density(p, &fresh, steps, device).map(Vec::into_iter))
             .collect::<Result<_>>()?;
         for (ts, samples) in self.terrains.iter_mut().zip(new_samples) {
             ts.counts.push(samples.len());
+            let refs: Vec<&Trajectory> = samples.iter().collect();
+            let guiding: Vec<std::vec::IntoIter<Vec<f64>>> = (0..ts.guiding.len())
+                .map(|g| ts.guiding_log_density(g, &refs, steps).into_iter())
+                .collect();
+            let mut guiding = guiding;
             for s in samples {
-                let mut rows = vec![ts.ddp_log_density(&s, steps)];
-                rows.extend(per_policy.iter_mut().map(|it| it.next().expect("row")));
+                let rows = self
+                    .sources
+                    .iter()
+                    .map(|src| match *src {
+                        Source::Guiding(g) => guiding[g].next().expect("row"),
+                        Source::Policy(p) => per_policy[p].next().expect("row"),
+                    })
+                    .collect();
                 ts.cum_log_density.push(rows);
                 ts.samples.push(s);
+                ts.source_of.push(source);
             }
         }
-        self.policies.push(policy);
         Ok(())
     }
 

@@ -1,6 +1,7 @@
 //! Where GPS's samples come from: steps 1–2 of Algorithm 1 (DDP's distributions and the
 //! guiding samples drawn from them) and the on-policy samples of each policy that joins
-//! the mixture, which a resume draws again from the checkpoints and seeds.
+//! the mixture, and the adaptive guiding samples DDP draws against a policy; a resume
+//! draws them all again from the checkpoints, saved distributions and seeds.
 
 use std::sync::Arc;
 
@@ -10,7 +11,8 @@ use rayon::prelude::*;
 use super::run_state::{RunDir, RunState, SampledPolicy};
 use super::samples::{Guiding, SampleSet};
 use super::setup::{Progress, Setup, snapshot};
-use crate::ddp::biped::{cached_distribution, guiding_samples};
+use crate::ddp::biped::{DdpSettings, PolicyPrior, adapt, cached_distribution, guiding_samples};
+use crate::ddp::{DdpConfig, LinearGaussian};
 use crate::policy::{InferencePolicy, Policy, PolicyController};
 use crate::rollout::{Trajectory, run_trial};
 use crate::seeds::{self, Purpose};
@@ -120,13 +122,112 @@ pub fn add_policy_samples(
     state.sampled.push(SampledPolicy {
         checkpoint: checkpoint.to_string(),
         seed: stream,
+        guiding: None,
     });
     Ok(outcomes)
+}
+
+/// `count` guiding samples of each terrain's distribution (`dists[g]` on terrain `g`).
+fn draw_guiding_samples(
+    setup: &Setup,
+    dists: &[LinearGaussian],
+    count: usize,
+    stream: u64,
+) -> Result<Vec<Vec<Trajectory>>> {
+    setup
+        .train
+        .iter()
+        .zip(dists)
+        .map(|(terrain, dist)| {
+            guiding_samples(dist, terrain, &setup.sim, &setup.rollout, count, stream)
+                .with_context(|| format!("guiding samples on {}", terrain.name))
+        })
+        .collect()
+}
+
+/// Adaptive guiding samples (GPS 2013) for GPS iteration `k`: DDP again on every
+/// training terrain from its latest distribution, rewarded also by `λ log π` of
+/// `policy` (saved as `checkpoint`); the new distributions are written to the run's
+/// directory before the state names them, and their samples join the set as one new
+/// source. Returns the new samples' success fraction.
+pub fn add_adaptive_guiding(
+    setup: &Setup,
+    run: &RunDir,
+    set: &mut SampleSet,
+    state: &mut RunState,
+    policy: &Policy,
+    checkpoint: &str,
+    k: usize,
+) -> Result<f64> {
+    let gps = setup.config.gps;
+    let prior = PolicyPrior {
+        policy: Arc::new(InferencePolicy::new(&snapshot(policy, &setup.eval_device))),
+        weight: gps.adaptive_weight,
+    };
+    let settings = DdpSettings {
+        solver: DdpConfig {
+            iterations: gps.adaptive_ddp_iterations,
+            ..setup.config.ddp.solver
+        },
+        robust_trials: gps.adaptive_robust_trials,
+        ..setup.config.ddp
+    };
+    let name = format!("guiding-{k:03}");
+    let dir = run.guiding_dir(&name);
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let progress = Progress::new(setup.train.len() as u64, "adaptive DDP");
+    let mut dists = Vec::with_capacity(setup.train.len());
+    for (terrain, ts) in setup.train.iter().zip(&set.terrains) {
+        progress.set_message(format!("adaptive DDP {}", terrain.name));
+        let latest = ts
+            .guiding
+            .last()
+            .expect("every terrain has a DDP distribution");
+        let adapted = adapt(
+            latest,
+            terrain,
+            setup.gait,
+            setup.sim,
+            setup.rollout.reward,
+            &settings,
+            Some(prior.clone()),
+            |_| crate::io::kill_point("adaptive DDP iteration"),
+        )
+        .with_context(|| format!("adaptive DDP on {}", terrain.name))?;
+        adapted
+            .dist
+            .save(&dir.join(format!("{}.json", terrain.name)))?;
+        dists.push(adapted.dist);
+        progress.inc();
+    }
+    progress.finish();
+    let stream = setup.stream(Purpose::GuidingSamples, k);
+    let fresh = draw_guiding_samples(setup, &dists, gps.adaptive_samples, stream)?;
+    let success = success_fraction(fresh.iter().flatten());
+    set.add_guiding(dists, fresh, &setup.eval_device)?;
+    state.sampled.push(SampledPolicy {
+        checkpoint: checkpoint.to_string(),
+        seed: stream,
+        guiding: Some(name),
+    });
+    Ok(success)
 }
 
 /// Rebuilds the sample set of an interrupted run from its checkpoints and seeds.
 pub fn replay(setup: &Setup, run: &RunDir, set: &mut SampleSet, state: &RunState) -> Result<()> {
     for source in &state.sampled {
+        if let Some(name) = &source.guiding {
+            let dir = run.guiding_dir(name);
+            let dists = setup
+                .train
+                .iter()
+                .map(|t| LinearGaussian::load(&dir.join(format!("{}.json", t.name))))
+                .collect::<Result<Vec<_>>>()?;
+            let count = setup.config.gps.adaptive_samples;
+            let fresh = draw_guiding_samples(setup, &dists, count, source.seed)?;
+            set.add_guiding(dists, fresh, &setup.eval_device)?;
+            continue;
+        }
         let policy = run.load_policy(&source.checkpoint, &setup.device)?;
         let fresh = draw_policy_samples(setup, &policy, source.seed)?;
         set.add_policy(

@@ -455,20 +455,16 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
     let device = Device::flex();
     let steps = 12;
     let terrain = Arc::new(Terrain::generate("t", 1, TerrainSpec::default()));
-    let mut trajs = trajectories(6, steps);
+    let mut trajs = trajectories(8, steps);
     for t in &mut trajs {
         t.terrain = "t".into();
     }
-    // DDP's source: a Gaussian around fixed torques with known diagonal spreads.
-    let sigma = [30.0, 25.0, 20.0, 35.0, 15.0, 40.0];
-    let means: Vec<Vec<f64>> = (0..steps)
-        .map(|t| (0..6).map(|k| 10.0 * noise(900 + 6 * t + k)).collect())
-        .collect();
-    let ddp = LinearGaussian {
+    // DDP's sources: Gaussians around fixed torques with known diagonal spreads.
+    let gaussian_source = |sigma: [f64; 6], means: &[Vec<f64>]| LinearGaussian {
         state_dim: crate::biped::STATE_DIM,
         action_dim: 6,
         states: vec![vec![0.0; crate::biped::STATE_DIM]; steps],
-        actions: means.clone(),
+        actions: means.to_vec(),
         gains: vec![vec![0.0; 6 * crate::biped::STATE_DIM]; steps],
         cov_chol: (0..steps)
             .map(|_| {
@@ -481,6 +477,17 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
             .collect(),
         demonstrator: None,
     };
+    let sigma = [30.0, 25.0, 20.0, 35.0, 15.0, 40.0];
+    let means: Vec<Vec<f64>> = (0..steps)
+        .map(|t| (0..6).map(|k| 10.0 * noise(900 + 6 * t + k)).collect())
+        .collect();
+    let ddp = gaussian_source(sigma, &means);
+    // The adaptive step's: other means, other spreads.
+    let sigma2 = [12.0, 18.0, 22.0, 9.0, 30.0, 14.0];
+    let means2: Vec<Vec<f64>> = (0..steps)
+        .map(|t| (0..6).map(|k| 15.0 * noise(1700 + 6 * t + k)).collect())
+        .collect();
+    let adapted = gaussian_source(sigma2, &means2);
     let gaussian = |u: &[f64], mean: &[f64], std: &[f64]| -> f64 {
         (0..6)
             .map(|k| {
@@ -489,7 +496,8 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
             })
             .sum()
     };
-    // Two policies join with 2 and 1 samples: counts 3, 2, 1.
+    // Two policies join with 2 and 1 samples, then an adapted DDP source with 2: counts
+    // 3, 2, 1, 2.
     let config = PolicyConfig {
         architecture: crate::policy::Architecture::Deep,
         hidden: 8,
@@ -503,16 +511,22 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
     let mut set = SampleSet::new(vec![(terrain, ddp, trajs[..3].to_vec())], steps);
     set.add_policy(policies[0].clone(), vec![trajs[3..5].to_vec()], &device)
         .unwrap();
-    set.add_policy(policies[1].clone(), vec![trajs[5..].to_vec()], &device)
+    set.add_policy(policies[1].clone(), vec![trajs[5..6].to_vec()], &device)
         .unwrap();
-    assert_eq!(set.terrains[0].counts, vec![3, 2, 1]);
+    set.add_guiding(vec![adapted], vec![trajs[6..].to_vec()], &device)
+        .unwrap();
+    assert_eq!(set.terrains[0].counts, vec![3, 2, 1, 2]);
+    let guiding: Vec<bool> = (0..8)
+        .map(|i| set.is_guiding(&set.terrains[0], i))
+        .collect();
+    assert_eq!(guiding, [true, true, true, false, false, false, true, true]);
 
     // Each source's log density of each step, by hand: DDP's Gaussian, and each policy's
     // Gaussian around its nalgebra copy's mean.
     let inference: Vec<InferencePolicy> = policies.iter().map(InferencePolicy::new).collect();
-    let counts = [3.0, 2.0, 1.0];
+    let counts = [3.0, 2.0, 1.0, 2.0];
     for (i, traj) in set.terrains[0].samples.iter().enumerate() {
-        let mut cum = [0.0f64; 3];
+        let mut cum = [0.0f64; 4];
         let log_q = set.terrains[0].log_q(i);
         for t in 0..steps {
             let u = &traj.actions[t];
@@ -521,7 +535,8 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
                 let mean = p.mean(&traj.features[t], &mut p.initial_state());
                 cum[j + 1] += gaussian(u, &mean, &p.torque_std());
             }
-            let terms: Vec<f64> = (0..3).map(|j| cum[j] + (counts[j] / 6.0f64).ln()).collect();
+            cum[3] += gaussian(u, &means2[t], &sigma2);
+            let terms: Vec<f64> = (0..4).map(|j| cum[j] + (counts[j] / 8.0f64).ln()).collect();
             let expected = plain_log_sum_exp(&terms);
             assert!(
                 (log_q[t] - expected).abs() < 1e-3 * expected.abs().max(1.0),

@@ -261,7 +261,14 @@ fn iteration_metrics(log: &super::run_state::IterationLog, supervised_loss: f64)
             ("time/optimize_seconds", log.optimize_seconds),
             ("time/sample_seconds", log.sample_seconds),
             ("time/eval_seconds", log.eval_seconds),
-        ],
+            ("time/adaptive_seconds", log.adaptive_seconds),
+        ]
+        .into_iter()
+        .chain(
+            log.adaptive_guiding_success
+                .map(|s| ("gps/adaptive_guiding_success", s)),
+        )
+        .collect::<Vec<_>>(),
     )
 }
 

@@ -136,6 +136,21 @@ impl InferencePolicy {
     }
 }
 
+/// What adaptive guiding pulls DDP toward: this policy's Gaussian.
+impl crate::ddp::biped::ActionPrior for InferencePolicy {
+    fn initial_memory(&self) -> DVector<f64> {
+        self.initial_state()
+    }
+
+    fn mean(&self, features: &crate::task::Features, memory: &mut DVector<f64>) -> Action {
+        InferencePolicy::mean(self, features, memory)
+    }
+
+    fn torque_std(&self) -> Action {
+        InferencePolicy::torque_std(self)
+    }
+}
+
 /// A policy driving the biped: the mean torques, or (stochastic) a draw from the
 /// policy's Gaussian with its own seeded generator, as on-policy samples need.
 pub struct PolicyController<'a> {

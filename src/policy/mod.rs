@@ -375,6 +375,17 @@ impl TrajectoryBatch {
         })
     }
 
+    /// The same tensors without autodiff, for evaluating a network outside any graph.
+    pub fn without_autodiff(&self) -> Self {
+        Self {
+            features: self.features.clone().without_autodiff(),
+            actions: self.actions.clone().without_autodiff(),
+            steps: self.steps,
+            count: self.count,
+            mask: self.mask.clone().map(Tensor::without_autodiff),
+        }
+    }
+
     /// The batch cut into `parts` runs of whole trajectories (columns), in order.
     pub fn split(&self, parts: usize) -> Vec<TrajectoryBatch> {
         let parts = parts.clamp(1, self.count);
