@@ -791,6 +791,29 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         let path = smoke_config(&dir, &format!("ignored_features = {ignored}"));
         fails_with(&train(&["--config", path.to_str().unwrap()]), message);
     }
+    // Adaptive guiding needs a positive weight, and DDP's offsets on SIMBICON itself.
+    for (extra, message) in [
+        ("adaptive_weight = 0.0", "gps.adaptive_weight"),
+        ("adaptive_ddp_iterations = 0", "gps.adaptive_ddp_iterations"),
+    ] {
+        let text = std::fs::read_to_string(root().join("experiments/smoke.toml"))
+            .unwrap()
+            .replace(
+                "[gps]\n",
+                &format!("[gps]\nadaptive_guiding = true\n{extra}\n"),
+            );
+        std::fs::write(&path, text).unwrap();
+        fails_with(&train(&["--config", path.to_str().unwrap()]), message);
+    }
+    let text = std::fs::read_to_string(root().join("experiments/smoke.toml"))
+        .unwrap()
+        .replace("[gps]\n", "[gps]\nadaptive_guiding = true\n")
+        .replace(
+            "[ddp.solver]",
+            "[ddp]\nbase = \"linearized\"\n\n[ddp.solver]",
+        );
+    std::fs::write(&path, text).unwrap();
+    fails_with(&train(&["--config", path.to_str().unwrap()]), "ddp.base");
     // A recurrent net cannot be fitted on independent time steps.
     let text = std::fs::read_to_string(root().join("experiments/rnn20.toml"))
         .unwrap()
