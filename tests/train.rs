@@ -527,20 +527,22 @@ fn check_logs(logdir: &Path, iterations: i64) {
     }
 }
 
+/// `train`'s arguments for a config and a DDP cache directory.
+fn config_and_cache(config: &Path, cache: &Path) -> Vec<String> {
+    vec![
+        "--config".into(),
+        config.to_str().unwrap().into(),
+        "--cache-dir".into(),
+        cache.to_str().unwrap().into(),
+    ]
+}
+
 #[test]
 fn a_run_killed_at_any_of_many_instants_resumes_to_the_uninterrupted_result() {
     let base = scratch("kill");
     let cold_cache = |name: &str| base.join(format!("cache-{name}"));
     let warm_cache = base.join("cache-warm");
-    let args_for = |dir: &Path, cache: &Path| -> Vec<String> {
-        let config = smoke_config(dir, "");
-        vec![
-            "--config".into(),
-            config.to_str().unwrap().into(),
-            "--cache-dir".into(),
-            cache.to_str().unwrap().into(),
-        ]
-    };
+    let args_for = |dir: &Path, cache: &Path| config_and_cache(&smoke_config(dir, ""), cache);
 
     // The uninterrupted run, with DDP computed (its kill points include DDP's) …
     let whole = base.join("whole");
@@ -639,12 +641,7 @@ fn adaptive_guiding_samples_join_the_mixture_and_a_killed_run_resumes_to_the_sam
             "[gps]\nadaptive_guiding = true\nadaptive_samples = 4\nadaptive_ddp_iterations = 2\n",
         );
         std::fs::write(&config, text).unwrap();
-        vec![
-            "--config".into(),
-            config.to_str().unwrap().into(),
-            "--cache-dir".into(),
-            cache.to_str().unwrap().into(),
-        ]
+        config_and_cache(&config, &cache)
     };
     let whole = base.join("whole");
     let (points, json) = kill_points(&strs(&args_for(&whole)));

@@ -383,6 +383,18 @@ impl BipedProblem {
         dist
     }
 
+    /// The linear-Gaussian distribution of a DDP solution on this problem, over torques
+    /// (or offsets from SIMBICON's).
+    fn distribution(
+        &self,
+        solution: &super::Solution<Steps>,
+        temperature: f64,
+    ) -> Result<super::LinearGaussian> {
+        let offsets =
+            super::LinearGaussian::from_solution(&solution.rollout, &solution.gains, temperature)?;
+        Ok(self.torque_distribution(offsets, &solution.rollout.aux.torques))
+    }
+
     /// Trials of a feedback law (on top of the base feedback) under the problem's motor
     /// noise, trial `k` seeded with [`seeds::indexed`]`(stream, k)`, in parallel.
     pub fn noisy_rollouts(
@@ -880,14 +892,7 @@ pub fn optimize(
     let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
     let demo_return = demo.total_reward();
     let solution = super::solve(&problem, demo, &settings.solver, report)?;
-    let dist = problem.torque_distribution(
-        super::LinearGaussian::from_solution(
-            &solution.rollout,
-            &solution.gains,
-            settings.temperature,
-        )?,
-        &solution.rollout.aux.torques,
-    );
+    let dist = problem.distribution(&solution, settings.temperature)?;
     Ok(Optimized {
         dist,
         demo_return,
@@ -945,14 +950,7 @@ pub fn adapt(
     })?;
     let start_return = start.total_reward();
     let solution = super::solve_from(&problem, start, gains, &settings.solver, report)?;
-    let dist = problem.torque_distribution(
-        super::LinearGaussian::from_solution(
-            &solution.rollout,
-            &solution.gains,
-            settings.temperature,
-        )?,
-        &solution.rollout.aux.torques,
-    );
+    let dist = problem.distribution(&solution, settings.temperature)?;
     Ok(Optimized {
         dist,
         demo_return: start_return,
