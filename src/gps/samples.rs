@@ -252,10 +252,9 @@ impl SampleSet {
         for (ts, samples) in self.terrains.iter_mut().zip(new_samples) {
             ts.counts.push(samples.len());
             let refs: Vec<&Trajectory> = samples.iter().collect();
-            let guiding: Vec<std::vec::IntoIter<Vec<f64>>> = (0..ts.guiding.len())
+            let mut guiding: Vec<std::vec::IntoIter<Vec<f64>>> = (0..ts.guiding.len())
                 .map(|g| ts.guiding_log_density(g, &refs, steps).into_iter())
                 .collect();
-            let mut guiding = guiding;
             for s in samples {
                 let rows = self
                     .sources
