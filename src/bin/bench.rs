@@ -12,7 +12,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use clap::{Parser, Subcommand};
 use gps_biped::biped::ACTION_DIM;
-use gps_biped::gps::objective::loss_and_gradient_by_chunks;
+use gps_biped::gps::objective::{loss_and_gradient_by_chunks, loss_and_gradient_by_parts};
 use gps_biped::gps::{ImportanceBatch, gps_objective};
 use gps_biped::policy::{
     Activation, Architecture, InferencePolicy, Normalization, Policy, PolicyConfig, TrajectoryBatch,
@@ -93,6 +93,10 @@ enum What {
         /// Run the network on this many column chunks in parallel threads (1 = one graph).
         #[arg(long, default_value_t = 1)]
         chunks: usize,
+        /// One terrain's graphs at a time, each on `--chunks` chunks, as `train` runs Φ
+        /// (its sum over terrains); without it, the chunks hold all terrains at once.
+        #[arg(long)]
+        by_terrain: bool,
     },
     /// Steps per second of the supervised initialization's optimizer: Adam on random
     /// minibatches of time steps (the deep 50 config's 4096) out of 560 000.
@@ -456,6 +460,7 @@ fn gps(
     repeats: usize,
     flush_denormals: bool,
     chunks: usize,
+    by_terrain: bool,
 ) -> Result<()> {
     anyhow::ensure!(
         (1..=n).contains(&chunks),
@@ -471,14 +476,31 @@ fn gps(
     device.seed(0);
     let net = config.init_net(&device);
     let (batch, importance) = synthetic(n, steps, terrains, &device)?;
-    let parts = batch.split(chunks);
+    let per_terrain: Vec<ImportanceBatch> = (0..importance.groups.len())
+        .map(|g| importance.terrain(g))
+        .collect();
+    let (parts, terrain_parts) = if by_terrain {
+        (Vec::new(), batch.split_groups(&importance.groups, chunks))
+    } else {
+        (batch.split(chunks), Vec::new())
+    };
     let mut seconds = Vec::new();
     let mut phi = 0.0;
     for r in 0..=repeats {
         let start = Instant::now();
-        let grads = if chunks == 1 {
+        let grads = if by_terrain {
+            let (value, grads) = loss_and_gradient_by_parts(
+                &net,
+                &terrain_parts,
+                |m, c| m.log_prob(c.features.clone(), c.actions.clone()),
+                |g, log_pi| gps_objective(log_pi, &per_terrain[g], 1e-2).phi,
+            );
+            phi = value;
+            grads
+        } else if chunks == 1 {
+            let whole = &parts[0];
             let objective = gps_objective(
-                net.log_prob(batch.features.clone(), batch.actions.clone()),
+                net.log_prob(whole.features.clone(), whole.actions.clone()),
                 &importance,
                 1e-2,
             );
@@ -532,6 +554,7 @@ fn gps(
             "threads": rayon::current_num_threads(),
             "flush_denormals": flushed,
             "chunks": chunks,
+            "by_terrain": by_terrain,
         })
     );
     Ok(())
@@ -675,6 +698,7 @@ fn main() -> ExitCode {
             repeats,
             flush_denormals,
             chunks,
+            by_terrain,
         } => gps(
             &arch,
             activation,
@@ -685,6 +709,7 @@ fn main() -> ExitCode {
             repeats,
             flush_denormals,
             chunks,
+            by_terrain,
         ),
         What::Fit {
             arch,

@@ -129,12 +129,13 @@ fn fit_minibatches(
     let (net, mut report) = minimize_stochastic(config, net, |m, _| {
         progress.inc();
         let mini = batch.random_columns(&mut rng, size);
+        let mask = mini.mask.clone();
         // Both cores on every step: the minibatch's columns in parallel chunks.
         loss_and_gradient_by_chunks(
             m,
             &mini.split(super::objective::CHUNKS),
             |m, c| log_prob(m, norm, c),
-            |log_pi| masked_supervised_loss(log_pi, mini.mask.as_ref()),
+            |log_pi| masked_supervised_loss(log_pi, mask.as_ref()),
         )
     })?;
     // Outside autodiff: a graph that is never backpropagated keeps every activation of

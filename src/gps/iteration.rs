@@ -11,7 +11,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 
 use super::init::log_prob;
-use super::objective::{ImportanceBatch, gps_objective, loss_and_gradient_by_chunks};
+use super::objective::{CHUNKS, ImportanceBatch, gps_objective, loss_and_gradient_by_parts};
 use super::optimizer::{OptimizeReport, minimize_with};
 use super::run_state::{IterationLog, RunDir, RunState, checkpoint_name};
 use super::samples::SampleSet;
@@ -169,19 +169,23 @@ fn optimize_phi(
     // the same at every scale (LBFGS does not care).
     let scale = (set.steps * importance.groups.len()) as f64;
     let progress = Progress::new(setup.config.optimizer.iterations as u64, "optimize Φ");
-    let chunks = batch.split(super::objective::CHUNKS);
+    // Φ is a sum over terrains: one terrain's graphs at a time, on both cores.
+    let parts = batch.split_groups(&importance.groups, CHUNKS);
+    let terrains: Vec<ImportanceBatch> = (0..importance.groups.len())
+        .map(|g| importance.terrain(g))
+        .collect();
     let jacobian = norm.log_jacobian();
     let (net, report) = minimize_with(&setup.config.optimizer, start.net.clone(), |m| {
         progress.inc();
-        loss_and_gradient_by_chunks(
+        loss_and_gradient_by_parts(
             m,
-            &chunks,
+            &parts,
             |m, c| {
                 m.log_prob_with(c.features.clone(), c.actions.clone(), Some(&fixed_log_std))
                     .add_scalar(jacobian)
             },
-            |log_pi| {
-                gps_objective(log_pi, &importance, wr)
+            |g, log_pi| {
+                gps_objective(log_pi, &terrains[g], wr)
                     .phi
                     .neg()
                     .div_scalar(scale)

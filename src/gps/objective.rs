@@ -71,6 +71,19 @@ impl ImportanceBatch {
     }
 }
 
+impl ImportanceBatch {
+    /// Terrain `g`'s columns alone, as a batch of one terrain.
+    pub fn terrain(&self, g: usize) -> ImportanceBatch {
+        let range = self.groups[g].clone();
+        let [t_len, _] = self.log_q.dims();
+        ImportanceBatch {
+            log_q: self.log_q.clone().slice([0..t_len, range.clone()]),
+            rewards: self.rewards.clone().slice([0..t_len, range.clone()]),
+            groups: std::iter::once(0..range.len()).collect(),
+        }
+    }
+}
+
 /// Φ and the estimate without the regularizer, both scalars (`[1]`) to maximize.
 pub struct Objective {
     pub phi: Tensor<1>,
@@ -165,7 +178,6 @@ pub fn loss_and_gradient_by_chunks(
     log_pi: impl Fn(&crate::policy::PolicyNet, &crate::policy::TrajectoryBatch) -> Tensor<2> + Sync,
     loss: impl FnOnce(Tensor<2>) -> Tensor<1>,
 ) -> (f64, burn::optim::GradientsParams) {
-    use burn::module::{Module, ModuleVisitor, Param};
     use burn::optim::GradientsParams;
     use rayon::prelude::*;
 
@@ -208,7 +220,38 @@ pub fn loss_and_gradient_by_chunks(
         .zip(&copies)
         .map(|((p, w), copy)| GradientsParams::from_grads((p * w.detach()).sum().backward(), copy))
         .collect();
-    // Sum the chunks' gradients parameter by parameter.
+    (loss_value, sum_gradients(net, &per_chunk))
+}
+
+/// A loss that is a sum of independent parts, `Σ_g f_g(log π_g)` (Φ is a sum over
+/// terrains), and its gradient: each part's network chunks run as in
+/// [`loss_and_gradient_by_chunks`], one part after another, so that only one part's
+/// graphs are alive at a time, never the whole batch's. The parts' values and gradients
+/// are added in order: the numbers do not depend on the machine.
+pub fn loss_and_gradient_by_parts(
+    net: &crate::policy::PolicyNet,
+    parts: &[Vec<crate::policy::TrajectoryBatch>],
+    log_pi: impl Fn(&crate::policy::PolicyNet, &crate::policy::TrajectoryBatch) -> Tensor<2> + Sync,
+    loss: impl Fn(usize, Tensor<2>) -> Tensor<1>,
+) -> (f64, burn::optim::GradientsParams) {
+    let mut value = 0.0;
+    let mut grads = Vec::with_capacity(parts.len());
+    for (g, chunks) in parts.iter().enumerate() {
+        let (v, grad) = loss_and_gradient_by_chunks(net, chunks, &log_pi, |lp| loss(g, lp));
+        value += v;
+        grads.push(grad);
+    }
+    (value, sum_gradients(net, &grads))
+}
+
+/// `Σ_k parts[k]`, parameter by parameter, in order.
+fn sum_gradients(
+    net: &crate::policy::PolicyNet,
+    parts: &[burn::optim::GradientsParams],
+) -> burn::optim::GradientsParams {
+    use burn::module::{Module, ModuleVisitor, Param};
+    use burn::optim::GradientsParams;
+
     struct Sum<'a> {
         parts: &'a [GradientsParams],
         total: GradientsParams,
@@ -228,9 +271,9 @@ pub fn loss_and_gradient_by_chunks(
         }
     }
     let mut sum = Sum {
-        parts: &per_chunk,
+        parts,
         total: GradientsParams::new(),
     };
     net.visit(&mut sum);
-    (loss_value, sum.total)
+    sum.total
 }

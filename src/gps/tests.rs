@@ -339,7 +339,7 @@ fn the_step_size_follows_a_half_cosine_to_its_final_value() {
 
 #[test]
 fn the_chunked_gradient_is_the_whole_batch_gradient() {
-    use super::objective::loss_and_gradient_by_chunks;
+    use super::objective::{loss_and_gradient_by_chunks, loss_and_gradient_by_parts};
     let device = Device::flex().autodiff();
     let (n, steps) = (6, 30);
     let trajs = trajectories(n, steps);
@@ -362,23 +362,33 @@ fn the_chunked_gradient_is_the_whole_batch_gradient() {
         .phi;
         let value = whole.clone().into_scalar::<f64>();
         let expected = flat_gradient(&net, &GradientsParams::from_grads(whole.backward(), &net));
+        // Φ by terrain, as `train` runs it: the parts' sum.
+        let terrains: Vec<_> = (0..imp.groups.len()).map(|g| imp.terrain(g)).collect();
         for parts in [1, 2, 4] {
-            let (v, grads) = loss_and_gradient_by_chunks(
+            let by_chunks = loss_and_gradient_by_chunks(
                 &net,
-                &batch.split(parts),
+                &batch.clone().split(parts),
                 |m, c| m.log_prob(c.features.clone(), c.actions.clone()),
                 |log_pi| gps_objective(log_pi, &imp, 0.2).phi,
             );
-            assert!(
-                (v - value).abs() < 1e-9 * value.abs(),
-                "{name} {parts}: {v} vs {value}"
+            let by_terrain = loss_and_gradient_by_parts(
+                &net,
+                &batch.clone().split_groups(&imp.groups, parts.min(3)),
+                |m, c| m.log_prob(c.features.clone(), c.actions.clone()),
+                |g, log_pi| gps_objective(log_pi, &terrains[g], 0.2).phi,
             );
-            let got = flat_gradient(&net, &grads);
-            for (k, (a, b)) in got.iter().zip(&expected).enumerate() {
+            for (v, grads) in [by_chunks, by_terrain] {
                 assert!(
-                    (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
-                    "{name} {parts} [{k}]: {a} vs {b}"
+                    (v - value).abs() < 1e-9 * value.abs(),
+                    "{name} {parts}: {v} vs {value}"
                 );
+                let got = flat_gradient(&net, &grads);
+                for (k, (a, b)) in got.iter().zip(&expected).enumerate() {
+                    assert!(
+                        (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+                        "{name} {parts} [{k}]: {a} vs {b}"
+                    );
+                }
             }
         }
     }

@@ -5,9 +5,11 @@
 //! weights with plain nalgebra inside the simulator.
 
 pub mod inference;
+pub mod matmul;
 pub mod network;
 pub mod units;
 
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail, ensure};
@@ -246,6 +248,7 @@ impl Normalization {
 }
 
 /// Trajectories of equal length as time-major tensors, normalized for the network.
+#[derive(Clone)]
 pub struct TrajectoryBatch {
     /// `[T, N, FEATURE_DIM]`
     pub features: Tensor<3>,
@@ -386,22 +389,49 @@ impl TrajectoryBatch {
         }
     }
 
-    /// The batch cut into `parts` runs of whole trajectories (columns), in order.
-    pub fn split(&self, parts: usize) -> Vec<TrajectoryBatch> {
+    /// The batch cut into `parts` runs of whole trajectories (columns), in order, each
+    /// copied into its own contiguous tensors. A column range of a time-major tensor is
+    /// a strided view, which the network would copy on every forward pass (to flatten
+    /// it) and keep alive for the backward pass; copied once here, the whole batch can go.
+    pub fn split(self, parts: usize) -> Vec<TrajectoryBatch> {
         let parts = parts.clamp(1, self.count);
+        if parts == 1 {
+            return vec![self];
+        }
         (0..parts)
-            .map(|p| {
-                let start = p * self.count / parts;
-                let end = (p + 1) * self.count / parts;
-                TrajectoryBatch {
-                    features: self.features.clone().narrow(1, start, end - start),
-                    actions: self.actions.clone().narrow(1, start, end - start),
-                    steps: self.steps,
-                    count: end - start,
-                    mask: self.mask.clone().map(|m| m.narrow(1, start, end - start)),
-                }
-            })
+            .map(|p| self.column_range(p * self.count / parts..(p + 1) * self.count / parts))
             .collect()
+    }
+
+    /// The columns of each group (a terrain's samples), each cut into `parts` as by
+    /// [`Self::split`].
+    pub fn split_groups(self, groups: &[Range<usize>], parts: usize) -> Vec<Vec<TrajectoryBatch>> {
+        if groups.len() == 1 && groups[0] == (0..self.count) {
+            return vec![self.split(parts)];
+        }
+        groups
+            .iter()
+            .map(|g| self.column_range(g.clone()).split(parts))
+            .collect()
+    }
+
+    /// The trajectories (columns) `range`, in contiguous tensors of their own.
+    fn column_range(&self, range: Range<usize>) -> TrajectoryBatch {
+        fn contiguous<const D: usize>(t: Tensor<D>) -> Tensor<D> {
+            let (device, dtype) = (t.device(), t.dtype());
+            Tensor::from_data(t.into_data(), (&device, dtype))
+        }
+        let len = range.len();
+        TrajectoryBatch {
+            features: contiguous(self.features.clone().narrow(1, range.start, len)),
+            actions: contiguous(self.actions.clone().narrow(1, range.start, len)),
+            steps: self.steps,
+            count: len,
+            mask: self
+                .mask
+                .as_ref()
+                .map(|m| contiguous(m.clone().narrow(1, range.start, len))),
+        }
     }
 }
 

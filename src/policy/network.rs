@@ -9,7 +9,7 @@ use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 
-use super::{Activation, Architecture, PolicyConfig, units};
+use super::{Activation, Architecture, PolicyConfig, matmul::matmul, units};
 use crate::biped::ACTION_DIM;
 use crate::task::FEATURE_DIM;
 
@@ -69,7 +69,7 @@ impl PolicyNet {
         input: Tensor<2>,
         recurrent: Option<Tensor<2>>,
     ) -> Tensor<2> {
-        let mut z = input.matmul(layer.weight.val());
+        let mut z = matmul(input, layer.weight.val());
         if let Some(r) = recurrent {
             z = z + r;
         }
@@ -101,7 +101,7 @@ impl PolicyNet {
                 // which over T slices would cost O(T²).
                 for t in 0..t_len {
                     let x_t = flat.clone().narrow(0, t * n, n);
-                    let recurrent = state.matmul(u.weight.val());
+                    let recurrent = matmul(state, u.weight.val());
                     state = self.hidden_layer(&self.hidden[0], x_t, Some(recurrent));
                     states.push(state.clone());
                 }
@@ -112,7 +112,13 @@ impl PolicyNet {
                 .iter()
                 .fold(flat, |z, layer| self.hidden_layer(layer, z, None)),
         };
-        self.output.forward(hidden).reshape([t_len, n, ACTION_DIM])
+        let bias = self
+            .output
+            .bias
+            .as_ref()
+            .expect("the output layer has a bias");
+        (matmul(hidden, self.output.weight.val()) + bias.val().unsqueeze_dim(0))
+            .reshape([t_len, n, ACTION_DIM])
     }
 
     /// Log density (normalized units) of the actions `u` (`[T, N, ACTION_DIM]`) given
