@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Φ + gradient at the paper's scale, Burn (`bench gps`, 2 chunks, FTZ/DAZ) against the
+# Φ + gradient at the paper's scale, Burn (`bench gps` as `train` runs it: terrain by
+# terrain, 2 chunks each, FTZ/DAZ) against the
 # PyTorch script in ../shared/anchors, one right after the other for each net, so that
 # the pair shares the machine's state. Prints one JSON line per net:
 #   {"arch", "activation", "burn_min_s", "torch_min_s", "ratio"}
@@ -17,7 +18,7 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 for spec in shallow50:softplus shallow100:softplus deep20:softplus deep50:softplus rnn20:softplus rnn50:softplus deep50:relu; do
   arch=${spec%%:*}; act=${spec##*:}
-  burn=$("$BENCH" gps --arch "$arch" --activation "$act" --chunks 2 --flush-denormals --repeats "$REPEATS" | tail -1)
+  burn=$("$BENCH" gps --arch "$arch" --activation "$act" --chunks 2 --by-terrain --flush-denormals --repeats "$REPEATS" | tail -1)
   if [ "$act" = softplus ]; then
     "$PY" "$TORCH" --denormals flush --archs "$arch" --reps "$REPEATS" --json "$tmp/t.json" > /dev/null
     torch=$(cat "$tmp/t.json")

@@ -415,8 +415,8 @@ fn synthetic(
     for v in x.iter_mut().chain(u.iter_mut()) {
         *v = rng.sample::<f32, _>(normal);
     }
-    let mut log_q = Vec::with_capacity(n);
-    let mut rewards = Vec::with_capacity(n);
+    let mut log_q: Vec<Vec<f64>> = Vec::with_capacity(n);
+    let mut rewards: Vec<Vec<f64>> = Vec::with_capacity(n);
     for _ in 0..n {
         let mut acc = 0.0;
         let drift: f64 = rng.random_range(-12.0..-6.0);

@@ -151,8 +151,8 @@ fn optimize_phi(
     selection: &[Vec<usize>],
     wr: f64,
 ) -> Result<(f64, Policy, OptimizeReport)> {
-    let (batch, importance): (TrajectoryBatch, ImportanceBatch) =
-        set.batch(selection, start, &setup.device)?;
+    // Φ is a sum over terrains: one terrain's graphs at a time, on both cores.
+    let (parts, importance) = set.terrain_batches(selection, start, CHUNKS, &setup.device)?;
     let norm = start.normalization.clone();
     // The policy's noise stays where the supervised fit put it: with a learned noise,
     // Φ is unbounded (log Z_t grows without limit as σ → 0 around any one sample the
@@ -169,8 +169,6 @@ fn optimize_phi(
     // the same at every scale (LBFGS does not care).
     let scale = (set.steps * importance.groups.len()) as f64;
     let progress = Progress::new(setup.config.optimizer.iterations as u64, "optimize Φ");
-    // Φ is a sum over terrains: one terrain's graphs at a time, on both cores.
-    let parts = batch.split_groups(&importance.groups, CHUNKS);
     let terrains: Vec<ImportanceBatch> = (0..importance.groups.len())
         .map(|g| importance.terrain(g))
         .collect();
@@ -201,6 +199,9 @@ fn optimize_phi(
     Ok((-report.final_loss * scale, candidate, report))
 }
 
+/// Samples per network pass when `log π` is evaluated without a graph.
+const LOG_PI_CHUNK: usize = 256;
+
 /// `log π` of every sample under `policy` (evaluated without a graph) and the
 /// importance-sampling inputs they go with.
 fn log_pi_of_everything(
@@ -209,11 +210,18 @@ fn log_pi_of_everything(
     setup: &Setup,
 ) -> Result<(Tensor<2>, ImportanceBatch)> {
     let plain = snapshot(policy, &setup.eval_device);
-    let (batch, importance) = set.batch(&set.everything(), &plain, &setup.eval_device)?;
-    Ok((
-        log_prob(&plain.net, &plain.normalization, &batch),
-        importance,
-    ))
+    let (trajectories, importance) = set.importance(&set.everything(), &setup.eval_device)?;
+    // A few hundred samples at a time: the activations of all of them at once were the
+    // largest allocation of a run.
+    let log_pi = trajectories
+        .chunks(LOG_PI_CHUNK)
+        .map(|chunk| {
+            let batch =
+                TrajectoryBatch::new(chunk, set.steps, &plain.normalization, &setup.eval_device)?;
+            Ok(log_prob(&plain.net, &plain.normalization, &batch))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok((Tensor::cat(log_pi, 1), importance))
 }
 
 /// Φ without the regularizer per training terrain, from `log π`.

@@ -30,8 +30,8 @@ pub struct ImportanceBatch {
 impl ImportanceBatch {
     /// From per-sample rows (`log_q[i][t]`, `rewards[i][t]`), grouped by terrain.
     pub fn new(
-        log_q: &[Vec<f64>],
-        rewards: &[Vec<f64>],
+        log_q: &[impl AsRef<[f64]>],
+        rewards: &[impl AsRef<[f64]>],
         steps: usize,
         groups: Vec<Range<usize>>,
         device: &Device,
@@ -46,9 +46,15 @@ impl ImportanceBatch {
                 && groups.iter().all(|g| !g.is_empty() && g.end <= n),
             "terrain groups must cover every sample once"
         );
-        let to_tensor = |rows: &[Vec<f64>]| -> Result<Tensor<2>> {
+        fn to_tensor(
+            rows: &[impl AsRef<[f64]>],
+            steps: usize,
+            device: &Device,
+        ) -> Result<Tensor<2>> {
+            let n = rows.len();
             let mut v = vec![0f32; steps * n];
             for (i, row) in rows.iter().enumerate() {
+                let row = row.as_ref();
                 ensure!(
                     row.len() >= steps,
                     "sample {i} is shorter than {steps} steps"
@@ -62,10 +68,10 @@ impl ImportanceBatch {
                 }
             }
             Ok(Tensor::from_data(TensorData::new(v, [steps, n]), device))
-        };
+        }
         Ok(Self {
-            log_q: to_tensor(log_q)?,
-            rewards: to_tensor(rewards)?,
+            log_q: to_tensor(log_q, steps, device)?,
+            rewards: to_tensor(rewards, steps, device)?,
             groups,
         })
     }

@@ -272,14 +272,13 @@ impl SampleSet {
         Ok(())
     }
 
-    /// The samples `selection[g]` of each terrain `g` as a network batch and the
-    /// importance-sampling inputs of the objective.
-    pub fn batch(
+    /// The samples `selection[g]` of each terrain `g`, in the order of their columns,
+    /// and the importance-sampling inputs of the objective.
+    pub fn importance(
         &self,
         selection: &[Vec<usize>],
-        policy: &Policy,
         device: &Device,
-    ) -> Result<(TrajectoryBatch, ImportanceBatch)> {
+    ) -> Result<(Vec<&Trajectory>, ImportanceBatch)> {
         let mut trajectories = Vec::new();
         let mut log_q = Vec::new();
         let mut rewards = Vec::new();
@@ -289,15 +288,55 @@ impl SampleSet {
             for &i in chosen {
                 trajectories.push(&ts.samples[i]);
                 log_q.push(ts.log_q(i));
-                rewards.push(ts.samples[i].rewards.clone());
+                rewards.push(ts.samples[i].rewards.as_slice());
             }
             if trajectories.len() > start {
                 groups.push(start..trajectories.len());
             }
         }
-        let batch = TrajectoryBatch::new(&trajectories, self.steps, &policy.normalization, device)?;
         let importance = ImportanceBatch::new(&log_q, &rewards, self.steps, groups, device)?;
+        Ok((trajectories, importance))
+    }
+
+    /// [`Self::importance`] with the samples as one network batch.
+    pub fn batch(
+        &self,
+        selection: &[Vec<usize>],
+        policy: &Policy,
+        device: &Device,
+    ) -> Result<(TrajectoryBatch, ImportanceBatch)> {
+        let (trajectories, importance) = self.importance(selection, device)?;
+        let batch = TrajectoryBatch::new(&trajectories, self.steps, &policy.normalization, device)?;
         Ok((batch, importance))
+    }
+
+    /// [`Self::importance`] with each terrain's samples as `parts` network batches of
+    /// consecutive columns (as [`TrajectoryBatch::split_groups`] would cut them), built
+    /// straight from the samples: the whole batch never exists at once.
+    pub fn terrain_batches(
+        &self,
+        selection: &[Vec<usize>],
+        policy: &Policy,
+        parts: usize,
+        device: &Device,
+    ) -> Result<(Vec<Vec<TrajectoryBatch>>, ImportanceBatch)> {
+        let (trajectories, importance) = self.importance(selection, device)?;
+        let batches = importance
+            .groups
+            .iter()
+            .map(|g| {
+                let terrain = &trajectories[g.clone()];
+                let parts = parts.clamp(1, terrain.len());
+                (0..parts)
+                    .map(|p| {
+                        let run =
+                            &terrain[p * terrain.len() / parts..(p + 1) * terrain.len() / parts];
+                        TrajectoryBatch::new(run, self.steps, &policy.normalization, device)
+                    })
+                    .collect::<Result<Vec<_>>>()
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok((batches, importance))
     }
 
     /// Every sample of every terrain.

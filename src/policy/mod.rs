@@ -7,6 +7,7 @@
 pub mod inference;
 pub mod matmul;
 pub mod network;
+pub mod recurrent;
 pub mod units;
 
 use std::ops::Range;

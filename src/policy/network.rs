@@ -9,7 +9,7 @@ use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 
-use super::{Activation, Architecture, PolicyConfig, matmul::matmul, units};
+use super::{Activation, Architecture, PolicyConfig, matmul::matmul, recurrent, units};
 use crate::biped::ACTION_DIM;
 use crate::task::FEATURE_DIM;
 
@@ -63,16 +63,8 @@ impl PolicyNet {
     /// which the neighbouring layers' weights absorb exactly (negate the layer's weights
     /// and bias and the next layer's weights), so the nets are the same function class
     /// with the same parameters up to sign.
-    fn hidden_layer(
-        &self,
-        layer: &Linear,
-        input: Tensor<2>,
-        recurrent: Option<Tensor<2>>,
-    ) -> Tensor<2> {
-        let mut z = matmul(input, layer.weight.val());
-        if let Some(r) = recurrent {
-            z = z + r;
-        }
+    fn hidden_layer(&self, layer: &Linear, input: Tensor<2>) -> Tensor<2> {
+        let z = matmul(input, layer.weight.val());
         let bias = layer
             .bias
             .as_ref()
@@ -87,30 +79,34 @@ impl PolicyNet {
 
     /// Mean torques (normalized) for a batch of trajectories laid out time-major:
     /// `x` is `[T, N, FEATURE_DIM]`, the result `[T, N, ACTION_DIM]`. The recurrent net
-    /// unrolls over the T steps of every trajectory at once.
+    /// runs its T steps for every trajectory at once (see [`super::recurrent`]).
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let [t_len, n, f] = x.dims();
-        let flat = x.reshape([t_len * n, f]);
         let hidden = match (&self.recurrent, &self.initial_state) {
             (Some(u), Some(h0)) => {
-                let h = self.hidden[0].out_features();
-                let mut state = h0.val().reshape([1, h]).expand([n, h]);
-                let mut states = Vec::with_capacity(t_len);
-                // Slicing the inputs (data, no gradient) rather than `W x` for all steps:
-                // the backward pass of a slice writes a gradient the size of its source,
-                // which over T slices would cost O(T²).
-                for t in 0..t_len {
-                    let x_t = flat.clone().narrow(0, t * n, n);
-                    let recurrent = matmul(state, u.weight.val());
-                    state = self.hidden_layer(&self.hidden[0], x_t, Some(recurrent));
-                    states.push(state.clone());
-                }
-                Tensor::stack::<3>(states, 0).reshape([t_len * n, h])
+                let layer = &self.hidden[0];
+                let bias = layer
+                    .bias
+                    .as_ref()
+                    .expect("hidden layers have a bias")
+                    .val();
+                let states = recurrent::recurrent_states(
+                    x,
+                    layer.weight.val(),
+                    u.weight.val(),
+                    bias,
+                    h0.val(),
+                    self.activation,
+                );
+                let h = layer.out_features();
+                states.reshape([t_len * n, h])
             }
             _ => self
                 .hidden
                 .iter()
-                .fold(flat, |z, layer| self.hidden_layer(layer, z, None)),
+                .fold(x.reshape([t_len * n, f]), |z, layer| {
+                    self.hidden_layer(layer, z)
+                }),
         };
         let bias = self
             .output

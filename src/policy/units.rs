@@ -184,19 +184,11 @@ const BLOCK_ROWS: usize = 256;
 
 impl FusedUnits for Flex {
     fn bias_log_sigmoid(z: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self> {
-        forward_kernel(z, bias, simd::log_sigmoid_in_place, |s| {
-            if s >= 0.0 {
-                -(-s).exp().ln_1p()
-            } else {
-                s - s.exp().ln_1p()
-            }
-        })
+        forward_kernel(z, bias, simd::log_sigmoid_in_place, log_sigmoid_f64)
     }
 
     fn bias_relu(z: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self> {
-        forward_kernel(z, bias, simd::relu_in_place, |s| {
-            if s.is_nan() || s > 0.0 { s } else { 0.0 }
-        })
+        forward_kernel(z, bias, simd::relu_in_place, relu_f64)
     }
 
     fn log_sigmoid_grads(
@@ -212,10 +204,27 @@ impl FusedUnits for Flex {
         output: FloatTensor<Self>,
         grad: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
-        backward_kernel(output, grad, simd::relu_grad_in_place, |y, g| {
-            if y.is_nan() || y > 0.0 { g } else { 0.0 }
-        })
+        backward_kernel(output, grad, simd::relu_grad_in_place, relu_grad_f64)
     }
+}
+
+/// `log σ(s)` in f64.
+pub(crate) fn log_sigmoid_f64(s: f64) -> f64 {
+    if s >= 0.0 {
+        -(-s).exp().ln_1p()
+    } else {
+        s - s.exp().ln_1p()
+    }
+}
+
+/// `max(s, 0)` in f64, NaN kept.
+pub(crate) fn relu_f64(s: f64) -> f64 {
+    if s.is_nan() || s > 0.0 { s } else { 0.0 }
+}
+
+/// `g [y > 0]` for `y = max(s, 0)`, NaN kept.
+pub(crate) fn relu_grad_f64(y: f64, g: f64) -> f64 {
+    if y.is_nan() || y > 0.0 { g } else { 0.0 }
 }
 
 /// The tensor's elements in a contiguous buffer this tensor alone owns: itself when it
@@ -350,7 +359,7 @@ fn backward_kernel(
 /// vectorize, compiled for AVX-512 and AVX2 (both with FMA: the polynomials use
 /// `mul_add`) and the baseline (where `mul_add` is a libm call: slow, same values), chosen
 /// at run time. Cephes' polynomials (about 1 ulp); no denormal is ever produced.
-mod simd {
+pub(crate) mod simd {
     /// `exp(x)` for `x ≤ 0`, clamped below at −87 so the result stays a normal float.
     #[inline(always)]
     pub fn exp_nonpositive(x: f32) -> f32 {

@@ -1,0 +1,681 @@
+//! The recurrent layer's 700 steps, `h_t = a(x_t W + h_{t-1} U + b)` from a learned
+//! `h_0`, as one Burn operation.
+//!
+//! Unrolled in Burn, every step is a handful of autodiff nodes on `[n, H]` tensors far
+//! below the sizes where the work outweighs the bookkeeping (recurrent 20: 1800 × 20),
+//! and the input projection stays per step, since the backward pass of a slice writes a
+//! gradient the size of its source. Here `x W` is one matrix product over all steps
+//! (its weight gradient one more), and on flex the recurrence is one loop in each
+//! direction: a product with `U`, the bias and the unit in place per step forward;
+//! backward, through time, `dz_t = (g_t + dz_{t+1} Uᵀ) a'(h_t)`, with `dU`, `db` and
+//! `dh_0` summed once at the end. On the other backends (ndarray, wgpu) the same layer is
+//! Burn's unrolled composition.
+
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Backend, Dispatch, DispatchDevice, Flex, TensorMetadata, backend_extension};
+use burn::tensor::{Bytes, DType, Shape, Tensor};
+use burn_flex::{FlexTensor, Layout};
+
+use super::matmul::matmul;
+use super::{Activation, units};
+
+/// The states `h_1..h_T` (`[T, n, H]`) of the inputs `x` (`[T, n, F]`) with `W`
+/// (`[F, H]`), `U` (`[H, H]`), `b` (`[H]`) and `h_0` (`[H]`), on any backend.
+pub fn recurrent_states(
+    x: Tensor<3>,
+    w: Tensor<2>,
+    u: Tensor<2>,
+    bias: Tensor<1>,
+    h0: Tensor<1>,
+    unit: Activation,
+) -> Tensor<3> {
+    if matches!(x.device().inner().as_dispatch(), DispatchDevice::Flex(_)) {
+        let [t_len, n, f] = x.dims();
+        let h = w.dims()[1];
+        let xw = matmul(x.reshape([t_len * n, f]), w).reshape([t_len, n, h]);
+        let (xw, u, b, h0) = (
+            xw.into_dispatch(),
+            u.into_dispatch(),
+            bias.into_dispatch(),
+            h0.into_dispatch(),
+        );
+        Tensor::from_dispatch(match unit {
+            Activation::Softplus => {
+                <Dispatch as FusedRecurrence>::recurrence_log_sigmoid(xw, u, b, h0)
+            }
+            Activation::Relu => <Dispatch as FusedRecurrence>::recurrence_relu(xw, u, b, h0),
+        })
+    } else {
+        unrolled(x, w, u, bias, h0, unit)
+    }
+}
+
+/// Burn's unrolled composition of the same layer: the fallback, and the reference in
+/// tests. It slices the inputs (data, no gradient) rather than `x W`: the backward pass
+/// of a slice writes a gradient the size of its source, which over T slices of a
+/// tracked tensor would cost O(T²).
+pub fn unrolled(
+    x: Tensor<3>,
+    w: Tensor<2>,
+    u: Tensor<2>,
+    bias: Tensor<1>,
+    h0: Tensor<1>,
+    unit: Activation,
+) -> Tensor<3> {
+    let [t_len, n, f] = x.dims();
+    let h = w.dims()[1];
+    let mut state = h0.reshape([1, h]).expand([n, h]);
+    let mut states = Vec::with_capacity(t_len);
+    for t in 0..t_len {
+        let x_t = x.clone().narrow(0, t, 1).reshape([n, f]);
+        let z = matmul(x_t, w.clone()) + matmul(state, u.clone());
+        state = units::bias_activation(z, bias.clone(), unit);
+        states.push(state.clone());
+    }
+    Tensor::stack(states, 0)
+}
+
+/// The recurrence as backend operations, flex only (the other backends take
+/// [`unrolled`]).
+#[backend_extension(Flex, Autodiff)]
+pub trait FusedRecurrence: Backend {
+    /// The states with `log σ` units.
+    fn recurrence_log_sigmoid(
+        xw: FloatTensor<Self>,
+        u: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+
+    /// The states with ReLU units.
+    fn recurrence_relu(
+        xw: FloatTensor<Self>,
+        u: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+}
+
+/// The backward passes of [`FusedRecurrence`], on the backend that runs them (the
+/// autodiff wrapper calls them on its inner backend).
+pub trait RecurrenceGrads: Backend {
+    /// From the states of [`FusedRecurrence::recurrence_log_sigmoid`] and their gradient: the
+    /// gradients of `x W`, `U`, `b` and `h_0`.
+    fn recurrence_log_sigmoid_grads(
+        states: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        u: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+    ) -> Grads<Self>;
+
+    /// The same for [`FusedRecurrence::recurrence_relu`].
+    fn recurrence_relu_grads(
+        states: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        u: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+    ) -> Grads<Self>;
+}
+
+/// The gradients of `x W`, `U`, `b` and `h_0`.
+pub type Grads<B> = (
+    FloatTensor<B>,
+    FloatTensor<B>,
+    FloatTensor<B>,
+    FloatTensor<B>,
+);
+
+mod autodiff {
+    use burn::backend::autodiff::checkpoint::base::Checkpointer;
+    use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+    use burn::backend::autodiff::grads::Gradients;
+    use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+    use burn::backend::tensor::FloatTensor;
+    use burn::backend::{Autodiff, Backend};
+
+    use super::{FusedRecurrence, RecurrenceGrads};
+
+    #[derive(Debug, Clone, Copy)]
+    enum Unit {
+        LogSigmoid,
+        Relu,
+    }
+
+    #[derive(Debug)]
+    struct Recurrence(Unit);
+
+    impl<B: Backend + FusedRecurrence + RecurrenceGrads> Backward<B, 4> for Recurrence {
+        /// The states, `U` and `h_0`.
+        type State = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>);
+
+        fn backward(
+            self,
+            ops: Ops<Self::State, 4>,
+            grads: &mut Gradients,
+            _checkpointer: &mut Checkpointer,
+        ) {
+            let grad = grads.consume::<B>(&ops.node);
+            let (states, u, h0) = ops.state;
+            let (dxw, du, db, dh0) = match self.0 {
+                Unit::LogSigmoid => B::recurrence_log_sigmoid_grads(states, grad, u, h0),
+                Unit::Relu => B::recurrence_relu_grads(states, grad, u, h0),
+            };
+            let [xw, u, b, h0] = ops.parents;
+            for (parent, g) in [(xw, dxw), (u, du), (b, db), (h0, dh0)] {
+                if let Some(p) = parent {
+                    grads.register::<B>(p.id, g);
+                }
+            }
+        }
+    }
+
+    fn forward<B: Backend + FusedRecurrence + RecurrenceGrads, C: CheckpointStrategy>(
+        [xw, u, b, h0]: [FloatTensor<Autodiff<B, C>>; 4],
+        unit: Unit,
+    ) -> FloatTensor<Autodiff<B, C>> {
+        let apply = |xw, u, b, h0| match unit {
+            Unit::LogSigmoid => B::recurrence_log_sigmoid(xw, u, b, h0),
+            Unit::Relu => B::recurrence_relu(xw, u, b, h0),
+        };
+        match Recurrence(unit)
+            .prepare::<C>([xw.node(), u.node(), b.node(), h0.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let (u, h0) = (u.into_primitive(), h0.into_primitive());
+                let states = apply(
+                    xw.into_primitive(),
+                    u.clone(),
+                    b.into_primitive(),
+                    h0.clone(),
+                );
+                prep.finish((states.clone(), u, h0), states)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(apply(
+                xw.into_primitive(),
+                u.into_primitive(),
+                b.into_primitive(),
+                h0.into_primitive(),
+            )),
+        }
+    }
+
+    impl<B: Backend + FusedRecurrence + RecurrenceGrads, C: CheckpointStrategy> FusedRecurrence
+        for Autodiff<B, C>
+    {
+        fn recurrence_log_sigmoid(
+            xw: FloatTensor<Self>,
+            u: FloatTensor<Self>,
+            bias: FloatTensor<Self>,
+            h0: FloatTensor<Self>,
+        ) -> FloatTensor<Self> {
+            forward::<B, C>([xw, u, bias, h0], Unit::LogSigmoid)
+        }
+
+        fn recurrence_relu(
+            xw: FloatTensor<Self>,
+            u: FloatTensor<Self>,
+            bias: FloatTensor<Self>,
+            h0: FloatTensor<Self>,
+        ) -> FloatTensor<Self> {
+            forward::<B, C>([xw, u, bias, h0], Unit::Relu)
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Flex: the two loops.
+// ---------------------------------------------------------------------------------
+
+/// The element types the loops run in, with their units.
+trait Scalar:
+    burn::tensor::Element + bytemuck::Pod + num_traits::Float + std::iter::Sum + 'static
+{
+    fn log_sigmoid_in_place(s: &mut [Self]);
+    fn relu_in_place(s: &mut [Self]);
+    /// `g ← g a'(s)` from the output `y = a(s)`.
+    fn log_sigmoid_grad_in_place(y: &[Self], g: &mut [Self]);
+    fn relu_grad_in_place(y: &[Self], g: &mut [Self]);
+    fn to_f64(self) -> f64;
+    fn from_f64(v: f64) -> Self;
+}
+
+impl Scalar for f32 {
+    fn log_sigmoid_in_place(s: &mut [f32]) {
+        units::simd::log_sigmoid_in_place(s)
+    }
+    fn relu_in_place(s: &mut [f32]) {
+        units::simd::relu_in_place(s)
+    }
+    fn log_sigmoid_grad_in_place(y: &[f32], g: &mut [f32]) {
+        units::simd::log_sigmoid_grad_in_place(y, g)
+    }
+    fn relu_grad_in_place(y: &[f32], g: &mut [f32]) {
+        units::simd::relu_grad_in_place(y, g)
+    }
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+    fn from_f64(v: f64) -> f32 {
+        v as f32
+    }
+}
+
+impl Scalar for f64 {
+    fn log_sigmoid_in_place(s: &mut [f64]) {
+        for v in s {
+            *v = units::log_sigmoid_f64(*v);
+        }
+    }
+    fn relu_in_place(s: &mut [f64]) {
+        for v in s {
+            *v = units::relu_f64(*v);
+        }
+    }
+    fn log_sigmoid_grad_in_place(y: &[f64], g: &mut [f64]) {
+        for (g, &y) in g.iter_mut().zip(y) {
+            *g *= -y.exp_m1();
+        }
+    }
+    fn relu_grad_in_place(y: &[f64], g: &mut [f64]) {
+        for (g, &y) in g.iter_mut().zip(y) {
+            *g = units::relu_grad_f64(y, *g);
+        }
+    }
+    fn to_f64(self) -> f64 {
+        self
+    }
+    fn from_f64(v: f64) -> f64 {
+        v
+    }
+}
+
+#[derive(Clone, Copy)]
+enum FlexUnit {
+    LogSigmoid,
+    Relu,
+}
+
+/// Runs `$body` with `$t` the element type of `$dtype` (f32 or f64).
+macro_rules! by_dtype {
+    ($dtype:expr, $t:ident => $body:expr) => {
+        match $dtype {
+            DType::F32 => {
+                type $t = f32;
+                $body
+            }
+            DType::F64 => {
+                type $t = f64;
+                $body
+            }
+            dtype => panic!("fused recurrence: unsupported dtype {dtype:?}"),
+        }
+    };
+}
+
+impl FusedRecurrence for Flex {
+    fn recurrence_log_sigmoid(
+        xw: FloatTensor<Self>,
+        u: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        by_dtype!(xw.dtype(), T => forward_loop::<T>(&xw, &u, &bias, &h0, FlexUnit::LogSigmoid))
+    }
+
+    fn recurrence_relu(
+        xw: FloatTensor<Self>,
+        u: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        by_dtype!(xw.dtype(), T => forward_loop::<T>(&xw, &u, &bias, &h0, FlexUnit::Relu))
+    }
+}
+
+impl RecurrenceGrads for Flex {
+    fn recurrence_log_sigmoid_grads(
+        states: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        u: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+    ) -> Grads<Self> {
+        by_dtype!(states.dtype(), T => backward_loop::<T>(&states, &grad, &u, &h0, FlexUnit::LogSigmoid))
+    }
+
+    fn recurrence_relu_grads(
+        states: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        u: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+    ) -> Grads<Self> {
+        by_dtype!(states.dtype(), T => backward_loop::<T>(&states, &grad, &u, &h0, FlexUnit::Relu))
+    }
+}
+
+/// The tensor's elements, contiguous.
+fn values<T: Scalar>(t: &FlexTensor) -> std::borrow::Cow<'_, [T]> {
+    match t.as_slice::<T>() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(
+            t.to_contiguous()
+                .as_slice::<T>()
+                .expect("contiguous")
+                .to_vec(),
+        ),
+    }
+}
+
+fn tensor<T: Scalar>(v: Vec<T>, shape: Shape) -> FlexTensor {
+    FlexTensor::new(Bytes::from_elems(v), Layout::contiguous(shape), T::dtype())
+}
+
+/// `c (+)= a b` for row-major `a` `[m, k]` (or `aᵀ` when `a_transposed`, `a` being
+/// `[k, m]`) and `b` `[k, n]`, on this thread.
+#[allow(clippy::too_many_arguments)]
+fn gemm_into<T: Scalar>(
+    c: &mut [T],
+    accumulate: bool,
+    a: &[T],
+    a_transposed: bool,
+    b: &[T],
+    b_transposed: bool,
+    m: usize,
+    k: usize,
+    n: usize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c[..m * n].fill(T::zero());
+        }
+        return;
+    }
+    let (a_rs, a_cs) = if a_transposed {
+        (1, m as isize)
+    } else {
+        (k as isize, 1)
+    };
+    let (b_rs, b_cs) = if b_transposed {
+        (1, k as isize)
+    } else {
+        (n as isize, 1)
+    };
+    assert!(c.len() >= m * n && a.len() >= m * k && b.len() >= k * n);
+    // SAFETY: the slices hold the m × k, k × n and m × n elements the strides describe
+    // (asserted above).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            if accumulate { T::one() } else { T::zero() },
+            T::one(),
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// `h_t = a(x_t W + b + h_{t-1} U)` for t = 1..T.
+fn forward_loop<T: Scalar>(
+    xw: &FlexTensor,
+    u: &FlexTensor,
+    bias: &FlexTensor,
+    h0: &FlexTensor,
+    unit: FlexUnit,
+) -> FlexTensor {
+    let shape = xw.shape();
+    assert_eq!(shape.num_dims(), 3, "the recurrence takes x W as [T, n, H]");
+    let (t_len, n, h) = (shape[0], shape[1], shape[2]);
+    let (xw, u, b, h0) = (
+        values::<T>(xw),
+        values::<T>(u),
+        values::<T>(bias),
+        values::<T>(h0),
+    );
+    assert!(
+        u.len() == h * h && b.len() == h && h0.len() == h,
+        "shapes of U, b, h_0"
+    );
+    let step = n * h;
+    let mut out: Vec<T> = Vec::with_capacity(t_len * step);
+    let initial: Vec<T> = (0..n).flat_map(|_| h0.iter().copied()).collect();
+    for t in 0..t_len {
+        // z = x_t W + b, then + h_{t-1} U, then the unit, all in the new rows.
+        out.extend_from_slice(&xw[t * step..(t + 1) * step]);
+        let (done, current) = out.split_at_mut(t * step);
+        for row in current.chunks_exact_mut(h) {
+            row.iter_mut().zip(b.iter()).for_each(|(v, b)| *v = *v + *b);
+        }
+        let previous = if t == 0 {
+            &initial[..]
+        } else {
+            &done[(t - 1) * step..]
+        };
+        gemm_into(current, true, previous, false, &u, false, n, h, h);
+        match unit {
+            FlexUnit::LogSigmoid => T::log_sigmoid_in_place(current),
+            FlexUnit::Relu => T::relu_in_place(current),
+        }
+    }
+    tensor(out, Shape::new([t_len, n, h]))
+}
+
+/// Backpropagation through time from the states `h_1..h_T` and their gradient.
+fn backward_loop<T: Scalar>(
+    states: &FlexTensor,
+    grad: &FlexTensor,
+    u: &FlexTensor,
+    h0: &FlexTensor,
+    unit: FlexUnit,
+) -> Grads<Flex> {
+    let shape = states.shape();
+    let (t_len, n, h) = (shape[0], shape[1], shape[2]);
+    let (s, u, h0) = (values::<T>(states), values::<T>(u), values::<T>(h0));
+    let step = n * h;
+    // dz_t in place of g_t, from the last step back.
+    let mut dz: Vec<T> = values::<T>(grad).into_owned();
+    let mut carry = vec![T::zero(); step];
+    for t in (0..t_len).rev() {
+        let dz_t = &mut dz[t * step..(t + 1) * step];
+        dz_t.iter_mut().zip(&carry).for_each(|(g, c)| *g = *g + *c);
+        let y = &s[t * step..(t + 1) * step];
+        match unit {
+            FlexUnit::LogSigmoid => T::log_sigmoid_grad_in_place(y, dz_t),
+            FlexUnit::Relu => T::relu_grad_in_place(y, dz_t),
+        }
+        // dh_{t-1} = dz_t Uᵀ.
+        gemm_into(&mut carry, false, dz_t, false, &u, true, n, h, h);
+    }
+    // Column sums in f64, in row order: the same bits whatever the threads.
+    let column_sums = |rows: &[T]| -> Vec<f64> {
+        let mut sums = vec![0f64; h];
+        for row in rows.chunks_exact(h) {
+            sums.iter_mut()
+                .zip(row)
+                .for_each(|(a, v)| *a += Scalar::to_f64(*v));
+        }
+        sums
+    };
+    let db: Vec<T> = column_sums(&dz)
+        .into_iter()
+        .map(<T as Scalar>::from_f64)
+        .collect();
+    let dh0: Vec<T> = column_sums(&carry)
+        .into_iter()
+        .map(<T as Scalar>::from_f64)
+        .collect();
+    // dU = Σ_t h_{t-1}ᵀ dz_t: h_0 against dz_1's column sums, then one product over
+    // the other steps.
+    let first = column_sums(&dz[..step]);
+    let mut du: Vec<T> = h0
+        .iter()
+        .flat_map(|&a| {
+            first
+                .iter()
+                .map(move |&g| <T as Scalar>::from_f64(Scalar::to_f64(a) * g))
+        })
+        .collect();
+    if t_len > 1 {
+        let rows = (t_len - 1) * n;
+        gemm_into(
+            &mut du,
+            true,
+            &s[..rows * h],
+            true,
+            &dz[step..],
+            false,
+            h,
+            rows,
+            h,
+        );
+    }
+    (
+        tensor(dz, Shape::new([t_len, n, h])),
+        tensor(du, Shape::new([h, h])),
+        tensor(db, Shape::new([h])),
+        tensor(dh0, Shape::new([h])),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{DType, Device, Tensor, TensorData};
+
+    use super::{recurrent_states, unrolled};
+    use crate::policy::Activation;
+    use crate::policy::tests::noise;
+
+    const T: usize = 40;
+    const N: usize = 7;
+    const F: usize = 4;
+    const H: usize = 5;
+
+    /// The shapes of x, W, U, b and h_0, and the scales of their entries.
+    const SHAPES: [(&[usize], f64); 5] = [
+        (&[T, N, F], 1.0),
+        (&[F, H], 1.0),
+        (&[H, H], 0.6),
+        (&[H], 0.5),
+        (&[H], 1.0),
+    ];
+
+    fn inputs() -> Vec<Vec<f64>> {
+        SHAPES
+            .iter()
+            .enumerate()
+            .map(|(i, (shape, scale))| {
+                let len: usize = shape.iter().product();
+                (0..len).map(|k| scale * noise(i * 7919 + k)).collect()
+            })
+            .collect()
+    }
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
+        t.into_data().convert::<f64>().try_to_vec::<f64>().unwrap()
+    }
+
+    type Layer = fn(Tensor<3>, Tensor<2>, Tensor<2>, Tensor<1>, Tensor<1>, Activation) -> Tensor<3>;
+
+    /// `Σ g ⊙ states` for `layer` at `v` (x, W, U, b, h_0): its value, the states and
+    /// the gradients of the five inputs.
+    fn pulled_back(
+        layer: Layer,
+        unit: Activation,
+        v: &[Vec<f64>],
+        dtype: DType,
+    ) -> (f64, Vec<Vec<f64>>) {
+        let device = Device::flex().autodiff();
+        let make = |i: usize| TensorData::new(v[i].clone(), SHAPES[i].0.to_vec());
+        let x = Tensor::<3>::from_data(make(0), (&device, dtype)).require_grad();
+        let w = Tensor::<2>::from_data(make(1), (&device, dtype)).require_grad();
+        let u = Tensor::<2>::from_data(make(2), (&device, dtype)).require_grad();
+        let b = Tensor::<1>::from_data(make(3), (&device, dtype)).require_grad();
+        let h0 = Tensor::<1>::from_data(make(4), (&device, dtype)).require_grad();
+        let g: Vec<f64> = (0..T * N * H).map(|k| noise(99_991 + k)).collect();
+        let g = Tensor::<3>::from_data(TensorData::new(g, [T, N, H]), (&device, dtype));
+        let states = layer(x.clone(), w.clone(), u.clone(), b.clone(), h0.clone(), unit);
+        let total = (states.clone() * g).sum();
+        let value = total.clone().into_scalar::<f64>();
+        let grads = total.backward();
+        (
+            value,
+            vec![
+                values(states),
+                values(x.grad(&grads).unwrap()),
+                values(w.grad(&grads).unwrap()),
+                values(u.grad(&grads).unwrap()),
+                values(b.grad(&grads).unwrap()),
+                values(h0.grad(&grads).unwrap()),
+            ],
+        )
+    }
+
+    fn assert_close(a: &[Vec<f64>], b: &[Vec<f64>], rel: f64) {
+        let names = ["states", "∂/∂x", "∂/∂W", "∂/∂U", "∂/∂b", "∂/∂h_0"];
+        for ((x, y), name) in a.iter().zip(b).zip(names) {
+            let scale = y.iter().map(|v| v.abs()).fold(0.0, f64::max).max(1e-12);
+            for (k, (p, q)) in x.iter().zip(y).enumerate() {
+                assert!((p - q).abs() <= rel * scale, "{name}[{k}]: {p} vs {q}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_fused_recurrence_equals_the_unrolled_one() {
+        let v = inputs();
+        for unit in [Activation::Softplus, Activation::Relu] {
+            for (dtype, rel) in [(DType::F64, 1e-12), (DType::F32, 1e-5)] {
+                let fused = pulled_back(recurrent_states, unit, &v, dtype).1;
+                let reference = pulled_back(unrolled, unit, &v, dtype).1;
+                assert_close(&fused, &reference, rel);
+            }
+        }
+    }
+
+    #[test]
+    fn the_fused_gradient_matches_central_differences_in_f64() {
+        let (unit, eps) = (Activation::Softplus, 1e-6);
+        let mut v = inputs();
+        let grads = pulled_back(recurrent_states, unit, &v, DType::F64).1;
+        // Every entry of W, U, b and h_0, and some of x.
+        for which in 0..5 {
+            let len = v[which].len();
+            let picks: Vec<usize> = if which == 0 {
+                vec![0, 3, 17, len - 1]
+            } else {
+                (0..len).collect()
+            };
+            for k in picks {
+                let base = v[which][k];
+                v[which][k] = base + eps;
+                let up = pulled_back(recurrent_states, unit, &v, DType::F64).0;
+                v[which][k] = base - eps;
+                let down = pulled_back(recurrent_states, unit, &v, DType::F64).0;
+                v[which][k] = base;
+                let numeric = (up - down) / (2.0 * eps);
+                let analytic = grads[which + 1][k];
+                assert!(
+                    (numeric - analytic).abs() <= 1e-6 * (1.0 + analytic.abs()),
+                    "input {which}[{k}]: {analytic} vs central differences {numeric}"
+                );
+            }
+        }
+    }
+}
