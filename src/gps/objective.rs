@@ -75,9 +75,7 @@ impl ImportanceBatch {
             groups,
         })
     }
-}
 
-impl ImportanceBatch {
     /// Terrain `g`'s columns alone, as a batch of one terrain.
     pub fn terrain(&self, g: usize) -> ImportanceBatch {
         let range = self.groups[g].clone();

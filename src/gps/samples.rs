@@ -310,9 +310,9 @@ impl SampleSet {
         Ok((batch, importance))
     }
 
-    /// [`Self::importance`] with each terrain's samples as `parts` network batches of
-    /// consecutive columns (as [`TrajectoryBatch::split_groups`] would cut them), built
-    /// straight from the samples: the whole batch never exists at once.
+    /// [`Self::importance`] with each terrain's samples as a network batch cut into
+    /// `parts` ([`TrajectoryBatch::split`]), one terrain after another: the whole batch
+    /// never exists at once.
     pub fn terrain_batches(
         &self,
         selection: &[Vec<usize>],
@@ -326,14 +326,9 @@ impl SampleSet {
             .iter()
             .map(|g| {
                 let terrain = &trajectories[g.clone()];
-                let parts = parts.clamp(1, terrain.len());
-                (0..parts)
-                    .map(|p| {
-                        let run =
-                            &terrain[p * terrain.len() / parts..(p + 1) * terrain.len() / parts];
-                        TrajectoryBatch::new(run, self.steps, &policy.normalization, device)
-                    })
-                    .collect::<Result<Vec<_>>>()
+                let batch =
+                    TrajectoryBatch::new(terrain, self.steps, &policy.normalization, device)?;
+                Ok(batch.split(parts))
             })
             .collect::<Result<Vec<_>>>()?;
         Ok((batches, importance))
