@@ -1,6 +1,7 @@
 //! `grid` end to end at smoke scale: bad grid files fail before any training, a grid
 //! killed in the middle of a cell and run again reports exactly what an uninterrupted
-//! grid reports, and a reported checkpoint re-evaluates to its recorded success.
+//! grid reports, a reported checkpoint re-evaluates to its recorded success, and so
+//! do three cells of the committed paper grid.
 
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
@@ -285,4 +286,41 @@ fn slurm_scripts_hold_one_task_per_cell_and_a_dependent_report() {
             .unwrap()
             .contains(" report ")
     );
+}
+
+#[test]
+fn three_committed_cells_of_the_paper_grid_walk_exactly_their_recorded_test_trials() {
+    // The committed grid's checkpoints, re-evaluated by the paper's protocol on the test
+    // terrains: the cells with the lowest, the median and the highest recorded test
+    // success (ties by id), so a checkpoint that does not match its row cannot hide.
+    let dir = repo().join("experiments/results/paper-grid");
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
+    let mut cells: Vec<&serde_json::Value> = results["cells"].as_array().unwrap().iter().collect();
+    assert!(
+        cells.len() >= 3,
+        "the committed grid has fewer than 3 cells"
+    );
+    cells.sort_by(|a, b| {
+        let key = |c: &serde_json::Value| c["test_success"].as_f64().unwrap();
+        key(a)
+            .total_cmp(&key(b))
+            .then_with(|| a["id"].as_str().cmp(&b["id"].as_str()))
+    });
+    for cell in [cells[0], cells[cells.len() / 2], cells[cells.len() - 1]] {
+        let id = cell["id"].as_str().unwrap();
+        let model = dir.join("cells").join(id).join("best.bpk");
+        let eval = output(
+            Command::new(env!("CARGO_BIN_EXE_eval"))
+                .current_dir(repo())
+                .args(["--model", model.to_str().unwrap(), "--set", "test"]),
+        );
+        ok(&eval);
+        let stdout = String::from_utf8_lossy(&eval.stdout);
+        let json: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+        assert_eq!(
+            json["success_rate"], cell["test_success"],
+            "cell {id}: {json}"
+        );
+    }
 }
