@@ -26,3 +26,4 @@ pub mod simbicon;
 pub mod simulator;
 pub mod task;
 pub mod terrain;
+pub mod usage;

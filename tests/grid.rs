@@ -117,13 +117,16 @@ fn comparable(path: &Path) -> serde_json::Value {
         c.remove("seconds");
         c.remove("peak_memory_bytes");
         c.remove("threads");
+        c.remove("cpu_seconds");
     }
     for g in v["groups"].as_array_mut().unwrap() {
         let g = g.as_object_mut().unwrap();
         g.remove("median_seconds");
+        g.remove("median_cpu_seconds");
         g.remove("peak_memory_bytes");
     }
     v.as_object_mut().unwrap().remove("core_hours");
+    v.as_object_mut().unwrap().remove("cpu_hours");
     v
 }
 
@@ -220,6 +223,20 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
             .unwrap();
     assert_eq!(results["cells_finished"], 4);
     assert_eq!(results["groups"][0]["seeds"].as_array().unwrap().len(), 4);
+    // Every cell of the resumed grid, the killed one too, recorded the CPU time of its
+    // sittings: some, and no more than its threads (and the main one) could use.
+    let resumed: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report_b.join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(resumed["cells_with_cpu_hours"], 4);
+    for c in resumed["cells"].as_array().unwrap() {
+        let cpu = c["cpu_seconds"].as_f64().unwrap();
+        let threads = c["threads"].as_f64().unwrap();
+        assert!(
+            cpu > 0.0 && cpu <= (threads + 1.0) * c["seconds"].as_f64().unwrap() + 1.0,
+            "{c}"
+        );
+    }
     let table = std::fs::read_to_string(report_a.join("table.md")).unwrap();
     assert!(
         table.contains("| deep20 | softplus | paper | 1 | 4 |"),

@@ -116,6 +116,9 @@ pub struct RunState {
     pub metrics: Vec<Metrics>,
     /// Wall-clock seconds spent on the run so far, over all its processes.
     pub seconds: f64,
+    /// CPU seconds spent on it so far; none for a run begun before they were recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu_seconds: Option<f64>,
 }
 
 /// The name of the checkpoint of GPS iteration `k`'s policy (0: the initialization).

@@ -44,7 +44,10 @@ pub struct Summary {
     pub initial_estimate: f64,
     pub final_estimate: f64,
     pub best_iteration: usize,
+    /// Wall-clock and CPU seconds over all the run's sittings (no CPU time for a run
+    /// begun before it was recorded).
     pub seconds: f64,
+    pub cpu_seconds: Option<f64>,
     pub checkpoint: PathBuf,
     pub logdir: PathBuf,
     #[serde(skip)]
@@ -61,7 +64,7 @@ impl Summary {
 /// Runs GPS as `config` says (or resumes the interrupted run in its directory) and
 /// evaluates the result.
 pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
-    let start = Instant::now();
+    let mut clock = RunClock::start();
     let setup = Setup::prepare(config, options)?;
     if setup.config.flush_denormals {
         crate::backend::flush_denormals_everywhere();
@@ -95,7 +98,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
                 ("time/ddp_seconds", ddp_seconds),
                 ("eval/guiding_success", guiding_success),
             ];
-            commit_initialization(&setup, &run, &set, init, &timings, start)?
+            commit_initialization(&setup, &run, &set, init, &timings, &clock)?
         }
     };
     state.config.gps.iterations = setup.config.gps.iterations;
@@ -113,14 +116,14 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
             step,
         )?;
     }
-    let seconds_before = state.seconds - start.elapsed().as_secs_f64();
+    clock.continue_from(&state);
 
     // 4. θ*'s own samples, then the GPS iterations.
     let gps = setup.config.gps;
     if gps.sample_initial && state.sampled.is_empty() && state.completed < gps.iterations {
         let stream = setup.stream(Purpose::OnPolicySamples, 0);
         add_policy_samples(&setup, &mut set, &mut state, &best, "init", stream)?;
-        state.seconds = seconds_before + start.elapsed().as_secs_f64();
+        clock.stamp(&mut state);
         run.commit(&state)?;
     }
     for k in state.completed + 1..=gps.iterations {
@@ -140,14 +143,14 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         state.metrics.push(record.clone());
         state.history.push(log);
         state.completed = k;
-        state.seconds = seconds_before + start.elapsed().as_secs_f64();
+        clock.stamp(&mut state);
         run.commit(&state)?;
         logger.append(&record)?;
         log_pictures(&setup, &mut logger, &best, k)?;
     }
 
     // 5. θ*, evaluated as the paper does.
-    let summary = finish(&setup, &run, &set, &state, &best, seconds_before, start)?;
+    let summary = finish(&setup, &run, &set, &state, &best, &clock)?;
     crate::io::write_atomic(
         &run.result_path(),
         serde_json::to_string_pretty(&summary.json())?.as_bytes(),
@@ -157,6 +160,54 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     Ok(summary)
 }
 
+/// The run's time over all its sittings: wall clock and this process's CPU time, each
+/// this sitting's added to what the committed state recorded before it.
+struct RunClock {
+    start: Instant,
+    cpu_start: f64,
+    wall_before: f64,
+    cpu_before: Option<f64>,
+}
+
+impl RunClock {
+    fn start() -> Self {
+        Self {
+            start: Instant::now(),
+            cpu_start: crate::usage::cpu_seconds(),
+            wall_before: 0.0,
+            cpu_before: Some(0.0),
+        }
+    }
+
+    fn this_sitting(&self) -> (f64, f64) {
+        (
+            self.start.elapsed().as_secs_f64(),
+            crate::usage::cpu_seconds() - self.cpu_start,
+        )
+    }
+
+    /// Counts on from the totals `state` holds (a resumed run's, or θ⁰'s just committed).
+    fn continue_from(&mut self, state: &RunState) {
+        let (wall, cpu) = self.this_sitting();
+        self.wall_before = state.seconds - wall;
+        self.cpu_before = state.cpu_seconds.map(|c| c - cpu);
+    }
+
+    fn wall_seconds(&self) -> f64 {
+        self.wall_before + self.this_sitting().0
+    }
+
+    fn cpu_seconds(&self) -> Option<f64> {
+        self.cpu_before.map(|c| c + self.this_sitting().1)
+    }
+
+    /// Writes the totals so far into `state`, to be committed with it.
+    fn stamp(&self, state: &mut RunState) {
+        state.seconds = self.wall_seconds();
+        state.cpu_seconds = self.cpu_seconds();
+    }
+}
+
 /// Saves θ⁰ (its checkpoint, then the first state that names it) and returns both.
 fn commit_initialization(
     setup: &Setup,
@@ -164,7 +215,7 @@ fn commit_initialization(
     set: &SampleSet,
     init: Initialization,
     timings: &[(&str, f64)],
-    start: Instant,
+    clock: &RunClock,
 ) -> Result<(RunState, Policy)> {
     let policy = init.policy;
     let trained = TrainedOn {
@@ -197,7 +248,7 @@ fn commit_initialization(
         ("time/init_seconds", init.seconds),
     ];
     values.extend_from_slice(timings);
-    let state = RunState {
+    let mut state = RunState {
         format: FORMAT,
         config: setup.config.clone(),
         completed: 0,
@@ -209,8 +260,10 @@ fn commit_initialization(
         history: Vec::new(),
         sampled: Vec::new(),
         metrics: vec![Metrics::new(0, &values)],
-        seconds: start.elapsed().as_secs_f64(),
+        seconds: 0.0,
+        cpu_seconds: None,
     };
+    clock.stamp(&mut state);
     run.commit(&state)?;
     Ok((state, policy))
 }
@@ -280,8 +333,7 @@ fn finish(
     set: &SampleSet,
     state: &RunState,
     best: &Policy,
-    seconds_before: f64,
-    start: Instant,
+    clock: &RunClock,
 ) -> Result<Summary> {
     let reports = setup.evaluate(best)?;
     let final_estimate = estimate(best, set, setup)?;
@@ -300,7 +352,8 @@ fn finish(
         initial_estimate,
         final_estimate,
         best_iteration: state.best_iteration,
-        seconds: seconds_before + start.elapsed().as_secs_f64(),
+        seconds: clock.wall_seconds(),
+        cpu_seconds: clock.cpu_seconds(),
         checkpoint: run.best_export(),
         logdir: setup.log_dir.clone(),
         reports,

@@ -91,6 +91,10 @@ pub struct CellResult {
     pub final_estimate: f64,
     /// Wall time of the training over all its sittings.
     pub seconds: f64,
+    /// CPU time of the training over all its sittings (cells begun before it was
+    /// recorded have none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu_seconds: Option<f64>,
     /// Peak resident memory of the last sitting's process.
     pub peak_memory_bytes: u64,
     /// The threads it computed with.
@@ -103,7 +107,7 @@ pub enum Status {
     New,
     /// Its run directory exists: it is resumed from its last committed state.
     Started,
-    Done(CellResult),
+    Done(Box<CellResult>),
 }
 
 impl Grid {
@@ -192,7 +196,7 @@ impl Grid {
             let text = std::fs::read_to_string(&result)?;
             let r: CellResult = serde_json::from_str(&text)
                 .with_context(|| format!("{} is not a cell result", result.display()))?;
-            return Ok(Status::Done(r));
+            return Ok(Status::Done(Box::new(r)));
         }
         Ok(if cell.model_dir().exists() {
             Status::Started
@@ -217,7 +221,7 @@ impl Grid {
             .with_context(|| format!("cell {} is being trained by another process", cell.id))?;
         if let Status::Done(r) = self.status(cell)? {
             println!("cell {} already finished", cell.id);
-            return Ok(r);
+            return Ok(*r);
         }
         crate::io::write_atomic(&dir.join("config.toml"), cell.config_text.as_bytes())?;
         let resume = cell.model_dir().exists();
@@ -251,7 +255,8 @@ impl Grid {
             initial_estimate: summary.initial_estimate,
             final_estimate: summary.final_estimate,
             seconds: summary.seconds,
-            peak_memory_bytes: peak_memory_bytes(),
+            peak_memory_bytes: crate::usage::peak_memory_bytes(),
+            cpu_seconds: summary.cpu_seconds,
             threads: rayon::current_num_threads(),
         };
         crate::io::write_atomic(
@@ -348,19 +353,6 @@ impl CellLock {
         let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
         ensure!(rc == 0, "{} is locked", path.display());
         Ok(Self(file))
-    }
-}
-
-/// This process's peak resident memory.
-pub fn peak_memory_bytes() -> u64 {
-    // SAFETY: getrusage fills the struct it is given.
-    unsafe {
-        let mut usage: libc::rusage = std::mem::zeroed();
-        if libc::getrusage(libc::RUSAGE_SELF, &mut usage) == 0 {
-            usage.ru_maxrss as u64 * 1024
-        } else {
-            0
-        }
     }
 }
 

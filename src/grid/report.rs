@@ -75,6 +75,8 @@ pub struct Group {
     pub test_success: Interval,
     pub test_speed: f64,
     pub median_seconds: f64,
+    /// The median CPU time of the cells that recorded it (none if none did).
+    pub median_cpu_seconds: Option<f64>,
     pub peak_memory_bytes: u64,
 }
 
@@ -100,8 +102,11 @@ pub fn groups(results: &[CellResult]) -> Vec<Group> {
                 .rsplit_once('-')
                 .map(|(n, u)| (n.to_string(), u.to_string()))
                 .unwrap_or_else(|| (cells[0].architecture.clone(), String::new()));
-            let mut seconds = values(|c| c.seconds);
-            seconds.sort_by(f64::total_cmp);
+            let median = |mut v: Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                v.get(v.len() / 2).copied()
+            };
+            let cpu: Vec<f64> = cells.iter().filter_map(|c| c.cpu_seconds).collect();
             Group {
                 config: key.0.clone(),
                 network,
@@ -113,7 +118,8 @@ pub fn groups(results: &[CellResult]) -> Vec<Group> {
                 val_success: Interval::of(&values(|c| c.val_success), true),
                 test_success: Interval::of(&values(|c| c.test_success), true),
                 test_speed: values(|c| c.test_speed).iter().sum::<f64>() / cells.len() as f64,
-                median_seconds: seconds[seconds.len() / 2],
+                median_seconds: median(values(|c| c.seconds)).expect("a group has cells"),
+                median_cpu_seconds: median(cpu),
                 peak_memory_bytes: cells.iter().map(|c| c.peak_memory_bytes).max().unwrap_or(0),
             }
         })
@@ -130,12 +136,12 @@ pub fn markdown(groups: &[Group]) -> String {
         }
     };
     let mut s = String::from(
-        "| network | units | recipe | training terrains | seeds | train success | validation success | test success | test speed (m/s) | median wall time (s) | peak memory (GB) |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| network | units | recipe | training terrains | seeds | train success | validation success | test success | test speed (m/s) | median wall time (s) | median CPU time (s) | peak memory (GB) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for g in groups {
         let n = g.seeds.len();
         s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.0} | {:.2} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.0} | {} | {:.2} |\n",
             g.network,
             g.units,
             g.recipe,
@@ -146,6 +152,8 @@ pub fn markdown(groups: &[Group]) -> String {
             cell(&g.test_success, n),
             g.test_speed,
             g.median_seconds,
+            g.median_cpu_seconds
+                .map_or_else(|| "–".to_string(), |s| format!("{s:.0}")),
             g.peak_memory_bytes as f64 / 1e9,
         );
     }
@@ -163,7 +171,7 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
     for cell in &grid.cells {
         match grid.status(cell)? {
             Status::Done(r) => {
-                results.push(r);
+                results.push(*r);
                 finished.push(cell);
             }
             _ => missing.push(cell.id.as_str()),
@@ -182,7 +190,12 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
         "cells_missing": missing,
         "cells": results,
         "groups": groups,
+        // Cores held × wall time, as a cluster bills it; a cell that shared its cores
+        // or was paused counts more here than it computed.
         "core_hours": results.iter().map(|r| r.seconds * r.threads as f64).sum::<f64>() / 3600.0,
+        // The CPU time the cells' processes used, over the cells that recorded it.
+        "cpu_hours": results.iter().filter_map(|r| r.cpu_seconds).sum::<f64>() / 3600.0,
+        "cells_with_cpu_hours": results.iter().filter(|r| r.cpu_seconds.is_some()).count(),
     });
     crate::io::write_atomic(
         &out.join("results.json"),
@@ -378,6 +391,7 @@ mod tests {
             initial_estimate: -2.0,
             final_estimate: -1.0,
             seconds: 100.0 * (seed + 1) as f64,
+            cpu_seconds: Some(150.0 * (seed + 1) as f64),
             peak_memory_bytes: 1_000_000_000 * (seed + 1),
             threads: 2,
         }
@@ -389,7 +403,11 @@ mod tests {
             result("deep50", "deep50-softplus", 10, 0, 0.2),
             result("deep50", "deep50-softplus", 1, 0, 0.1),
             result("deep50", "deep50-softplus", 10, 1, 0.4),
-            result("rnn20-relu", "rnn20-relu", 10, 0, 0.3),
+            // A cell from before CPU time was recorded.
+            CellResult {
+                cpu_seconds: None,
+                ..result("rnn20-relu", "rnn20-relu", 10, 0, 0.3)
+            },
         ];
         let g = groups(&results);
         assert_eq!(g.len(), 3);
@@ -404,6 +422,8 @@ mod tests {
         assert_eq!(g[0].seeds, vec![0, 1]);
         assert!((g[0].test_success.mean - 0.3).abs() < 1e-12);
         assert_eq!(g[0].median_seconds, 200.0);
+        assert_eq!(g[0].median_cpu_seconds, Some(300.0));
+        assert_eq!(g[2].median_cpu_seconds, None);
         assert_eq!(g[0].peak_memory_bytes, 2_000_000_000);
         assert_eq!(
             (g[2].network.as_str(), g[2].units.as_str()),
@@ -415,5 +435,7 @@ mod tests {
             table.contains("| deep50 | softplus | dagger | 10 | 2 |"),
             "{table}"
         );
+        assert!(table.contains("| 1.00 | 200 | 300 | 2.00 |"), "{table}");
+        assert!(table.contains("| 1.00 | 100 | – | 1.00 |"), "{table}");
     }
 }
