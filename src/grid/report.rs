@@ -194,7 +194,7 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
         // or was paused counts more here than it computed.
         "core_hours": results.iter().map(|r| r.seconds * r.threads as f64).sum::<f64>() / 3600.0,
         // The CPU time the cells' processes used, over the cells that recorded it.
-        "cpu_hours": results.iter().filter_map(|r| r.cpu_seconds).sum::<f64>() / 3600.0,
+        "cpu_hours": results.iter().filter_map(|r| r.cpu_seconds).fold(0.0, |a, b| a + b) / 3600.0,
         "cells_with_cpu_hours": results.iter().filter(|r| r.cpu_seconds.is_some()).count(),
     });
     crate::io::write_atomic(
