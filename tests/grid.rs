@@ -107,6 +107,22 @@ fn bad_grids_fail_before_any_training() {
     );
 }
 
+/// Waits until no process holds the `flock` on `path` (at most a minute).
+fn wait_for_lock(path: &Path) {
+    use std::os::fd::AsRawFd;
+    let file = std::fs::File::open(path).unwrap();
+    let start = Instant::now();
+    // SAFETY: flock on a descriptor this test owns; closing the file releases it.
+    while unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "{} still locked a minute after its runner was killed",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 /// results.json without what depends on timing or the machine (wall time, memory,
 /// threads: a run's numbers do not depend on its threads).
 fn comparable(path: &Path) -> serde_json::Value {
@@ -197,14 +213,10 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
         b.join("smoke-t1-s1/models/smoke-t1-s1/state.json").exists(),
         "killed before a commit"
     );
-    // The cell's process died with the runner: its lock is free again at once or soon.
-    let rerun = loop {
-        let out = output(grid(&["run", SMOKE, "--root", b_s, "--jobs", "1"]));
-        if out.status.success() || start.elapsed() > Duration::from_secs(600) {
-            break out;
-        }
-        std::thread::sleep(Duration::from_millis(500));
-    };
+    // The cell's process dies with the runner, soon: the grid is run again once its lock
+    // is free (run while it is held, the killed cell would fail and the others train).
+    wait_for_lock(&b.join("smoke-t1-s1/lock"));
+    let rerun = output(grid(&["run", SMOKE, "--root", b_s, "--jobs", "1"]));
     ok(&rerun);
     let stdout = String::from_utf8_lossy(&rerun.stdout);
     assert!(stdout.contains("1 finished, 3 to train"), "{stdout}");

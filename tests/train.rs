@@ -223,11 +223,20 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
         "val_success",
         "test_success",
         "seconds",
+        "cpu_seconds",
         "checkpoint",
         "logdir",
     ] {
         assert!(json.get(key).is_some(), "missing {key}: {json}");
     }
+    // The CPU time it used: some, and no more than the machine's cores could give it
+    // in its wall time.
+    let cores = std::thread::available_parallelism().unwrap().get() as f64;
+    let cpu = json["cpu_seconds"].as_f64().unwrap();
+    assert!(
+        cpu > 0.0 && cpu <= cores * json["seconds"].as_f64().unwrap() + 1.0,
+        "{json}"
+    );
     assert_eq!(json["iterations"], 3);
     // GPS found a better policy by its own criterion: some candidate was accepted, its
     // estimate above θ*'s on that iteration's samples. (The final and initial estimates
@@ -450,7 +459,7 @@ fn kill_at(args: &[&str], n: usize) -> String {
 /// logged numbers without timings.
 fn outcome(json: &serde_json::Value, models: &Path) -> serde_json::Value {
     let mut json = json.clone();
-    for key in ["seconds", "checkpoint", "logdir"] {
+    for key in ["seconds", "cpu_seconds", "checkpoint", "logdir"] {
         json.as_object_mut().unwrap().remove(key);
     }
     let mut state: serde_json::Value =
