@@ -1,20 +1,28 @@
 //! The optimizers behind one interface: minimize a scalar loss of a [`PolicyNet`].
-//! LBFGS (Burn's, with a strong-Wolfe line search) for softplus nets, plain gradient
-//! descent with optional momentum for ReLU nets, and Adam.
+//! LBFGS (Burn's, with a strong-Wolfe line search) for softplus nets, gradient descent
+//! with a backtracking line search for ReLU nets (the paper's choice), and fixed-step
+//! stochastic gradient descent (with optional momentum) and Adam.
 
 use anyhow::{Result, bail, ensure};
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{
     AdamConfig, GradientsParams, LBFGSConfig, LineSearchFn, SgdConfig, momentum::MomentumConfig,
 };
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
-use crate::policy::PolicyNet;
+use crate::policy::{InferencePolicy, PolicyNet};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     Lbfgs,
+    /// Steepest descent with a backtracking (Armijo) line search: monotone, and its
+    /// step follows the objective's scale (GPS's Φ ranges over 10⁴–10⁶), as minFunc's
+    /// `sd` does.
+    #[serde(rename = "gradient_descent")]
+    GradientDescent,
+    /// Fixed-step (stochastic) gradient descent, with optional momentum.
     Sgd,
     Adam,
 }
@@ -23,9 +31,11 @@ pub enum Method {
 #[serde(deny_unknown_fields, default)]
 pub struct OptimizerConfig {
     pub method: Method,
-    /// LBFGS: most iterations (each a line search). SGD/Adam: gradient steps.
+    /// LBFGS and gradient descent: most iterations (each a line search, evaluations
+    /// capped at 5/4 of them + 5). SGD/Adam: gradient steps.
     pub iterations: usize,
-    /// SGD/Adam step size (LBFGS starts its line search at 1).
+    /// SGD/Adam step size (LBFGS starts its line search at 1, gradient descent at
+    /// min(1, 1/‖g‖₁) and then at the step a quadratic model of the last decrease gives).
     pub learning_rate: f64,
     /// SGD momentum (0 = plain gradient descent).
     pub momentum: f64,
@@ -73,13 +83,18 @@ impl OptimizerConfig {
             "optimizer.momentum must be in [0, 1)"
         );
         ensure!(self.history >= 1, "optimizer.history must be at least 1");
+        let line_search = matches!(self.method, Method::Lbfgs | Method::GradientDescent);
         ensure!(
-            self.minibatch == 0 || self.method != Method::Lbfgs,
-            "optimizer.minibatch needs method = \"sgd\" or \"adam\" (LBFGS wants the whole batch)"
+            self.minibatch == 0 || !line_search,
+            "optimizer.minibatch needs method = \"sgd\" or \"adam\" (a line search wants the whole batch)"
         );
         ensure!(
-            self.minibatch_steps == 0 || self.method != Method::Lbfgs,
-            "optimizer.minibatch_steps needs method = \"sgd\" or \"adam\" (LBFGS wants the whole batch)"
+            self.minibatch_steps == 0 || !line_search,
+            "optimizer.minibatch_steps needs method = \"sgd\" or \"adam\" (a line search wants the whole batch)"
+        );
+        ensure!(
+            self.momentum == 0.0 || self.method == Method::Sgd,
+            "optimizer.momentum needs method = \"sgd\""
         );
         ensure!(
             self.final_learning_rate
@@ -113,7 +128,9 @@ fn first_order(config: &OptimizerConfig) -> Result<burn::optim::ModuleOptimizer>
             }))
             .init(),
         Method::Adam => AdamConfig::new().init(),
-        Method::Lbfgs => bail!("LBFGS is not a first-order optimizer"),
+        Method::Lbfgs | Method::GradientDescent => {
+            bail!("{:?} runs its own line search", config.method)
+        }
     })
 }
 
@@ -181,6 +198,17 @@ pub fn minimize_with(
             }
             (net, value)
         }
+        Method::GradientDescent => {
+            let budget = config.iterations * 5 / 4 + 5;
+            gradient_descent(
+                config.iterations,
+                budget,
+                net,
+                initial_loss,
+                first_grads,
+                evaluate,
+            )
+        }
         Method::Sgd | Method::Adam => {
             let mut optim = first_order(config)?;
             let mut net = net;
@@ -212,6 +240,103 @@ pub fn minimize_with(
             evaluations,
         },
     ))
+}
+
+/// Armijo's sufficient decrease: f(θ + t d) ≤ f(θ) + c₁ t gᵀd.
+const ARMIJO: f64 = 1e-4;
+
+/// Steepest descent with a backtracking line search, minFunc's `sd`: the first step
+/// tries t = min(1, 1/‖g‖₁), later ones t = min(1, 2 Δf / gᵀd) (the step at which a
+/// quadratic model repeats the last decrease); a step that fails Armijo's condition (or
+/// meets a non-finite objective) shrinks by quadratic interpolation, kept within
+/// [0.1 t, 0.5 t]. Stops after `iterations` steps, `budget` evaluations, or when a step
+/// no longer moves the parameters or the objective.
+fn gradient_descent(
+    iterations: usize,
+    budget: usize,
+    net: PolicyNet,
+    initial_loss: f64,
+    first_grads: GradientsParams,
+    mut evaluate: impl FnMut(&PolicyNet) -> (f64, GradientsParams),
+) -> (PolicyNet, f64) {
+    let dtype = parameter_dtype(&net);
+    let mut theta = InferencePolicy::flat_parameters(&net);
+    let mut g = flat_gradient(&net, &first_grads);
+    let (mut net, mut f) = (net, initial_loss);
+    let mut evaluations = 1usize;
+    let mut t = (1.0 / g.iter().map(|x| x.abs()).sum::<f64>()).min(1.0);
+    for _ in 0..iterations {
+        // d = −g, so gᵀd = −‖g‖².
+        let gtd = -g.iter().map(|x| x * x).sum::<f64>();
+        if !(gtd < 0.0 && t.is_finite() && t > 0.0) {
+            break;
+        }
+        let accepted = loop {
+            if evaluations >= budget {
+                break None;
+            }
+            let trial: Vec<f64> = theta.iter().zip(&g).map(|(x, gx)| x - t * gx).collect();
+            let trial_net = net.clone().with_flat_parameters(&trial, dtype);
+            let (f_new, grads) = evaluate(&trial_net);
+            evaluations += 1;
+            if f_new.is_finite() && f_new <= f + ARMIJO * t * gtd {
+                break Some((trial, trial_net, f_new, grads));
+            }
+            let shrunk = if f_new.is_finite() {
+                -gtd * t * t / (2.0 * (f_new - f - t * gtd))
+            } else {
+                0.5 * t
+            };
+            t = shrunk.clamp(0.1 * t, 0.5 * t);
+            let largest_move = t * g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            if largest_move < 1e-12 {
+                break None;
+            }
+        };
+        let Some((trial, trial_net, f_new, grads)) = accepted else {
+            break;
+        };
+        let decrease = f_new - f;
+        (theta, net, f) = (trial, trial_net, f_new);
+        g = flat_gradient(&net, &grads);
+        if decrease.abs() <= 1e-12 * f.abs().max(1.0) {
+            break;
+        }
+        let gtd_new = -g.iter().map(|x| x * x).sum::<f64>();
+        t = (2.0 * decrease / gtd_new).min(1.0);
+    }
+    (net, f)
+}
+
+/// The gradient of every trainable value, in the order of
+/// [`InferencePolicy::flat_parameters`] (zero where a value has none: a frozen one).
+fn flat_gradient(net: &PolicyNet, grads: &GradientsParams) -> Vec<f64> {
+    struct Collect<'a> {
+        grads: &'a GradientsParams,
+        values: Vec<f64>,
+    }
+    impl ModuleVisitor for Collect<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            match self.grads.get::<D>(param.id) {
+                Some(g) => self
+                    .values
+                    .extend(crate::policy::inference::tensor_values(&g)),
+                None => self
+                    .values
+                    .extend(std::iter::repeat_n(0.0, param.val().shape().num_elements())),
+            }
+        }
+    }
+    let mut c = Collect {
+        grads,
+        values: Vec::new(),
+    };
+    net.visit(&mut c);
+    c.values
+}
+
+fn parameter_dtype(net: &PolicyNet) -> burn::tensor::DType {
+    net.output.weight.val().dtype()
 }
 
 /// Stochastic gradient descent or Adam on minibatches: `batch_loss(net, step)` is the

@@ -289,7 +289,12 @@ fn lbfgs_fits_a_deep50_student_to_a_known_teacher() {
 fn a_nan_objective_is_an_error_not_a_result() {
     let device = Device::flex().autodiff();
     let net = PolicyConfig::preset("deep20").unwrap().init_net(&device);
-    for method in [Method::Lbfgs, Method::Sgd, Method::Adam] {
+    for method in [
+        Method::Lbfgs,
+        Method::GradientDescent,
+        Method::Sgd,
+        Method::Adam,
+    ] {
         let config = OptimizerConfig {
             method,
             iterations: 3,
@@ -302,6 +307,108 @@ fn a_nan_objective_is_an_error_not_a_result() {
         .unwrap_or_else(|| panic!("{method:?} accepted a NaN objective"));
         assert!(format!("{err:#}").contains("not finite"), "{err:#}");
     }
+}
+
+/// s · Σ aᵢ (Wᵢ − Cᵢ)² over the output layer's weights, with aᵢ ∈ [1, 10]: its
+/// minimizer is C, and gradient descent with a line search must find it along the same
+/// path whatever the scale s (GPS's Φ is 10⁴–10⁶ and grows with w_r).
+fn scaled_quadratic(
+    net: &PolicyNet,
+    scale: f64,
+) -> (Tensor<2>, impl Fn(&PolicyNet) -> Tensor<1> + use<>) {
+    let device = net.output.weight.val().device();
+    let shape = net.output.weight.val().shape();
+    let n = shape.num_elements();
+    let weights = Tensor::<2>::from_data(
+        burn::tensor::TensorData::new(
+            (0..n)
+                .map(|i| 1.0 + 9.0 * (0.5 + 0.5 * noise(i)))
+                .collect::<Vec<f64>>(),
+            shape.clone(),
+        ),
+        &device,
+    );
+    let target = Tensor::<2>::from_data(
+        burn::tensor::TensorData::new(
+            (0..n).map(|i| noise(7 + 3 * i)).collect::<Vec<f64>>(),
+            shape,
+        ),
+        &device,
+    );
+    let c = target.clone();
+    let loss = move |m: &PolicyNet| {
+        let e = m.output.weight.val() - c.clone();
+        (weights.clone() * e.clone() * e).sum().mul_scalar(scale)
+    };
+    (target, loss)
+}
+
+#[test]
+fn gradient_descent_with_a_line_search_finds_a_quadratic_minimum_whatever_its_scale() {
+    let device = Device::flex().autodiff();
+    let net = PolicyConfig::preset("deep20").unwrap().init_net(&device);
+    let config = OptimizerConfig {
+        method: Method::GradientDescent,
+        iterations: 150,
+        ..OptimizerConfig::default()
+    };
+    let mut paths = Vec::new();
+    for scale in [1e4, 1e6] {
+        let (target, loss) = scaled_quadratic(&net, scale);
+        let mut values = Vec::new();
+        let (found, report) = minimize(&config, net.clone(), |m| {
+            let l = loss(m);
+            values.push(l.clone().into_scalar::<f64>() / scale);
+            l
+        })
+        .unwrap();
+        let error = (found.output.weight.val() - target)
+            .abs()
+            .max()
+            .into_scalar::<f64>();
+        assert!(
+            error < 1e-3,
+            "scale {scale}: |W − C|∞ = {error} after {} evaluations",
+            report.evaluations
+        );
+        assert!(report.final_loss < 1e-6 * report.initial_loss, "{report:?}");
+        assert!(report.evaluations <= 150 * 5 / 4 + 5 + 1, "{report:?}");
+        paths.push(values);
+    }
+    // The same trial points at both scales (to f32 rounding, over the first 30, before
+    // the values come down to rounding themselves).
+    for (a, b) in paths[0].iter().zip(&paths[1]).take(30) {
+        assert!((a - b).abs() <= 1e-3 * a.abs(), "{a} vs {b}");
+    }
+}
+
+#[test]
+fn gradient_descent_never_accepts_an_increase() {
+    // Every accepted point lowers the loss: the best value is the last one, and the
+    // report's final loss is below its first.
+    let device = Device::flex().autodiff();
+    let net = PolicyConfig {
+        activation: Activation::Relu,
+        ..PolicyConfig::preset("shallow50").unwrap()
+    }
+    .init_net(&device);
+    let (_, loss) = scaled_quadratic(&net, 3e5);
+    let config = OptimizerConfig {
+        method: Method::GradientDescent,
+        iterations: 5,
+        ..OptimizerConfig::default()
+    };
+    let (found, report) = minimize(&config, net, &loss).unwrap();
+    assert!(report.final_loss < report.initial_loss, "{report:?}");
+    assert_eq!(loss(&found).into_scalar::<f64>(), report.final_loss);
+    let momentum = OptimizerConfig {
+        momentum: 0.9,
+        ..config
+    };
+    assert!(
+        momentum.validate().is_err(),
+        "momentum belongs to sgd alone"
+    );
 }
 
 #[test]
