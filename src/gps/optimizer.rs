@@ -299,7 +299,7 @@ fn gradient_descent(
         let decrease = f_new - f;
         (theta, net, f) = (trial, trial_net, f_new);
         g = flat_gradient(&net, &grads);
-        if decrease.abs() <= 1e-12 * f.abs().max(1.0) {
+        if decrease.abs() <= 1e-12 * f.abs() {
             break;
         }
         let gtd_new = -g.iter().map(|x| x * x).sum::<f64>();

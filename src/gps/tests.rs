@@ -317,6 +317,7 @@ fn scaled_quadratic(
     scale: f64,
 ) -> (Tensor<2>, impl Fn(&PolicyNet) -> Tensor<1> + use<>) {
     let device = net.output.weight.val().device();
+    let dtype = net.output.weight.val().dtype();
     let shape = net.output.weight.val().shape();
     let n = shape.num_elements();
     let weights = Tensor::<2>::from_data(
@@ -326,14 +327,14 @@ fn scaled_quadratic(
                 .collect::<Vec<f64>>(),
             shape.clone(),
         ),
-        &device,
+        (&device, dtype),
     );
     let target = Tensor::<2>::from_data(
         burn::tensor::TensorData::new(
             (0..n).map(|i| noise(7 + 3 * i)).collect::<Vec<f64>>(),
             shape,
         ),
-        &device,
+        (&device, dtype),
     );
     let c = target.clone();
     let loss = move |m: &PolicyNet| {
@@ -345,8 +346,12 @@ fn scaled_quadratic(
 
 #[test]
 fn gradient_descent_with_a_line_search_finds_a_quadratic_minimum_whatever_its_scale() {
+    // In f64, so that the two scales' paths agree to rounding all the way.
     let device = Device::flex().autodiff();
     let net = PolicyConfig::preset("deep20").unwrap().init_net(&device);
+    let net = net
+        .clone()
+        .with_flat_parameters(&InferencePolicy::flat_parameters(&net), DType::F64);
     let config = OptimizerConfig {
         method: Method::GradientDescent,
         iterations: 150,
@@ -375,10 +380,13 @@ fn gradient_descent_with_a_line_search_finds_a_quadratic_minimum_whatever_its_sc
         assert!(report.evaluations <= 150 * 5 / 4 + 5 + 1, "{report:?}");
         paths.push(values);
     }
-    // The same trial points at both scales (to f32 rounding, over the first 30, before
-    // the values come down to rounding themselves).
-    for (a, b) in paths[0].iter().zip(&paths[1]).take(30) {
-        assert!((a - b).abs() <= 1e-3 * a.abs(), "{a} vs {b}");
+    // The same trial points at both scales, until the values come down to rounding
+    // (where the two runs' last steps part).
+    let above = |p: &[f64]| p.iter().take_while(|v| **v > 1e-8 * p[0]).count();
+    assert_eq!(above(&paths[0]), above(&paths[1]));
+    assert!(above(&paths[0]) > 20, "{}", above(&paths[0]));
+    for (a, b) in paths[0].iter().zip(&paths[1]).take(above(&paths[0])) {
+        assert!((a - b).abs() <= 1e-6 * a.abs(), "{a} vs {b}");
     }
 }
 
