@@ -107,6 +107,72 @@ fn bad_grids_fail_before_any_training() {
     );
 }
 
+#[test]
+fn a_cell_trained_with_another_config_is_stale_not_skipped_resumed_or_reported() {
+    let dir = scratch("stale");
+    let root = dir.join("root");
+    let root_s = root.to_str().unwrap();
+    let write = |name: &str, iterations: usize| -> String {
+        let p = dir.join(name);
+        std::fs::write(
+            &p,
+            format!(
+                "overrides = {{ \"gps.iterations\" = {iterations}, \"init_optimizer.iterations\" = 100 }}\n[[cells]]\nconfigs = [\"smoke\"]\ntrain_terrains = [1]\nseeds = [0]\n"
+            ),
+        )
+        .unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let (ran, changed) = (write("ran.toml", 1), write("changed.toml", 2));
+    ok(&output(grid(&["run", &ran, "--root", root_s])));
+    let result = root.join("smoke-t1-s0/result.json");
+    let recorded = std::fs::read(&result).unwrap();
+
+    // The same cell, now with two GPS iterations: listed stale with the key, and
+    // neither run, resumed nor reported; its result is untouched.
+    let list = output(grid(&["list", &changed, "--root", root_s]));
+    ok(&list);
+    let text = String::from_utf8_lossy(&list.stdout);
+    assert!(
+        text.contains("stale: ran with another gps.iterations"),
+        "{text}"
+    );
+    for args in [
+        vec!["run", changed.as_str(), "--root", root_s],
+        vec![
+            "run",
+            changed.as_str(),
+            "--root",
+            root_s,
+            "--task-index",
+            "0",
+        ],
+    ] {
+        fails_with(&output(grid(&args)), "ran with another config");
+    }
+    let out = dir.join("report");
+    fails_with(
+        &output(grid(&[
+            "report",
+            &changed,
+            "--root",
+            root_s,
+            "--out",
+            out.to_str().unwrap(),
+        ])),
+        "smoke-t1-s0 (gps.iterations)",
+    );
+    assert_eq!(std::fs::read(&result).unwrap(), recorded);
+    assert!(!out.exists(), "a refused report wrote {}", out.display());
+
+    // Moved elsewhere, the cell is what it was: where it lives is not its recipe.
+    let moved = dir.join("moved");
+    std::fs::rename(&root, &moved).unwrap();
+    let list = output(grid(&["list", &ran, "--root", moved.to_str().unwrap()]));
+    ok(&list);
+    assert!(String::from_utf8_lossy(&list.stdout).contains("done:"));
+}
+
 /// Waits until no process holds the `flock` on `path` (at most a minute).
 fn wait_for_lock(path: &Path) {
     use std::os::fd::AsRawFd;

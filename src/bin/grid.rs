@@ -129,6 +129,9 @@ fn run(args: Args) -> Result<()> {
                         "done: train {:.2}, val {:.2}, test {:.2}, {:.0} s",
                         r.train_success, r.val_success, r.test_success, r.seconds
                     ),
+                    Status::Stale(keys) => {
+                        format!("stale: ran with another {}", keys.join(", "))
+                    }
                 };
                 println!("{i:>3}  {:<28} {status}", cell.id);
             }
@@ -202,6 +205,7 @@ fn run_all(g: &Grid, args: &GridArgs, jobs: Option<usize>) -> Result<()> {
     ensure!(jobs >= 1, "--jobs must be at least 1");
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let threads = (cores / jobs).max(1);
+    g.refuse_stale()?;
     let mut todo: Vec<usize> = Vec::new();
     let mut done = 0usize;
     for (i, cell) in g.cells.iter().enumerate() {

@@ -16,6 +16,8 @@
 //!
 //! Each cell lives in `runs/grid/<grid>/<cell>/`: its config (`config.toml`), its run
 //! (`models/`, `runs/`), its log (`train.log`) and, once it finished, `result.json`.
+//! A cell whose `config.toml` no longer matches what the grid file and the configs make
+//! of it is stale: it is neither resumed, nor skipped as finished, nor reported.
 
 use std::path::{Path, PathBuf};
 
@@ -108,6 +110,29 @@ pub enum Status {
     /// Its run directory exists: it is resumed from its last committed state.
     Started,
     Done(Box<CellResult>),
+    /// It ran (or began) with another config than the grid's now: these keys differ.
+    Stale(Vec<String>),
+}
+
+/// Keys that say where a cell lives, not what it trains: moving a grid's directory
+/// does not make its cells stale.
+const LOCATION_KEYS: [&str; 3] = ["name", "models_dir", "runs_dir"];
+
+/// The dotted keys whose values differ between two config tables (either side's).
+fn differing_keys(a: &toml::Table, b: &toml::Table, prefix: &str, out: &mut Vec<String>) {
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    for key in keys {
+        let dotted = format!("{prefix}{key}");
+        match (a.get(key), b.get(key)) {
+            (Some(toml::Value::Table(x)), Some(toml::Value::Table(y))) => {
+                differing_keys(x, y, &format!("{dotted}."), out)
+            }
+            (x, y) if x != y => out.push(dotted),
+            _ => {}
+        }
+    }
 }
 
 impl Grid {
@@ -191,6 +216,10 @@ impl Grid {
 
     pub fn status(&self, cell: &Cell) -> Result<Status> {
         let dir = self.cell_dir(cell);
+        let stale = self.stale_keys(cell)?;
+        if !stale.is_empty() {
+            return Ok(Status::Stale(stale));
+        }
         let result = dir.join("result.json");
         if result.is_file() {
             let text = std::fs::read_to_string(&result)?;
@@ -203,6 +232,45 @@ impl Grid {
         } else {
             Status::New
         })
+    }
+
+    /// The config keys in which the cell's `config.toml` (written when it began) differs
+    /// from the cell the grid makes now, its location aside; none for a cell not begun.
+    pub fn stale_keys(&self, cell: &Cell) -> Result<Vec<String>> {
+        let path = self.cell_dir(cell).join("config.toml");
+        if !path.is_file() {
+            return Ok(Vec::new());
+        }
+        let text = std::fs::read_to_string(&path)?;
+        let mut ran: toml::Table =
+            toml::from_str(&text).with_context(|| format!("{} is not a config", path.display()))?;
+        let mut now: toml::Table = toml::from_str(&cell.config_text)?;
+        for key in LOCATION_KEYS {
+            ran.remove(key);
+            now.remove(key);
+        }
+        let mut keys = Vec::new();
+        differing_keys(&ran, &now, "", &mut keys);
+        Ok(keys)
+    }
+
+    /// The stale cells, each with the keys that differ: an error naming them, or none.
+    pub fn refuse_stale(&self) -> Result<()> {
+        let mut stale = Vec::new();
+        for cell in &self.cells {
+            if let Status::Stale(keys) = self.status(cell)? {
+                stale.push(format!("{} ({})", cell.id, keys.join(", ")));
+            }
+        }
+        ensure!(
+            stale.is_empty(),
+            "{} cells of grid {} ran with another config than the grid's now: {}; move their directories out of {} to train them again",
+            stale.len(),
+            self.name,
+            stale.join("; "),
+            self.root.display()
+        );
+        Ok(())
     }
 
     /// Trains one cell in this process (resuming it if it started), then writes its
@@ -219,9 +287,18 @@ impl Grid {
         std::fs::create_dir_all(&dir)?;
         let _lock = CellLock::take(&dir.join("lock"))
             .with_context(|| format!("cell {} is being trained by another process", cell.id))?;
-        if let Status::Done(r) = self.status(cell)? {
-            println!("cell {} already finished", cell.id);
-            return Ok(*r);
+        match self.status(cell)? {
+            Status::Done(r) => {
+                println!("cell {} already finished", cell.id);
+                return Ok(*r);
+            }
+            Status::Stale(keys) => bail!(
+                "cell {} ran with another config than the grid's now ({}); move {} away to train it again",
+                cell.id,
+                keys.join(", "),
+                dir.display()
+            ),
+            Status::New | Status::Started => {}
         }
         crate::io::write_atomic(&dir.join("config.toml"), cell.config_text.as_bytes())?;
         let resume = cell.model_dir().exists();

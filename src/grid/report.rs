@@ -164,6 +164,7 @@ pub fn markdown(groups: &[Group]) -> String {
 /// best checkpoint (`cells/<id>/best.bpk` with its `policy.json`) to `out`. Returns the
 /// number of finished cells and of all cells.
 pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
+    grid.refuse_stale()?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     // Every cell's status read once, so a cell finishing meanwhile cannot make the
     // checkpoints disagree with the results.
