@@ -3,6 +3,16 @@
 
 use std::process::ExitCode;
 
+/// Lets a closed standard output end the program as the shell expects (`grid list |
+/// head`): Rust ignores SIGPIPE, so `println!` would panic on the closed pipe instead.
+pub fn exit_quietly_on_closed_pipe() {
+    // SAFETY: restoring a signal's default disposition at the start of `main`, before
+    // any thread is spawned.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 /// Turns a command's result into its exit status, printing the error if any.
 pub fn finish(result: anyhow::Result<()>) -> ExitCode {
     match result {

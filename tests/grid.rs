@@ -173,6 +173,29 @@ fn a_cell_trained_with_another_config_is_stale_not_skipped_resumed_or_reported()
     assert!(String::from_utf8_lossy(&list.stdout).contains("done:"));
 }
 
+#[test]
+fn a_listing_cut_short_by_its_reader_ends_quietly() {
+    // `grid list | head -1`: the reader closes the pipe after one line; the lister
+    // must end by SIGPIPE, as command-line tools do, not panic on the closed pipe.
+    let dir = scratch("pipe");
+    let mut lister = grid(&["list", SMOKE, "--root", dir.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(lister.stdout.take());
+    let out = lister.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    // Ended by SIGPIPE (13), or done before the reader closed the pipe.
+    use std::os::unix::process::ExitStatusExt;
+    assert!(
+        out.status.signal() == Some(13) || out.status.success(),
+        "{:?}",
+        out.status
+    );
+}
+
 /// Waits until no process holds the `flock` on `path` (at most a minute).
 fn wait_for_lock(path: &Path) {
     use std::os::fd::AsRawFd;

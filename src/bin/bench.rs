@@ -668,6 +668,7 @@ fn policy(arch: &str, calls: usize, backend: gps_biped::backend::Backend) -> Res
 }
 
 fn main() -> ExitCode {
+    gps_biped::cli::exit_quietly_on_closed_pipe();
     gps_biped::memory::retain_freed_memory();
     let args = Args::parse();
     if let Err(e) = args.data.apply() {

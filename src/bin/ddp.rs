@@ -291,5 +291,6 @@ fn run(args: Args) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    gps_biped::cli::exit_quietly_on_closed_pipe();
     gps_biped::cli::finish(run(Args::parse()))
 }

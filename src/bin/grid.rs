@@ -94,6 +94,7 @@ fn exe() -> Result<&'static PathBuf> {
 }
 
 fn main() -> ExitCode {
+    gps_biped::cli::exit_quietly_on_closed_pipe();
     gps_biped::memory::retain_freed_memory();
     if let Err(e) = exe() {
         return gps_biped::cli::finish(Err(e));

@@ -108,6 +108,7 @@ fn run(args: Args) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    gps_biped::cli::exit_quietly_on_closed_pipe();
     gps_biped::memory::retain_freed_memory();
     gps_biped::cli::finish(run(Args::parse()))
 }
