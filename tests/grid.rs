@@ -253,6 +253,27 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
     );
     let report_a = dir.join("report-a");
     report(a_s, &report_a);
+    // θ⁰'s success in the report is its checkpoint's: re-evaluated on the validation
+    // terrains, cell by cell.
+    let reported: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report_a.join("results.json")).unwrap())
+            .unwrap();
+    for cell in reported["cells"].as_array().unwrap() {
+        let id = cell["id"].as_str().unwrap();
+        let init = a.join(id).join("models").join(id).join("init.bpk");
+        let eval = output(
+            Command::new(env!("CARGO_BIN_EXE_eval"))
+                .current_dir(repo())
+                .args(["--model", init.to_str().unwrap(), "--set", "val"]),
+        );
+        ok(&eval);
+        let stdout = String::from_utf8_lossy(&eval.stdout);
+        let json: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+        assert_eq!(
+            json["success_rate"], cell["initial_success"]["val"],
+            "cell {id}: {json}"
+        );
+    }
 
     // Cell 0 alone, as a Slurm task would; then the whole grid, whose next cell stops
     // at a kill point after its initialization was committed; the runner is SIGKILLed

@@ -101,6 +101,35 @@ pub struct CellResult {
     pub peak_memory_bytes: u64,
     /// The threads it computed with.
     pub threads: usize,
+    /// The supervised initialization θ⁰'s success, which GPS starts from (read from
+    /// the run's state; cells finished before it was recorded get it from the report).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_success: Option<Success>,
+}
+
+/// Success rates on the training, validation and test terrains.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct Success {
+    pub train: f64,
+    pub val: f64,
+    pub test: f64,
+}
+
+/// θ⁰'s success as the run logged it at step 0 (`state.json` in its model directory);
+/// none if the run has no such record.
+pub fn initial_success(model_dir: &Path) -> Option<Success> {
+    let text = std::fs::read_to_string(model_dir.join("state.json")).ok()?;
+    let state: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let step0 = state["metrics"]
+        .as_array()?
+        .iter()
+        .find(|m| m["step"].as_u64() == Some(0))?;
+    let value = |key: &str| step0["values"][key].as_f64();
+    Some(Success {
+        train: value("eval/train_success")?,
+        val: value("eval/val_success")?,
+        test: value("eval/test_success")?,
+    })
 }
 
 /// Where a cell stands.
@@ -335,6 +364,7 @@ impl Grid {
             peak_memory_bytes: crate::usage::peak_memory_bytes(),
             cpu_seconds: summary.cpu_seconds,
             threads: rayon::current_num_threads(),
+            initial_success: initial_success(&cell.model_dir()),
         };
         crate::io::write_atomic(
             &dir.join("result.json"),

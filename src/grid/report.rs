@@ -73,6 +73,9 @@ pub struct Group {
     pub train_success: Interval,
     pub val_success: Interval,
     pub test_success: Interval,
+    /// θ⁰'s validation and test success, where every cell of the group has it.
+    pub initial_val_success: Option<Interval>,
+    pub initial_test_success: Option<Interval>,
     pub test_speed: f64,
     pub median_seconds: f64,
     /// The median CPU time of the cells that recorded it (none if none did).
@@ -107,6 +110,13 @@ pub fn groups(results: &[CellResult]) -> Vec<Group> {
                 v.get(v.len() / 2).copied()
             };
             let cpu: Vec<f64> = cells.iter().filter_map(|c| c.cpu_seconds).collect();
+            let initial = |f: fn(&super::Success) -> f64| {
+                let v: Option<Vec<f64>> = cells
+                    .iter()
+                    .map(|c| c.initial_success.as_ref().map(f))
+                    .collect();
+                v.map(|v| Interval::of(&v, true))
+            };
             Group {
                 config: key.0.clone(),
                 network,
@@ -117,6 +127,8 @@ pub fn groups(results: &[CellResult]) -> Vec<Group> {
                 train_success: Interval::of(&values(|c| c.train_success), true),
                 val_success: Interval::of(&values(|c| c.val_success), true),
                 test_success: Interval::of(&values(|c| c.test_success), true),
+                initial_val_success: initial(|s| s.val),
+                initial_test_success: initial(|s| s.test),
                 test_speed: values(|c| c.test_speed).iter().sum::<f64>() / cells.len() as f64,
                 median_seconds: median(values(|c| c.seconds)).expect("a group has cells"),
                 median_cpu_seconds: median(cpu),
@@ -136,12 +148,12 @@ pub fn markdown(groups: &[Group]) -> String {
         }
     };
     let mut s = String::from(
-        "| network | units | recipe | training terrains | seeds | train success | validation success | test success | test speed (m/s) | median wall time (s) | median CPU time (s) | peak memory (GB) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| network | units | recipe | training terrains | seeds | train success | validation success | test success | θ⁰ validation / test | test speed (m/s) | median wall time (s) | median CPU time (s) | peak memory (GB) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for g in groups {
         let n = g.seeds.len();
         s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.0} | {} | {:.2} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.0} | {} | {:.2} |\n",
             g.network,
             g.units,
             g.recipe,
@@ -150,6 +162,10 @@ pub fn markdown(groups: &[Group]) -> String {
             cell(&g.train_success, n),
             cell(&g.val_success, n),
             cell(&g.test_success, n),
+            match (&g.initial_val_success, &g.initial_test_success) {
+                (Some(v), Some(t)) => format!("{:.2} / {:.2}", v.mean, t.mean),
+                _ => "–".to_string(),
+            },
             g.test_speed,
             g.median_seconds,
             g.median_cpu_seconds
@@ -171,7 +187,10 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
     let (mut results, mut finished, mut missing) = (Vec::new(), Vec::new(), Vec::new());
     for cell in &grid.cells {
         match grid.status(cell)? {
-            Status::Done(r) => {
+            Status::Done(mut r) => {
+                if r.initial_success.is_none() {
+                    r.initial_success = super::initial_success(&cell.model_dir());
+                }
                 results.push(*r);
                 finished.push(cell);
             }
@@ -395,6 +414,11 @@ mod tests {
             cpu_seconds: Some(150.0 * (seed + 1) as f64),
             peak_memory_bytes: 1_000_000_000 * (seed + 1),
             threads: 2,
+            initial_success: Some(super::super::Success {
+                train: 0.8,
+                val: 0.4 + 0.1 * seed as f64,
+                test: test - 0.1,
+            }),
         }
     }
 
@@ -404,9 +428,10 @@ mod tests {
             result("deep50", "deep50-softplus", 10, 0, 0.2),
             result("deep50", "deep50-softplus", 1, 0, 0.1),
             result("deep50", "deep50-softplus", 10, 1, 0.4),
-            // A cell from before CPU time was recorded.
+            // A cell from before CPU time was recorded, and without θ⁰'s success.
             CellResult {
                 cpu_seconds: None,
+                initial_success: None,
                 ..result("rnn20-relu", "rnn20-relu", 10, 0, 0.3)
             },
         ];
@@ -425,6 +450,11 @@ mod tests {
         assert_eq!(g[0].median_seconds, 200.0);
         assert_eq!(g[0].median_cpu_seconds, Some(300.0));
         assert_eq!(g[2].median_cpu_seconds, None);
+        // θ⁰: validation 0.4 and 0.5 over the two seeds, test 0.1 and 0.3.
+        let v = g[0].initial_val_success.unwrap();
+        assert!((v.mean - 0.45).abs() < 1e-12 && v.low < v.mean && v.high > v.mean);
+        assert!((g[0].initial_test_success.unwrap().mean - 0.2).abs() < 1e-12);
+        assert_eq!(g[2].initial_val_success, None);
         assert_eq!(g[0].peak_memory_bytes, 2_000_000_000);
         assert_eq!(
             (g[2].network.as_str(), g[2].units.as_str()),
@@ -436,7 +466,10 @@ mod tests {
             table.contains("| deep50 | softplus | dagger | 10 | 2 |"),
             "{table}"
         );
-        assert!(table.contains("| 1.00 | 200 | 300 | 2.00 |"), "{table}");
-        assert!(table.contains("| 1.00 | 100 | – | 1.00 |"), "{table}");
+        assert!(
+            table.contains("| 0.45 / 0.20 | 1.00 | 200 | 300 | 2.00 |"),
+            "{table}"
+        );
+        assert!(table.contains("| – | 1.00 | 100 | – | 1.00 |"), "{table}");
     }
 }
