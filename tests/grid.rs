@@ -38,6 +38,18 @@ fn report(root: &str, out: &Path) {
     ])));
 }
 
+/// `eval --model <model> --set <set>`'s JSON summary (its last line).
+fn eval(model: &Path, set: &str) -> serde_json::Value {
+    let out = output(
+        Command::new(env!("CARGO_BIN_EXE_eval"))
+            .current_dir(repo())
+            .args(["--model", model.to_str().unwrap(), "--set", set]),
+    );
+    ok(&out);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(stdout.lines().last().unwrap()).unwrap()
+}
+
 const SMOKE: &str = "experiments/grids/smoke.toml";
 
 #[test]
@@ -261,14 +273,7 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
     for cell in reported["cells"].as_array().unwrap() {
         let id = cell["id"].as_str().unwrap();
         let init = a.join(id).join("models").join(id).join("init.bpk");
-        let eval = output(
-            Command::new(env!("CARGO_BIN_EXE_eval"))
-                .current_dir(repo())
-                .args(["--model", init.to_str().unwrap(), "--set", "val"]),
-        );
-        ok(&eval);
-        let stdout = String::from_utf8_lossy(&eval.stdout);
-        let json: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+        let json = eval(&init, "val");
         assert_eq!(
             json["success_rate"], cell["initial_success"]["val"],
             "cell {id}: {json}"
@@ -448,15 +453,7 @@ fn three_committed_cells_of_the_paper_grid_walk_exactly_their_recorded_test_tria
     });
     for cell in [cells[0], cells[cells.len() / 2], cells[cells.len() - 1]] {
         let id = cell["id"].as_str().unwrap();
-        let model = dir.join("cells").join(id).join("best.bpk");
-        let eval = output(
-            Command::new(env!("CARGO_BIN_EXE_eval"))
-                .current_dir(repo())
-                .args(["--model", model.to_str().unwrap(), "--set", "test"]),
-        );
-        ok(&eval);
-        let stdout = String::from_utf8_lossy(&eval.stdout);
-        let json: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+        let json = eval(&dir.join("cells").join(id).join("best.bpk"), "test");
         assert_eq!(
             json["success_rate"], cell["test_success"],
             "cell {id}: {json}"
