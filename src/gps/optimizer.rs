@@ -310,7 +310,7 @@ fn gradient_descent(
 
 /// The gradient of every trainable value, in the order of
 /// [`InferencePolicy::flat_parameters`] (zero where a value has none: a frozen one).
-fn flat_gradient(net: &PolicyNet, grads: &GradientsParams) -> Vec<f64> {
+pub(crate) fn flat_gradient(net: &PolicyNet, grads: &GradientsParams) -> Vec<f64> {
     struct Collect<'a> {
         grads: &'a GradientsParams,
         values: Vec<f64>,

@@ -20,6 +20,9 @@ use serde::{Deserialize, Serialize};
 use super::config::TrainConfig;
 use crate::policy::Policy;
 
+/// The run's state, in its model directory.
+const STATE_FILE: &str = "state.json";
+
 /// The version of `state.json`'s layout; a state of another version is not resumed.
 pub const FORMAT: u32 = 2;
 
@@ -207,7 +210,7 @@ impl RunDir {
     }
 
     pub fn state_path(&self) -> PathBuf {
-        self.dir.join("state.json")
+        self.dir.join(STATE_FILE)
     }
 
     /// The copy of θ* for users (`eval --model …/best.bpk`).
@@ -266,6 +269,11 @@ fn remove_stale_temporaries(dir: &Path) -> Result<()> {
 }
 
 impl RunState {
+    /// The committed state of the run in `model_dir`.
+    pub fn load(model_dir: &Path) -> Result<Self> {
+        Self::read(&model_dir.join(STATE_FILE))
+    }
+
     fn read(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read {}", path.display()))?;

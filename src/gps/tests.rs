@@ -2,12 +2,11 @@
 //! to the scale of q, the plain sum of rewards, finite-difference gradients through
 //! every architecture (in f64), and LBFGS fitting a known teacher.
 
-use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::{DType, Device, Tensor};
 
 use super::objective::{ImportanceBatch, gps_objective, normalized_weights, supervised_loss};
-use super::optimizer::{Method, OptimizerConfig, minimize};
+use super::optimizer::{Method, OptimizerConfig, flat_gradient, minimize};
 use super::samples::SampleSet;
 use crate::policy::tests::{noise, presets, trajectories};
 use crate::policy::{
@@ -110,24 +109,6 @@ fn with_one_sample_per_terrain_and_no_regularizer_phi_is_the_sum_of_rewards() {
         (phi - rewards).abs() < 1e-4 * rewards.abs(),
         "{phi} vs {rewards}"
     );
-}
-
-/// Every trainable value's gradient, in visiting order.
-fn flat_gradient(net: &PolicyNet, grads: &GradientsParams) -> Vec<f64> {
-    struct Collect<'a>(&'a GradientsParams, Vec<f64>);
-    impl ModuleVisitor for Collect<'_> {
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            let g = self
-                .0
-                .get::<D>(param.id)
-                .expect("every parameter has a gradient");
-            self.1
-                .extend(g.into_data().convert::<f64>().try_to_vec::<f64>().unwrap());
-        }
-    }
-    let mut c = Collect(grads, Vec::new());
-    net.visit(&mut c);
-    c.1
 }
 
 /// Burn's gradient of `loss` against central differences on a spread of coordinates.
@@ -391,9 +372,9 @@ fn gradient_descent_with_a_line_search_finds_a_quadratic_minimum_whatever_its_sc
 }
 
 #[test]
-fn gradient_descent_never_accepts_an_increase() {
-    // Every accepted point lowers the loss: the best value is the last one, and the
-    // report's final loss is below its first.
+fn gradient_descent_returns_its_last_point_lower_than_its_first_and_takes_no_momentum() {
+    // The returned network is the last accepted point: its loss is the report's final
+    // loss, below the first.
     let device = Device::flex().autodiff();
     let net = PolicyConfig {
         activation: Activation::Relu,

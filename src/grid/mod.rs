@@ -115,16 +115,12 @@ pub struct Success {
     pub test: f64,
 }
 
-/// θ⁰'s success as the run logged it at step 0 (`state.json` in its model directory);
-/// none if the run has no such record.
+/// θ⁰'s success as the run logged it at step 0 (its state in `model_dir`); none if the
+/// run has no such record.
 pub fn initial_success(model_dir: &Path) -> Option<Success> {
-    let text = std::fs::read_to_string(model_dir.join("state.json")).ok()?;
-    let state: serde_json::Value = serde_json::from_str(&text).ok()?;
-    let step0 = state["metrics"]
-        .as_array()?
-        .iter()
-        .find(|m| m["step"].as_u64() == Some(0))?;
-    let value = |key: &str| step0["values"][key].as_f64();
+    let state = crate::gps::run_state::RunState::load(model_dir).ok()?;
+    let step0 = state.metrics.iter().find(|m| m.step == 0)?;
+    let value = |key: &str| step0.values.get(key).copied();
     Some(Success {
         train: value("eval/train_success")?,
         val: value("eval/val_success")?,
@@ -146,23 +142,6 @@ pub enum Status {
 /// Keys that say where a cell lives, not what it trains: moving a grid's directory
 /// does not make its cells stale.
 const LOCATION_KEYS: [&str; 3] = ["name", "models_dir", "runs_dir"];
-
-/// The dotted keys whose values differ between two config tables (either side's).
-fn differing_keys(a: &toml::Table, b: &toml::Table, prefix: &str, out: &mut Vec<String>) {
-    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
-    keys.sort();
-    keys.dedup();
-    for key in keys {
-        let dotted = format!("{prefix}{key}");
-        match (a.get(key), b.get(key)) {
-            (Some(toml::Value::Table(x)), Some(toml::Value::Table(y))) => {
-                differing_keys(x, y, &format!("{dotted}."), out)
-            }
-            (x, y) if x != y => out.push(dotted),
-            _ => {}
-        }
-    }
-}
 
 impl Grid {
     /// Reads a grid file and builds every cell's config; an unknown config or key, a bad
@@ -271,16 +250,12 @@ impl Grid {
             return Ok(Vec::new());
         }
         let text = std::fs::read_to_string(&path)?;
-        let mut ran: toml::Table =
-            toml::from_str(&text).with_context(|| format!("{} is not a config", path.display()))?;
-        let mut now: toml::Table = toml::from_str(&cell.config_text)?;
-        for key in LOCATION_KEYS {
-            ran.remove(key);
-            now.remove(key);
-        }
-        let mut keys = Vec::new();
-        differing_keys(&ran, &now, "", &mut keys);
-        Ok(keys)
+        let ran = TrainConfig::parse(&text, &path.display().to_string())?;
+        Ok(ran
+            .differing_keys(&cell.config)?
+            .into_iter()
+            .filter(|k| !LOCATION_KEYS.contains(&k.as_str()))
+            .collect())
     }
 
     /// The stale cells, each with the keys that differ: an error naming them, or none.
