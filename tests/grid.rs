@@ -1,7 +1,8 @@
 //! `grid` end to end at smoke scale: bad grid files fail before any training, a grid
 //! killed in the middle of a cell and run again reports exactly what an uninterrupted
-//! grid reports, a reported checkpoint re-evaluates to its recorded success, and so
-//! do three cells of the committed paper grid.
+//! grid reports, a fresh clone's grid picks up where its committed record stopped, a
+//! reported checkpoint re-evaluates to its recorded success, and so do three cells of
+//! the committed paper grid.
 
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
@@ -183,6 +184,111 @@ fn a_cell_trained_with_another_config_is_stale_not_skipped_resumed_or_reported()
     let list = output(grid(&["list", &ran, "--root", moved.to_str().unwrap()]));
     ok(&list);
     assert!(String::from_utf8_lossy(&list.stdout).contains("done:"));
+}
+
+#[test]
+fn a_fresh_clone_picks_up_the_grid_where_its_committed_record_stopped() {
+    let dir = scratch("record");
+    let (first, fresh, record) = (dir.join("first"), dir.join("fresh"), dir.join("record"));
+    let (first_s, fresh_s, record_s) = (
+        first.to_str().unwrap(),
+        fresh.to_str().unwrap(),
+        record.to_str().unwrap(),
+    );
+    // A sitting trains two cells and reports them into the record (no --out: there).
+    for i in ["0", "1"] {
+        ok(&output(grid(&[
+            "run",
+            SMOKE,
+            "--root",
+            first_s,
+            "--record",
+            record_s,
+            "--task-index",
+            i,
+        ])));
+    }
+    ok(&output(grid(&[
+        "report", SMOKE, "--root", first_s, "--record", record_s,
+    ])));
+    let recorded: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(record.join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(recorded["cells_finished"], 2);
+    for id in ["smoke-t1-s0", "smoke-t1-s1"] {
+        for file in ["result.json", "config.toml", "best.bpk", "policy.json"] {
+            assert!(
+                record.join("cells").join(id).join(file).is_file(),
+                "{id}/{file}"
+            );
+        }
+    }
+
+    // A fresh clone has the record and no run directories: the recorded cells are
+    // finished, only the other two are trained, and the report holds all four, the
+    // recorded two exactly as recorded.
+    let list = output(grid(&[
+        "list", SMOKE, "--root", fresh_s, "--record", record_s,
+    ]));
+    ok(&list);
+    let text = String::from_utf8_lossy(&list.stdout);
+    assert_eq!(text.matches("(recorded)").count(), 2, "{text}");
+    assert_eq!(text.matches(" new").count(), 2, "{text}");
+    let run = output(grid(&[
+        "run", SMOKE, "--root", fresh_s, "--record", record_s, "--jobs", "2",
+    ]));
+    ok(&run);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("2 finished, 2 to train"), "{stdout}");
+    assert!(
+        !fresh.join("smoke-t1-s0").exists(),
+        "a recorded cell was trained again"
+    );
+    ok(&output(grid(&[
+        "report", SMOKE, "--root", fresh_s, "--record", record_s,
+    ])));
+    let now: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(record.join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(now["cells_finished"], 4);
+    assert_eq!(now["cells"][0], recorded["cells"][0]);
+    assert_eq!(now["cells"][1], recorded["cells"][1]);
+
+    // Under another config the recorded cells are stale: refused, the record untouched.
+    let changed = dir.join("changed.toml");
+    std::fs::write(
+        &changed,
+        "overrides = { \"gps.iterations\" = 2, \"init_optimizer.iterations\" = 100 }\n[[cells]]\nconfigs = [\"smoke\"]\ntrain_terrains = [1]\nseeds = [0]\n",
+    )
+    .unwrap();
+    let before = std::fs::read(record.join("results.json")).unwrap();
+    let changed_s = changed.to_str().unwrap();
+    let empty = dir.join("empty");
+    fails_with(
+        &output(grid(&[
+            "run",
+            changed_s,
+            "--root",
+            empty.to_str().unwrap(),
+            "--record",
+            record_s,
+        ])),
+        "smoke-t1-s0 (gps.iterations)",
+    );
+    assert_eq!(std::fs::read(record.join("results.json")).unwrap(), before);
+    // A recorded result without the config it ran with is not taken as finished.
+    std::fs::remove_file(record.join("cells/smoke-t1-s0/config.toml")).unwrap();
+    let list = output(grid(&[
+        "list",
+        SMOKE,
+        "--root",
+        empty.to_str().unwrap(),
+        "--record",
+        record_s,
+    ]));
+    ok(&list);
+    let text = String::from_utf8_lossy(&list.stdout);
+    assert!(text.contains("has no config.toml"), "{text}");
 }
 
 #[test]

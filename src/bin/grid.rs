@@ -27,6 +27,23 @@ struct GridArgs {
     /// Where the cells live (default runs/grid/<grid name>).
     #[arg(long)]
     root: Option<PathBuf>,
+    /// The committed record of finished cells, which the report writes and which counts
+    /// its cells as finished (default: the grid file's `record`).
+    #[arg(long)]
+    record: Option<PathBuf>,
+}
+
+impl GridArgs {
+    fn load(&self) -> Result<Grid> {
+        Grid::load(&self.file, self.root.clone(), self.record.clone())
+    }
+}
+
+/// Where the report goes unless told: the grid's record, or experiments/results/<name>.
+fn report_dir(g: &Grid) -> PathBuf {
+    g.record
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("experiments/results").join(&g.name))
 }
 
 #[derive(Subcommand, Debug)]
@@ -54,7 +71,8 @@ enum What {
     Report {
         #[command(flatten)]
         grid: GridArgs,
-        /// Output directory (default experiments/results/<grid name>).
+        /// Output directory (default the grid's record, else experiments/results/<grid
+        /// name>).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -75,7 +93,7 @@ enum What {
         /// Where the scripts go (default <root>/slurm).
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Where the report goes (default experiments/results/<grid name>).
+        /// Where the report goes (default as `report`'s).
         #[arg(long)]
         report_out: Option<PathBuf>,
     },
@@ -110,7 +128,7 @@ fn run(args: Args) -> Result<()> {
             jobs,
             task_index,
         } => {
-            let g = Grid::load(&grid.file, grid.root.clone())?;
+            let g = grid.load()?;
             match task_index {
                 Some(i) => {
                     let r = g.run_cell(i)?;
@@ -121,14 +139,22 @@ fn run(args: Args) -> Result<()> {
             }
         }
         What::List { grid } => {
-            let g = Grid::load(&grid.file, grid.root)?;
+            let g = grid.load()?;
             for (i, cell) in g.cells.iter().enumerate() {
                 let status = match g.status(cell)? {
                     Status::New => "new".to_string(),
                     Status::Started => "started".to_string(),
                     Status::Done(r) => format!(
-                        "done: train {:.2}, val {:.2}, test {:.2}, {:.0} s",
-                        r.train_success, r.val_success, r.test_success, r.seconds
+                        "done: train {:.2}, val {:.2}, test {:.2}, {:.0} s{}",
+                        r.train_success,
+                        r.val_success,
+                        r.test_success,
+                        r.seconds,
+                        if g.result_dir(cell) == g.cell_dir(cell) {
+                            ""
+                        } else {
+                            " (recorded)"
+                        }
                     ),
                     Status::Stale(keys) => {
                         format!("stale: ran with another {}", keys.join(", "))
@@ -139,8 +165,8 @@ fn run(args: Args) -> Result<()> {
             Ok(())
         }
         What::Report { grid, out } => {
-            let g = Grid::load(&grid.file, grid.root)?;
-            let out = out.unwrap_or_else(|| PathBuf::from("experiments/results").join(&g.name));
+            let g = grid.load()?;
+            let out = out.unwrap_or_else(|| report_dir(&g));
             let (done, total) = report::write(&g, &out)?;
             println!("{done} of {total} cells reported in {}", out.display());
             println!(
@@ -175,12 +201,11 @@ fn cell_command(grid: &GridArgs, root: &Path, index: usize) -> Result<Command> {
     if let Ok(data) = gps_biped::data::dir() {
         cmd.arg("--data-dir").arg(data);
     }
-    cmd.arg("run")
-        .arg(&grid.file)
-        .arg("--root")
-        .arg(root)
-        .arg("--task-index")
-        .arg(index.to_string());
+    cmd.arg("run").arg(&grid.file).arg("--root").arg(root);
+    if let Some(record) = &grid.record {
+        cmd.arg("--record").arg(record);
+    }
+    cmd.arg("--task-index").arg(index.to_string());
     Ok(cmd)
 }
 
@@ -336,7 +361,7 @@ fn slurm(
         max_parallel >= 1 && cpus >= 1 && mem_gb >= 1,
         "--max-parallel, --cpus-per-task and --mem-gb must be positive"
     );
-    let g = Grid::load(&args.file, args.root.clone())?;
+    let g = args.load()?;
     let abs = |p: &Path| -> Result<PathBuf> {
         std::path::absolute(p).with_context(|| format!("cannot resolve {}", p.display()))
     };
@@ -344,8 +369,11 @@ fn slurm(
     let out = out.unwrap_or_else(|| root.join("slurm"));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let out = abs(&out)?;
-    let report_out =
-        abs(&report_out.unwrap_or_else(|| PathBuf::from("experiments/results").join(&g.name)))?;
+    let report_out = abs(&report_out.unwrap_or_else(|| report_dir(&g)))?;
+    let record = match &g.record {
+        Some(r) => format!(" --record '{}'", abs(r)?.display()),
+        None => String::new(),
+    };
     let exe = exe()?;
     let cwd = std::env::current_dir()?;
     let file = abs(&args.file)?;
@@ -369,7 +397,7 @@ fn slurm(
             out.display()
         ),
     ) + &format!(
-        "exec '{}'{data} run '{}' --root '{}' --task-index \"$SLURM_ARRAY_TASK_ID\"\n",
+        "exec '{}'{data} run '{}' --root '{}'{record} --task-index \"$SLURM_ARRAY_TASK_ID\"\n",
         exe.display(),
         file.display(),
         root.display()
@@ -378,7 +406,7 @@ fn slurm(
         "report",
         &format!("#SBATCH --output={}/report.out\n", out.display()),
     ) + &format!(
-        "exec '{}'{data} report '{}' --root '{}' --out '{}'\n",
+        "exec '{}'{data} report '{}' --root '{}'{record} --out '{}'\n",
         exe.display(),
         file.display(),
         root.display(),

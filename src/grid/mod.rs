@@ -6,6 +6,7 @@
 //!
 //! ```toml
 //! name = "paper"                       # optional: the file's stem
+//! record = "experiments/results/paper-grid" # optional: the committed record (below)
 //! overrides = { "gps.iterations" = 10 } # optional: config keys set in every cell
 //! [[cells]]
 //! configs = ["deep50", "rnn20"]        # configs in experiments/ (or paths)
@@ -18,6 +19,12 @@
 //! (`models/`, `runs/`), its log (`train.log`) and, once it finished, `result.json`.
 //! A cell whose `config.toml` no longer matches what the grid file and the configs make
 //! of it is stale: it is neither resumed, nor skipped as finished, nor reported.
+//!
+//! The report writes the finished cells to the grid's record (`record`, the directory
+//! committed to git): each cell's `result.json`, `config.toml` and best checkpoint under
+//! `cells/<id>/`. A cell with no run directory of its own that the record holds is
+//! finished, so a fresh clone's grid picks up where the committed one stopped; a
+//! recorded cell is stale like any other when its `config.toml` differs from the grid's.
 
 use std::path::{Path, PathBuf};
 
@@ -32,6 +39,7 @@ pub mod report;
 #[serde(deny_unknown_fields)]
 struct GridToml {
     name: Option<String>,
+    record: Option<PathBuf>,
     #[serde(default)]
     overrides: toml::Table,
     cells: Vec<BlockToml>,
@@ -67,6 +75,8 @@ pub struct Grid {
     pub name: String,
     /// `runs/grid/<name>`.
     pub root: PathBuf,
+    /// The committed record of finished cells, if the grid has one.
+    pub record: Option<PathBuf>,
     pub cells: Vec<Cell>,
 }
 
@@ -146,8 +156,9 @@ const LOCATION_KEYS: [&str; 3] = ["name", "models_dir", "runs_dir"];
 impl Grid {
     /// Reads a grid file and builds every cell's config; an unknown config or key, a bad
     /// value, a duplicate cell or an unwritable output directory is an error here,
-    /// before any training starts. `root` defaults to `runs/grid/<name>`.
-    pub fn load(path: &Path, root: Option<PathBuf>) -> Result<Self> {
+    /// before any training starts. `root` defaults to `runs/grid/<name>`, `record` to the
+    /// grid file's.
+    pub fn load(path: &Path, root: Option<PathBuf>, record: Option<PathBuf>) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read grid file {}", path.display()))?;
         let file: GridToml = toml::from_str(&text)
@@ -202,7 +213,12 @@ impl Grid {
             }
         }
         ensure!(!cells.is_empty(), "grid {} has no cells", path.display());
-        let grid = Self { name, root, cells };
+        let grid = Self {
+            name,
+            root,
+            record: record.or(file.record),
+            cells,
+        };
         grid.check_writable()?;
         Ok(grid)
     }
@@ -222,40 +238,67 @@ impl Grid {
         self.root.join(&cell.id)
     }
 
+    /// Where a cell stands: its run directory decides, and where it has none, the record.
     pub fn status(&self, cell: &Cell) -> Result<Status> {
-        let dir = self.cell_dir(cell);
-        let stale = self.stale_keys(cell)?;
-        if !stale.is_empty() {
-            return Ok(Status::Stale(stale));
+        if let Some(status) = self.finished_in(cell, &self.cell_dir(cell))? {
+            return Ok(status);
         }
-        let result = dir.join("result.json");
-        if result.is_file() {
-            let text = std::fs::read_to_string(&result)?;
-            let r: CellResult = serde_json::from_str(&text)
-                .with_context(|| format!("{} is not a cell result", result.display()))?;
-            return Ok(Status::Done(Box::new(r)));
+        if cell.model_dir().exists() {
+            return Ok(Status::Started);
         }
-        Ok(if cell.model_dir().exists() {
-            Status::Started
-        } else {
-            Status::New
-        })
+        if let Some(recorded) = self.recorded_dir(cell) {
+            if recorded.join("result.json").is_file() && !recorded.join("config.toml").is_file() {
+                return Ok(Status::Stale(vec![format!(
+                    "config (the record {} has no config.toml)",
+                    recorded.display()
+                )]));
+            }
+            if let Some(status) = self.finished_in(cell, &recorded)? {
+                return Ok(status);
+            }
+        }
+        Ok(Status::New)
     }
 
-    /// The config keys in which the cell's `config.toml` (written when it began) differs
-    /// from the cell the grid makes now, its location aside; none for a cell not begun.
-    pub fn stale_keys(&self, cell: &Cell) -> Result<Vec<String>> {
-        let path = self.cell_dir(cell).join("config.toml");
-        if !path.is_file() {
-            return Ok(Vec::new());
+    /// The cell's place in the record, if the grid has one.
+    pub fn recorded_dir(&self, cell: &Cell) -> Option<PathBuf> {
+        self.record.as_ref().map(|r| r.join("cells").join(&cell.id))
+    }
+
+    /// Where a finished cell's `result.json` and `config.toml` are: its run directory, or
+    /// the record when the run directory has none.
+    pub fn result_dir(&self, cell: &Cell) -> PathBuf {
+        let dir = self.cell_dir(cell);
+        match self.recorded_dir(cell) {
+            Some(recorded) if !dir.join("result.json").is_file() => recorded,
+            _ => dir,
         }
-        let text = std::fs::read_to_string(&path)?;
-        let ran = TrainConfig::parse(&text, &path.display().to_string())?;
-        Ok(ran
-            .differing_keys(&cell.config)?
-            .into_iter()
-            .filter(|k| !LOCATION_KEYS.contains(&k.as_str()))
-            .collect())
+    }
+
+    /// Where a finished cell's `best.bpk` and `policy.json` are.
+    pub fn checkpoint_dir(&self, cell: &Cell) -> PathBuf {
+        if self.result_dir(cell) == self.cell_dir(cell) {
+            cell.model_dir()
+        } else {
+            self.result_dir(cell)
+        }
+    }
+
+    /// What `dir` (a run directory or a recorded cell) says: stale if its `config.toml`
+    /// differs from the cell's, finished if it holds a result, else nothing.
+    fn finished_in(&self, cell: &Cell, dir: &Path) -> Result<Option<Status>> {
+        let stale = stale_keys(cell, &dir.join("config.toml"))?;
+        if !stale.is_empty() {
+            return Ok(Some(Status::Stale(stale)));
+        }
+        let result = dir.join("result.json");
+        if !result.is_file() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&result)?;
+        let r: CellResult = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a cell result", result.display()))?;
+        Ok(Some(Status::Done(Box::new(r))))
     }
 
     /// The stale cells, each with the keys that differ: an error naming them, or none.
@@ -266,13 +309,16 @@ impl Grid {
                 stale.push(format!("{} ({})", cell.id, keys.join(", ")));
             }
         }
+        let places = match &self.record {
+            Some(r) => format!("{} and {}", self.root.display(), r.join("cells").display()),
+            None => self.root.display().to_string(),
+        };
         ensure!(
             stale.is_empty(),
-            "{} cells of grid {} ran with another config than the grid's now: {}; move their directories out of {} to train them again",
+            "{} cells of grid {} ran with another config than the grid's now: {}; move their directories out of {places} to train them again",
             stale.len(),
             self.name,
             stale.join("; "),
-            self.root.display()
         );
         Ok(())
     }
@@ -300,7 +346,7 @@ impl Grid {
                 "cell {} ran with another config than the grid's now ({}); move {} away to train it again",
                 cell.id,
                 keys.join(", "),
-                dir.display()
+                self.result_dir(cell).display()
             ),
             Status::New | Status::Started => {}
         }
@@ -398,6 +444,21 @@ impl Cell {
     pub fn model_dir(&self) -> PathBuf {
         self.config.models_dir.join(&self.config.name)
     }
+}
+
+/// The config keys in which the `config.toml` at `path` (written when the cell began)
+/// differs from the cell the grid makes now, its location aside; none if there is none.
+fn stale_keys(cell: &Cell, path: &Path) -> Result<Vec<String>> {
+    if !path.is_file() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(path)?;
+    let ran = TrainConfig::parse(&text, &path.display().to_string())?;
+    Ok(ran
+        .differing_keys(&cell.config)?
+        .into_iter()
+        .filter(|k| !LOCATION_KEYS.contains(&k.as_str()))
+        .collect())
 }
 
 /// `table["a"]["b"] = value` for the key `"a.b"`; the tables must exist or are made.

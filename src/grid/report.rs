@@ -177,8 +177,9 @@ pub fn markdown(groups: &[Group]) -> String {
 }
 
 /// Writes `results.json`, `table.md`, `chart.png`, `chart.svg` and each finished cell's
-/// best checkpoint (`cells/<id>/best.bpk` with its `policy.json`) to `out`. Returns the
-/// number of finished cells and of all cells.
+/// record (`cells/<id>/`: its `result.json`, the `config.toml` it ran with, its best
+/// checkpoint `best.bpk` with its `policy.json`) to `out`. Returns the number of
+/// finished cells and of all cells.
 pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
     grid.refuse_stale()?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -224,15 +225,24 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
     crate::io::write_atomic(&out.join("table.md"), markdown(&groups).as_bytes())?;
     chart(&out.join("chart.png"), &groups)?;
     chart(&out.join("chart.svg"), &groups)?;
-    for cell in finished {
+    for (cell, result) in finished.iter().zip(&results) {
         let dir = out.join("cells").join(&cell.id);
         std::fs::create_dir_all(&dir)?;
-        for file in ["best.bpk", "policy.json"] {
-            let from = cell.model_dir().join(file);
+        let files = [
+            (grid.checkpoint_dir(cell), "best.bpk"),
+            (grid.checkpoint_dir(cell), "policy.json"),
+            (grid.result_dir(cell), "config.toml"),
+        ];
+        for (from, file) in files {
+            let from = from.join(file);
             let bytes =
                 std::fs::read(&from).with_context(|| format!("cannot read {}", from.display()))?;
             crate::io::write_atomic(&dir.join(file), &bytes)?;
         }
+        crate::io::write_atomic(
+            &dir.join("result.json"),
+            serde_json::to_string_pretty(result)?.as_bytes(),
+        )?;
     }
     Ok((results.len(), grid.cells.len()))
 }
