@@ -53,6 +53,10 @@ fn eval(model: &Path, set: &str) -> serde_json::Value {
 
 const SMOKE: &str = "experiments/grids/smoke.toml";
 
+fn json_file(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
 #[test]
 fn bad_grids_fail_before_any_training() {
     let dir = scratch("bad");
@@ -211,9 +215,7 @@ fn a_fresh_clone_picks_up_the_grid_where_its_committed_record_stopped() {
     ok(&output(grid(&[
         "report", SMOKE, "--root", first_s, "--record", record_s,
     ])));
-    let recorded: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(record.join("results.json")).unwrap())
-            .unwrap();
+    let recorded: serde_json::Value = json_file(&record.join("results.json"));
     assert_eq!(recorded["cells_finished"], 2);
     for id in ["smoke-t1-s0", "smoke-t1-s1"] {
         for file in ["result.json", "config.toml", "best.bpk", "policy.json"] {
@@ -247,9 +249,7 @@ fn a_fresh_clone_picks_up_the_grid_where_its_committed_record_stopped() {
     ok(&output(grid(&[
         "report", SMOKE, "--root", fresh_s, "--record", record_s,
     ])));
-    let now: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(record.join("results.json")).unwrap())
-            .unwrap();
+    let now: serde_json::Value = json_file(&record.join("results.json"));
     assert_eq!(now["cells_finished"], 4);
     assert_eq!(now["cells"][0], recorded["cells"][0]);
     assert_eq!(now["cells"][1], recorded["cells"][1]);
@@ -333,8 +333,7 @@ fn wait_for_lock(path: &Path) {
 /// results.json without what depends on timing or the machine (wall time, memory,
 /// threads: a run's numbers do not depend on its threads).
 fn comparable(path: &Path) -> serde_json::Value {
-    let mut v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let mut v: serde_json::Value = json_file(path);
     for c in v["cells"].as_array_mut().unwrap() {
         let c = c.as_object_mut().unwrap();
         c.remove("seconds");
@@ -373,9 +372,7 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
     report(a_s, &report_a);
     // θ⁰'s success in the report is its checkpoint's: re-evaluated on the validation
     // terrains, cell by cell.
-    let reported: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(report_a.join("results.json")).unwrap())
-            .unwrap();
+    let reported: serde_json::Value = json_file(&report_a.join("results.json"));
     for cell in reported["cells"].as_array().unwrap() {
         let id = cell["id"].as_str().unwrap();
         let init = a.join(id).join("models").join(id).join("init.bpk");
@@ -451,16 +448,12 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
     // The report: all cells, the table, the charts, each cell's checkpoint.
     // The uninterrupted cells ran one thread each (two at a time), the resumed grid's two
     // threads: the estimates agree to the last bit anyway (compared above).
-    let results: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(report_a.join("results.json")).unwrap())
-            .unwrap();
+    let results: serde_json::Value = json_file(&report_a.join("results.json"));
     assert_eq!(results["cells_finished"], 4);
     assert_eq!(results["groups"][0]["seeds"].as_array().unwrap().len(), 4);
     // Every cell of the resumed grid, the killed one too, recorded the CPU time of its
     // sittings: some, and no more than its threads (and the main one) could use.
-    let resumed: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(report_b.join("results.json")).unwrap())
-            .unwrap();
+    let resumed: serde_json::Value = json_file(&report_b.join("results.json"));
     assert_eq!(resumed["cells_with_cpu_hours"], 4);
     for c in resumed["cells"].as_array().unwrap() {
         let cpu = c["cpu_seconds"].as_f64().unwrap();
@@ -544,8 +537,7 @@ fn three_committed_cells_of_the_paper_grid_walk_exactly_their_recorded_test_tria
     // terrains: the cells with the lowest, the median and the highest recorded test
     // success (ties by id), so a checkpoint that does not match its row cannot hide.
     let dir = repo().join("experiments/results/paper-grid");
-    let results: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
+    let results: serde_json::Value = json_file(&dir.join("results.json"));
     let mut cells: Vec<&serde_json::Value> = results["cells"].as_array().unwrap().iter().collect();
     assert!(
         cells.len() >= 3,
