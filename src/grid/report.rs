@@ -247,7 +247,8 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
     Ok((results.len(), grid.cells.len()))
 }
 
-const SIZE: (u32, u32) = (1200, 900);
+const SIZE: (u32, u32) = (1200, 940);
+const LEGEND_HEIGHT: u32 = 40;
 
 /// The Figure-2 chart, `.png` or `.svg` by the file name.
 pub fn chart(path: &Path, groups: &[Group]) -> Result<()> {
@@ -295,7 +296,30 @@ where
         ("relu", "train", "hard units: training terrains"),
         ("relu", "test", "hard units: test terrains"),
     ];
-    for (area, (units, set, title)) in root.split_evenly((2, 2)).iter().zip(panels) {
+    // One legend for the four panels, in a strip above them: inside a panel it hid points.
+    let (legend, panels_area) = root.split_vertically(LEGEND_HEIGHT);
+    let slot = SIZE.0 as i32 / networks.len().max(1) as i32;
+    for (k, network) in networks.iter().enumerate() {
+        let color = Palette99::pick(k).to_rgba();
+        let (x, y) = (k as i32 * slot + slot / 4, LEGEND_HEIGHT as i32 / 2);
+        legend
+            .draw(&PathElement::new(
+                vec![(x, y), (x + 28, y)],
+                color.stroke_width(3),
+            ))
+            .map_err(err)?;
+        legend
+            .draw(&Circle::new((x + 14, y), 4, color.filled()))
+            .map_err(err)?;
+        legend
+            .draw(&Text::new(
+                network.to_string(),
+                (x + 36, y - 8),
+                ("sans-serif", 16),
+            ))
+            .map_err(err)?;
+    }
+    for (area, (units, set, title)) in panels_area.split_evenly((2, 2)).iter().zip(panels) {
         let mut chart = ChartBuilder::on(area)
             .caption(title, ("sans-serif", 20))
             .margin(12)
@@ -336,11 +360,7 @@ where
                     points.iter().map(|(x, i)| (*x, i.mean)),
                     color.stroke_width(2),
                 ))
-                .map_err(err)?
-                .label(*network)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
+                .map_err(err)?;
             chart
                 .draw_series(
                     points
@@ -365,14 +385,6 @@ where
                 )
                 .map_err(err)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK.mix(0.3))
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(err)?;
     }
     root.present().map_err(err)?;
     Ok(())
