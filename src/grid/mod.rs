@@ -277,10 +277,11 @@ impl Grid {
 
     /// Where a finished cell's `best.bpk` and `policy.json` are.
     pub fn checkpoint_dir(&self, cell: &Cell) -> PathBuf {
-        if self.result_dir(cell) == self.cell_dir(cell) {
+        let dir = self.result_dir(cell);
+        if dir == self.cell_dir(cell) {
             cell.model_dir()
         } else {
-            self.result_dir(cell)
+            dir
         }
     }
 
