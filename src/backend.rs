@@ -1,5 +1,14 @@
 //! The Burn backend, chosen at run time: `ndarray` or `flex` on the CPU, `wgpu` on a
 //! GPU (or a Vulkan CPU driver) when the crate is built with `--features wgpu`.
+//!
+//! # Choosing one
+//!
+//! `--device ndarray|flex|wgpu` (or `device = "..."` in the config) picks
+//! Burn's backend at run time, with no code change; `wgpu` needs a build with
+//! `--features wgpu`. The default is `flex`, the faster CPU backend by `bench gps` (`experiments/bench/README.md`).
+//! On Mesa's Vulkan CPU driver (lavapipe) `train --config smoke --device wgpu
+//! --iterations 1` runs end to end in 77 s, and `tests/wgpu.rs` checks that wgpu and flex
+//! give the same losses to 1e-4.
 
 use anyhow::{Result, bail};
 use burn::tensor::Device;
@@ -14,7 +23,7 @@ pub enum Backend {
 }
 
 impl Backend {
-    /// The default CPU backend (picked by `bench gps`; see the README).
+    /// The default CPU backend (picked by `bench gps`; `experiments/bench/README.md`).
     pub const DEFAULT: Backend = Backend::Flex;
 
     pub fn name(self) -> &'static str {
@@ -28,8 +37,7 @@ impl Backend {
     /// The device to compute on, without autodiff.
     pub fn device(self) -> Result<Device> {
         Ok(match self {
-            #[allow(deprecated)]
-            Backend::Ndarray => Device::ndarray(),
+            Backend::Ndarray => ndarray_device()?,
             Backend::Flex => Device::flex(),
             Backend::Wgpu => wgpu_device()?,
         })
@@ -39,6 +47,19 @@ impl Backend {
     pub fn autodiff_device(self) -> Result<Device> {
         Ok(self.device()?.autodiff())
     }
+}
+
+#[cfg(feature = "ndarray")]
+fn ndarray_device() -> Result<Device> {
+    #[allow(deprecated)]
+    Ok(Device::ndarray())
+}
+
+#[cfg(not(feature = "ndarray"))]
+fn ndarray_device() -> Result<Device> {
+    bail!(
+        "this build has no ndarray backend: rebuild with `cargo build --release --features ndarray`"
+    )
 }
 
 #[cfg(feature = "wgpu")]

@@ -11,6 +11,15 @@
 //! angle minus the parent's, so a positive hip angle swings the thigh forward and a
 //! negative knee angle is flexion. The foot's frame sits at the ankle with the sole
 //! horizontal when the shin is vertical and the ankle angle is zero.
+//!
+//! # The model
+//!
+//! Seven links with the masses, inertias and lengths of SIMBICON's 2D applet (trunk 70 kg,
+//! thighs 5 kg, shins 4 kg, feet 1 kg: 90 kg), six revolute joints with limits (hip
+//! −1.6…2.0 rad, knee −2.6…0, ankle −1…1) and torque limits (hips and knees 400 N·m,
+//! ankles 200 N·m). The state is exactly 9 generalized positions — trunk x, y (of its
+//! centre of mass), trunk angle, left hip, knee, ankle, right hip, knee, ankle — and their
+//! 9 velocities ([`State`]).
 
 use serde::{Deserialize, Serialize};
 

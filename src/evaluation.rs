@@ -1,5 +1,19 @@
 //! The paper's evaluation protocol: several noisy trials of a controller on each
 //! terrain, scored by the fraction of trials that succeed.
+//!
+//! # The protocol
+//!
+//! Each terrain gets 5 trials with fixed, different motor-noise seeds
+//! ([`crate::seeds::evaluation_trial`]); the score is the fraction that succeed under
+//! [`crate::task::SuccessCriterion`]. The paper reports training and test terrains; here a
+//! third set, 10 validation terrains, is where every setting is chosen, so the test
+//! terrains only report.
+//!
+//! `eval --set train|val|test` scores a checkpoint by the paper's
+//! protocol; `--set train` is the run's own training terrains, read from its
+//! `policy.json`. Its JSON carries the seed, the motor noise and the steps, and per
+//! terrain the successes and each failed trial's number, reason (`body_contact`,
+//! `trunk_tilt`, `hip_too_low`, `no_progress`), step and time.
 
 use std::sync::Arc;
 

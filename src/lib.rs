@@ -1,12 +1,63 @@
 //! Guided policy search for deep and recurrent neural network controllers of a planar
-//! biped on rough terrain: a reproduction of Levine (2013), "Exploring Deep and
-//! Recurrent Architectures for Optimal Control".
+//! biped on rough terrain: the reference implementation of Levine (2013), "Exploring
+//! Deep and Recurrent Architectures for Optimal Control".
 //!
-//! Data flows one way: [`terrain`] → [`simulator`] (the [`biped`] in rapier2d) →
-//! a [`rollout::Controller`] such as [`simbicon`] → a [`rollout::Trajectory`] scored
-//! by the [`task`] → [`evaluation`].
+//! This is the manual: each idea of the paper is one module, and its doc comment explains
+//! the concept; the README (in the repository) has the results, the commands and a
+//! glossary of the terms below.
+//!
+//! # Data flow
+//!
+//! Data flows one way, and every controller rolls out through the same code:
+//!
+//! ```text
+//! terrain ──▶ simulator ──▶ controller ──▶ trajectory ──▶ DDP | GPS loss ──▶ policy ──▶ evaluation
+//! ```
+//!
+//! | step | module | what it holds |
+//! |---|---|---|
+//! | the ground | [`terrain`] | piecewise-linear sloped ground from a seed; the committed train / validation / test terrains |
+//! | the body | [`biped`] | SIMBICON's 7-link, 9-degree-of-freedom model: masses, lengths, limits, state layout, kinematics |
+//! | the physics | [`simulator`] | the biped as one rapier2d multibody on a terrain: exact state get/set, snapshots, motor noise |
+//! | the task | [`task`] | the paper's 30 policy features, its reward, the start state and the success criterion |
+//! | the rollout | [`rollout`] | the [`rollout::Controller`] trait and the one function every controller rolls out through |
+//! | the demonstrator | [`simbicon`] | SIMBICON: a state machine of PD targets with balance feedback, adapted to slopes |
+//! | trajectory optimization | [`ddp`] | differential dynamic programming (iterative LQG), its linear-Gaussian distribution, and the biped as a DDP problem |
+//! | the policies | [`policy`] | shallow, deep and recurrent Burn networks, their fast operations, checkpoints, and the copy rollouts use |
+//! | the GPS objective and loop | [`gps`] | Φ as a Burn loss, the optimizers, the sample set, and Algorithm 1 ([`gps::train()`]) in its parts |
+//! | the protocol | [`evaluation`] | noisy trials per terrain, success rate, the per-terrain report |
+//! | many trainings | [`grid`] | grids of configs × terrains × seeds, resumable, and the Figure-2 report |
+//!
+//! Around them: [`seeds`] derives every random stream from (run seed, purpose, index);
+//! [`data`] finds the committed data at run time; [`backend`] picks Burn's device;
+//! [`render`] and [`plot`] draw rollouts and learning curves; [`io`], [`cli`], [`fpu`],
+//! [`memory`] and [`usage`] are the small tools every command shares.
+//!
+//! # Example
+//!
+//! The demonstrator walks one second on a generated terrain, through the same rollout
+//! every controller uses:
+//!
+//! ```
+//! use std::sync::Arc;
+//! use gps_biped::rollout::{RolloutConfig, run_trial};
+//! use gps_biped::simbicon::{Gait, Simbicon};
+//! use gps_biped::simulator::SimConfig;
+//! use gps_biped::terrain::{Terrain, TerrainSpec};
+//!
+//! let terrain = Arc::new(Terrain::generate("example", 7, TerrainSpec::default()));
+//! let mut demonstrator = Simbicon::new(Gait::committed()?, terrain.clone());
+//! let config = RolloutConfig { steps: 100, ..RolloutConfig::default() };
+//! let noise_seed = 1;
+//! let trial = run_trial(&terrain, &SimConfig::default(), &mut demonstrator, &config, noise_seed)?;
+//! assert_eq!(trial.len(), 100);
+//! assert!(trial.outcome.failure.is_none());
+//! assert!(trial.outcome.distance > 0.5, "walked {} m", trial.outcome.distance);
+//! # Ok::<(), anyhow::Error>(())
+//! ```
 
 pub mod backend;
+pub mod bench;
 pub mod biped;
 pub mod cli;
 pub mod data;

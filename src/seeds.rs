@@ -12,6 +12,17 @@
 //! their success rates are comparable), and [`evaluation_trial`] keeps the formula the
 //! committed results were measured with. The tests show it shares no seed with any
 //! training stream.
+//!
+//! # What the scheme covers
+//!
+//! Every random stream — guiding samples, on-policy samples, θ*'s resamples,
+//! working sets, DAgger trials, minibatches, network initialization, DDP's scoring
+//! trials and its least-squares rollouts — is derived here from (run seed,
+//! purpose, index) through SplitMix64, and each trial's motor noise from its stream, the
+//! terrain and the trial number. Evaluation trials depend on none of that, so every
+//! controller meets the same noise on the same trial; a test enumerates 2.6 million
+//! training seeds (4 run seeds, every purpose, 12 indices, 30 terrains, 100 trials) and
+//! finds none of them among the evaluation seeds.
 
 /// What a random stream is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

@@ -11,6 +11,43 @@
 //! ([`SlopeGains`]), so the walker leans into climbs and lifts its feet over them.
 //! And one for the paper's speed target: the torso leans back when the walker is too
 //! fast and forward when too slow ([`SpeedGains`]).
+//!
+//! # Every switch is a function of the state, and the big one is smooth
+//!
+//! Published SIMBICON ends state 0 after a fixed time and ignores touchdowns for a minimum
+//! swing time. A policy sees no clock, so it cannot tell when those switches come, and they
+//! move the swing-hip and knee targets by 0.8 and 1.5 rad (200–375 N·m) at once. This
+//! machine ends state 0 when the hip is `hip_ahead` m ahead of the stance ankle, blends
+//! state 0's targets into state 1's over the last `blend` m (smoothstep), and lets a
+//! touchdown end state 1 once the swing ankle is ahead of the stance ankle. A one-off
+//! diagnostic (a deep 50 net fitted to 20 noisy SIMBICON trials on `train-00` by 1500
+//! full-batch Adam steps, not kept) measured what each step buys, as the negative
+//! log-likelihood per step: 28.8 with the timed machine, 26.9 with the state switch, 25.1
+//! adding the touchdown rule, 23.6 adding the blend. The timed gait is kept in
+//! `experiments/simbicon-timed.toml` (`demo --gait …`).
+//!
+//! The swing ankle's gains are low because the control step holds torques for 10 ms and
+//! the foot weighs 1 kg: a stiff explicit servo on it would be unstable. The stance ankle's
+//! are capped: a stiff one chattered between its torque limits whenever the heel lifted.
+//!
+//! # How the gait was tuned
+//!
+//! `experiments/simbicon.toml` started from the published walking gait and was tuned by
+//! `tune_simbicon` (a (1+λ) evolution strategy whose score is survival, success, closeness
+//! to 1.2 m/s and a little reward) on generated terrains with seeds 5000 and up, never on
+//! the fixed terrains, in stages, each starting from the last: 12 terrains × 2 trials
+//! without slope feedback; then with slope feedback, 16 × 2 and 24 × 3; then with the
+//! ankle gains capped and speed feedback added, the last timed stage:
+//!
+//! ```sh
+//! cargo run --release --bin tune_simbicon -- --gait PREVIOUS.toml --terrains 30 --trials 3 \
+//!     --generations 40 --lambda 8 --sigma 0.06 --seed 5 --out runs/gait.toml
+//! ```
+//!
+//! then 13 generations of the same with the state switch (`hip_ahead` starting at the mean
+//! of `d` at the timed switch); `blend` and `touchdown_ahead` were then set by hand from a
+//! small grid on the training terrains (`demo --set train`), and 10 more generations found
+//! nothing better. What it walks is in `experiments/results/README.md`.
 
 use std::path::Path;
 

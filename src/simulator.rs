@@ -9,6 +9,20 @@
 //! trial lasts 7 s) and its torques are held for [`SimConfig::substeps`] physics steps.
 //! Gaussian motor noise with its own seeded generator is added to the commanded torques
 //! once per control step, then the sum is clamped to the joint's torque limit.
+//!
+//! # Time and noise
+//!
+//! The controller acts every 0.01 s (700 steps = 7 s); its torques are held for 2 rapier
+//! steps of 5 ms, each solved with rapier's 4 internal substeps. Passive joint damping of
+//! 0.5 N·m·s/rad is integrated implicitly by rapier. Motor noise is Gaussian, 10 N·m
+//! standard deviation on every joint, drawn once per control step from the simulator's own
+//! seeded generator (part of every snapshot, so a restored snapshot replays the same
+//! noise), added to the commanded torques, then clamped to the torque limits. Only box
+//! colliders touch the ground; a non-foot link touching it is a fall.
+//!
+//! rapier is deterministic: the same snapshot and the same torques give the same next
+//! state to the last bit, which is what lets a resumed run replay its samples exactly and
+//! DDP take finite differences through restored snapshots.
 
 use std::sync::Arc;
 

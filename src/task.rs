@@ -1,5 +1,39 @@
 //! The paper's task on top of the simulator: the 30-dimensional policy input, the
 //! reward, the start state, and the success criterion (no fall, steady progress).
+//!
+//! # Features
+//!
+//! The policy's 30 inputs ([`FEATURE_NAMES`]): the hip's height above the ground below it;
+//! the trunk angle; the 6 joint angles; the trunk's velocity x, y and angular velocity; the
+//! 6 joint velocities; left and right foot contact (0/1); then positions relative to the
+//! hip in world axes: left knee, right knee, left sole centre, right sole centre,
+//! whole-body centre of mass (x and y each); last, the height of the lower sole above the
+//! ground below it (input 29, which the configs hide: `ignored_features = [29]`).
+//! Horizontal position never enters, so a policy cannot memorize a terrain. The paper's
+//! count of 30 leaves room for 11 position numbers after the 19 state and contact entries;
+//! which ones is ours.
+//!
+//! # Reward
+//!
+//! The paper's, per control step:
+//!
+//! ```text
+//! r = −1e-4 |u|² − (v_x − 1.2)² − 10 (p_y − 1.5)²
+//! ```
+//!
+//! with `u` the commanded torques (penalized before the motors' limits, so a fallen policy
+//! that commands 10⁴ N·m scores accordingly), `v_x` the trunk's forward velocity and `p_y`
+//! the height above the ground (below the hip) of a head point on the trunk's axis 0.60 m
+//! above the hip. The SIMBICON model has no head and its hip stands at most 0.94 m high,
+//! so no point of its body reaches the paper's 1.5 m; the head point sits where a head
+//! would, and the demonstrator's jog holds it near 1.5 m.
+//!
+//! # Success
+//!
+//! A trial succeeds ([`SuccessCriterion`]) if for all 700 steps the walker has not fallen
+//! — no non-foot link touched the ground, |trunk angle| ≤ 1 rad, the hip at least 0.5 m
+//! above the ground — and kept progressing: from 1 s on, the trunk moved forward at least
+//! 0.3 m over every 1 s window. A failed trial's reason is one of [`Failure`].
 
 use serde::{Deserialize, Serialize};
 

@@ -6,6 +6,23 @@
 //! ground in the demonstrator's steady gait; the random segments follow. The fixed
 //! training and test terrains are committed as JSON files under
 //! `experiments/terrains/`, so they never change even if this generator does.
+//!
+//! # The fixed terrains
+//!
+//! The ground runs from x = −2 m, flat up to 1.5 m past the start, then in random
+//! segments 0.5–1.0 m long (on a 1 cm grid) with slopes drawn from
+//! {−10°, −5°, 0°, +5°, +10°}, to at least 16 m (a 700-step trial covers about 8.5 m).
+//! Three fixed sets are committed as JSON under `experiments/terrains/` and never
+//! regenerated (the `terrains` binary writes missing ones and checks the others against
+//! their seeds):
+//!
+//! | set | names | seeds | use |
+//! |---|---|---|---|
+//! | training | `train-00` … `train-09` | 1000–1009 | the demonstrations GPS learns from (the first 1, 5 or 10) |
+//! | validation | `val-00` … `val-09` | 3000–3009 | every setting is chosen here |
+//! | test | `test-00` … `test-09` | 2000–2009 | reported only |
+//!
+//! `--terrain PATH` reads any file of that format, `--terrain-seed N` generates one.
 
 use std::path::Path;
 use std::sync::Arc;

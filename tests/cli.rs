@@ -227,7 +227,7 @@ fn eval(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn the_committed_deep50_walks_exactly_its_published_test_trials() {
-    // The reference model of the README (48 / 50 on the test terrains), evaluated by
+    // The reference model `models/reference/deep50` (48 / 50 on the test terrains), evaluated by
     // the paper's protocol with the fixed evaluation seeds.
     let out = eval(&[
         "--model",

@@ -546,78 +546,91 @@ fn config_and_cache(config: &Path, cache: &Path) -> Vec<String> {
     ]
 }
 
-#[test]
-fn a_run_killed_at_any_of_many_instants_resumes_to_the_uninterrupted_result() {
-    let base = scratch("kill");
-    let cold_cache = |name: &str| base.join(format!("cache-{name}"));
-    let warm_cache = base.join("cache-warm");
-    let args_for = |dir: &Path, cache: &Path| config_and_cache(&smoke_config(dir, ""), cache);
+/// The uninterrupted smoke run the kill tests compare against, made once per test
+/// binary (the first test to ask makes it; the others wait): its kill points with DDP
+/// computed and with DDP from the cache, its outcome, and the DDP cache it filled, which
+/// every warm run of this binary reuses.
+struct Reference {
+    cache: PathBuf,
+    cold_points: Vec<String>,
+    warm_points: Vec<String>,
+    expected: serde_json::Value,
+}
 
-    // The uninterrupted run, with DDP computed (its kill points include DDP's) …
-    let whole = base.join("whole");
-    std::fs::create_dir_all(&whole).unwrap();
-    let args = args_for(&whole, &warm_cache);
-    let (cold_points, expected_json) = kill_points(&strs(&args));
-    let expected = outcome(&expected_json, &whole.join("models/smoke"));
-    check_logs(&whole.join("runs/smoke"), 3);
-    // … and again with DDP from the cache: the same result.
-    let again = base.join("again");
-    std::fs::create_dir_all(&again).unwrap();
-    let args = args_for(&again, &warm_cache);
-    let (warm_points, json) = kill_points(&strs(&args));
-    assert_eq!(outcome(&json, &again.join("models/smoke")), expected);
+fn reference() -> &'static Reference {
+    static REFERENCE: std::sync::OnceLock<Reference> = std::sync::OnceLock::new();
+    REFERENCE.get_or_init(|| {
+        let base = scratch("reference");
+        let cache = base.join("cache");
+        // With DDP computed (its kill points include DDP's) …
+        let whole = base.join("whole");
+        std::fs::create_dir_all(&whole).unwrap();
+        let args = config_and_cache(&smoke_config(&whole, ""), &cache);
+        let (cold_points, json) = kill_points(&strs(&args));
+        let expected = outcome(&json, &whole.join("models/smoke"));
+        check_logs(&whole.join("runs/smoke"), 3);
+        // … and again with DDP from the cache: the same result.
+        let again = base.join("again");
+        std::fs::create_dir_all(&again).unwrap();
+        let args = config_and_cache(&smoke_config(&again, ""), &cache);
+        let (warm_points, json) = kill_points(&strs(&args));
+        assert_eq!(outcome(&json, &again.join("models/smoke")), expected);
+        Reference {
+            cache,
+            cold_points,
+            warm_points,
+            expected,
+        }
+    })
+}
 
-    // Instants spread over the whole run: the n-th point with a label.
-    let nth = |points: &[String], label: &str, which: f64| -> usize {
-        let at: Vec<usize> = (0..points.len())
-            .filter(|&i| points[i].contains(label))
-            .collect();
-        assert!(!at.is_empty(), "no kill point '{label}' in {points:?}");
-        at[((at.len() - 1) as f64 * which).round() as usize] + 1
+/// The `which`-th fraction of the kill points whose label contains `label`, as the
+/// 1-based number `GPS_BIPED_KILL_AT` takes.
+fn nth_point(points: &[String], label: &str, which: f64) -> usize {
+    let at: Vec<usize> = (0..points.len())
+        .filter(|&i| points[i].contains(label))
+        .collect();
+    assert!(!at.is_empty(), "no kill point '{label}' in {points:?}");
+    at[((at.len() - 1) as f64 * which).round() as usize] + 1
+}
+
+/// Kills a smoke run at each instant (a kill point's label and which of its
+/// occurrences), resumes it, and checks that it ends as the uninterrupted run did, with
+/// every step logged once. `cold`: each run starts with an empty DDP cache of its own,
+/// so the kill can land inside DDP.
+fn kill_and_resume(name: &str, cold: bool, instants: &[(&str, f64)]) {
+    let reference = reference();
+    let points = if cold {
+        &reference.cold_points
+    } else {
+        &reference.warm_points
     };
-    let mut instants: Vec<(&str, usize)> = vec![
-        ("cold", nth(&cold_points, "DDP iteration", 0.0)),
-        ("cold", nth(&cold_points, "DDP iteration", 1.0)),
-    ];
-    for (label, which) in [
-        ("supervised", 0.5),
-        ("write init.bpk: before the rename", 0.0),
-        ("write policy.json: renamed", 0.0),
-        ("evaluate on the validation terrains", 0.0),
-        ("write state.json: before the rename", 0.0),
-        ("write state.json: renamed", 0.0),
-        ("sampling", 0.1),
-        ("optimize Φ", 0.5),
-        ("write iter-002.bpk: renamed", 0.0),
-        ("sampling", 0.7),
-        ("write best.bpk: before the rename", 0.6),
-        ("metrics.jsonl appended", 0.5),
-        ("write state.json: renamed", 1.0),
-        ("evaluate on the test terrains", 1.0),
-        ("write result.json: before the rename", 0.0),
-    ] {
-        instants.push(("warm", nth(&warm_points, label, which)));
-    }
-    let mut seen = std::collections::BTreeSet::new();
-    for (i, (cache, n)) in instants.iter().enumerate() {
-        let dir = base.join(format!("kill-{i:02}"));
+    let numbered: Vec<(usize, &str)> = instants
+        .iter()
+        .map(|&(label, which)| (nth_point(points, label, which), label))
+        .collect();
+    kill_at_each(name, cold, &numbered);
+}
+
+/// [`kill_and_resume`] at kill points given by number (1-based), each with the label
+/// it must carry.
+fn kill_at_each(name: &str, cold: bool, points: &[(usize, &str)]) {
+    let reference = reference();
+    let base = scratch(name);
+    for (i, &(n, label)) in points.iter().enumerate() {
+        let dir = base.join(format!("kill-{i:03}"));
         std::fs::create_dir_all(&dir).unwrap();
-        let cache = if *cache == "cold" {
-            cold_cache(&i.to_string())
+        let cache = if cold {
+            base.join(format!("cache-{i:03}"))
         } else {
-            warm_cache.clone()
+            reference.cache.clone()
         };
-        let args = args_for(&dir, &cache);
-        let line = kill_at(&strs(&args), *n);
+        let args = config_and_cache(&smoke_config(&dir, ""), &cache);
+        let line = kill_at(&strs(&args), n);
         println!("killed at {line}");
-        seen.insert(
-            line.split_once(' ')
-                .unwrap()
-                .1
-                .split_once(' ')
-                .unwrap()
-                .1
-                .to_string(),
+        assert!(
+            line.contains(label),
+            "asked for '{label}', killed at {line}"
         );
         let mut resume = args.clone();
         resume.push("--resume".into());
@@ -625,23 +638,86 @@ fn a_run_killed_at_any_of_many_instants_resumes_to_the_uninterrupted_result() {
         ok(&out);
         assert_eq!(
             outcome(&last_json(&out), &dir.join("models/smoke")),
-            expected,
+            reference.expected,
             "killed at {line}"
         );
         check_logs(&dir.join("runs/smoke"), 3);
+        std::fs::remove_dir_all(&dir).ok();
     }
-    assert!(
-        seen.len() >= 10,
-        "only {} distinct instants: {seen:?}",
-        seen.len()
-    );
     std::fs::remove_dir_all(&base).ok();
+}
+
+#[test]
+fn a_run_killed_in_ddps_first_iteration_resumes_to_the_uninterrupted_result() {
+    kill_and_resume("kill-ddp-first", true, &[("DDP iteration", 0.0)]);
+}
+
+#[test]
+fn a_run_killed_in_ddps_last_iteration_resumes_to_the_uninterrupted_result() {
+    kill_and_resume("kill-ddp-last", true, &[("DDP iteration", 1.0)]);
+}
+
+#[test]
+fn a_run_killed_during_its_initialization_resumes_to_the_uninterrupted_result() {
+    kill_and_resume(
+        "kill-init",
+        false,
+        &[
+            ("supervised", 0.5),
+            ("write init.bpk: before the rename", 0.0),
+            ("write policy.json: renamed", 0.0),
+            ("evaluate on the validation terrains", 0.0),
+            ("write state.json: before the rename", 0.0),
+            ("write state.json: renamed", 0.0),
+            ("sampling", 0.1),
+        ],
+    );
+}
+
+#[test]
+fn a_run_killed_during_its_iterations_resumes_to_the_uninterrupted_result() {
+    kill_and_resume(
+        "kill-iterations",
+        false,
+        &[
+            ("optimize Φ", 0.5),
+            ("write iter-002.bpk: renamed", 0.0),
+            ("sampling", 0.7),
+            ("write best.bpk: before the rename", 0.6),
+            ("metrics.jsonl appended", 0.5),
+            ("write state.json: renamed", 1.0),
+            ("evaluate on the test terrains", 1.0),
+            ("write result.json: before the rename", 0.0),
+        ],
+    );
+}
+
+/// Every kill point of the run rather than a spread of them: each DDP iteration from
+/// an empty cache, then every later instant with DDP cached. Minutes, not seconds, so
+/// not in the default run: `cargo test --release --test train -- --ignored`.
+#[test]
+#[ignore]
+fn a_run_killed_at_every_instant_resumes_to_the_uninterrupted_result() {
+    let reference = reference();
+    let ddp: Vec<(usize, &str)> = (0..reference.cold_points.len())
+        .filter(|&i| reference.cold_points[i].contains("DDP iteration"))
+        .map(|i| (i + 1, "DDP iteration"))
+        .collect();
+    kill_at_each("kill-every-ddp", true, &ddp);
+    let every: Vec<(usize, &str)> = reference
+        .warm_points
+        .iter()
+        .enumerate()
+        .map(|(i, label)| (i + 1, label.as_str()))
+        .collect();
+    kill_at_each("kill-every", false, &every);
 }
 
 #[test]
 fn adaptive_guiding_samples_join_the_mixture_and_a_killed_run_resumes_to_the_same_result() {
     let base = scratch("adaptive");
-    let cache = base.join("cache");
+    // DDP's first distribution from the shared cache; the adaptive steps run anyway.
+    let cache = reference().cache.clone();
     let args_for = |dir: &Path| -> Vec<String> {
         std::fs::create_dir_all(dir).unwrap();
         let config = smoke_config(dir, "");
@@ -814,10 +890,7 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
     let text = std::fs::read_to_string(root().join("experiments/smoke.toml"))
         .unwrap()
         .replace("[gps]\n", "[gps]\nadaptive_guiding = true\n")
-        .replace(
-            "[ddp.solver]",
-            "[ddp]\nbase = \"linearized\"\n\n[ddp.solver]",
-        );
+        .replace("[ddp]\n", "[ddp]\nbase = \"linearized\"\n");
     std::fs::write(&path, text).unwrap();
     fails_with(&train(&["--config", path.to_str().unwrap()]), "ddp.base");
     // A recurrent net cannot be fitted on independent time steps.

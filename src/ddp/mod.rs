@@ -7,6 +7,32 @@
 //! runs the backward pass (Q-function expansions, gains `k_t`, `K_t`) with a
 //! Levenberg–Marquardt term keeping `Q_uu` negative definite, and a forward pass with a
 //! backtracking line search on the step `α` of `u = û + α k + K (x − x̂)`.
+//!
+//! # From a demonstration to guiding samples
+//!
+//! ```sh
+//! cargo run --release --bin ddp -- --terrain train-00 --samples 80 --render runs/ddp.png
+//! ```
+//!
+//! starts from the noise-free SIMBICON demonstration on a terrain, runs DDP
+//! ([`biped::optimize`], the biped as a [`Problem`]), builds the Gaussian
+//! trajectory distribution ([`LinearGaussian`])
+//!
+//! ```text
+//! p(u_t | x_{1:t}) = N(S(x_{1:t}) + û_t + K_t (x_t − x̂_t), Σ_t),   Σ_t = T·(−Q_uu)⁻¹
+//! ```
+//!
+//! where S is SIMBICON's torque with its state machine switching on the trajectory itself
+//! and T the temperature (`ddp.temperature`), draws guiding samples from it under motor
+//! noise, and prints a JSON summary (`demo_return`, `ddp_return`, `iterations`,
+//! `sample_success_rate`, `base`, …). Distributions are cached under `runs/cache/ddp/`
+//! ([`cache`]), keyed by the terrain, the gait, the simulator, reward and DDP settings and
+//! the algorithm's version; `--no-cache` recomputes.
+//!
+//! The solver is checked against a linear-quadratic problem solved as one dense linear
+//! system (actions and gains within 1e-8 after one iteration) and a pendulum swing-up
+//! (monotone return, finite-difference Jacobians equal to the analytic ones); `log p` is
+//! checked against the Gaussian density written out by hand.
 
 pub mod biped;
 pub mod cache;

@@ -4,12 +4,30 @@
 //! opens its logs they are rewritten from the state and hold every committed step
 //! exactly once, whatever instant the previous process was killed at.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
 use tensorboard_rs::summary_writer::FileWriter;
 
-use super::run_state::Metrics;
+/// The numbers logged at one step (TensorBoard's scalars and one line of
+/// `metrics.jsonl`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Metrics {
+    pub step: usize,
+    pub values: BTreeMap<String, f64>,
+}
+
+impl Metrics {
+    pub fn new(step: usize, values: &[(&str, f64)]) -> Self {
+        Self {
+            step,
+            values: values.iter().map(|(k, v)| ((*k).to_string(), *v)).collect(),
+        }
+    }
+}
 
 /// TensorBoard event file plus a plain JSON-lines record of the same numbers.
 pub struct Logger {

@@ -10,6 +10,58 @@
 //!
 //! computed in log space (cumulative sums and log-sum-exp), normalized within each
 //! terrain and summed over terrains. `Z_t` has no `1/m`: that changes Φ by a constant.
+//!
+//! # What is tested
+//!
+//! Φ here: cumulative log-ratios `Σ_{s≤t} log π − log q(ζ_{1:t})`,
+//! weights normalized per time step within each terrain by log-sum-exp, the `w_r log Z_t`
+//! regularizer, and the same sum without it as the estimate that compares policies.
+//! Tests check it against independent truths: weights sum to one at every step and
+//! terrain; a constant added to every `log q` leaves the estimate unchanged and shifts Φ
+//! by exactly `−w_r·T·terrains·c` (`Z_t` has no `1/m` and the regularizer is `log Z_t`,
+//! so Φ itself is unchanged only up to that θ-independent constant); one sample per
+//! terrain and `w_r = 0` give the plain sum of rewards; autodiff gradients of Φ and of
+//! the supervised loss match central differences in f64 to 1e-5 for all six nets with
+//! both unit types, the recurrent ones through 50 steps; the supervised loss equals the
+//! Gaussian density written out by hand; ndarray and flex agree to 1e-4; LBFGS fits a
+//! deep 50 student to a known deep 50 teacher's noisy actions (loss 4.21 against the
+//! teacher's own 4.37).
+//!
+//! # Choices the paper leaves open, and the reasons
+//!
+//! - **The policy's noise is held fixed while Φ is optimized**: at `gps.policy_std`
+//!   (10 N·m on every joint in the configs, which also draw the on-policy samples with
+//!   it) or, without that key, at the value the supervised fit gave it. With a learned noise Φ is unbounded: `log Z_t` grows
+//!   without limit as σ → 0 around any single sample the network can match, and LBFGS
+//!   found exactly that (Φ → +3·10⁸ on the smoke run).
+//! - **The guiding samples are SIMBICON's own torques plus DDP's offsets and noise**
+//!   (`ddp.base = "demonstrator"`, see [`crate::ddp::biped`]): the distribution's mean is SIMBICON with its
+//!   state machine, not a time-indexed linear law, so its density is computed by
+//!   replaying SIMBICON along each sample. DDP finds no robust improvement on top of it,
+//!   and the configs widen its noise (temperature 10⁻²).
+//! - **Policy input 29** (the lowest sole's height above the ground below it) is terrain
+//!   information beyond the paper's list (state without horizontal position, height above
+//!   the ground, velocities, contacts, segment positions relative to the trunk). It made no
+//!   difference on deep 50's validation terrains (`experiments/results/README.md`,
+//!   ablations), so the configs hide it (`ignored_features = [29]`: its standardized
+//!   input held at 0); `experiments/ablations/deep50-with-feature-29.toml` shows it again.
+//!   The runs before this change, `models/reference/deep50-paper/` among them, saw it.
+//! - **DAgger, as an option** (`<net>-dagger.toml`, Ross et al. 2011): before the guiding
+//!   samples came from SIMBICON itself, a deep 50 net fitted to them walked 14–16% of its
+//!   training trials and GPS from there never recovered; SIMBICON can be asked for
+//!   its torque in any state, so the network's own trials are relabeled and added, round
+//!   after round. The guiding samples themselves, Φ and Algorithm 1 are unchanged.
+//! - **θ* is sampled too**: once before the first iteration and after every rejection
+//!   (Algorithm 1's optional resampling). Otherwise θ* is judged only on off-policy DDP
+//!   samples, which flatter it, while each candidate is judged on its own.
+//! - **Torques are penalized as commanded**, before the motors' limits, as in the paper's
+//!   reward; a fallen policy that commands 10⁴ N·m scores accordingly. (Saturating the
+//!   policy's output instead makes `log q` of the saturated samples meaningless, and Φ
+//!   exploited that too.)
+//! - The gradient is computed on column chunks of the batch in parallel threads (exact
+//!   chain rule, tested against the whole-batch gradient to 1e-9), each chunk on its own
+//!   copy of the network: concurrent backward passes over shared graph nodes race in
+//!   Burn's autodiff.
 
 use std::ops::Range;
 

@@ -9,8 +9,48 @@
 //! repeats the step and rewrites the logs from the state, so they hold every step once.
 //! `best.bpk` is a copy of θ* for users, refreshed after each state; a resume never
 //! reads it.
+//!
+//! # The run directory
+//!
+//! `runs/<name>/` holds the TensorBoard event file and `metrics.jsonl` (the
+//! same numbers as JSON lines): per iteration `gps/phi`, `gps/estimated_return`,
+//! `gps/best_estimated_return`, `gps/wr`, `gps/accepted`, `gps/samples`,
+//! `gps/on_policy_success`, `eval/train_success`, `eval/val_success`,
+//! `eval/test_success`, `init/supervised_loss`, and seconds per phase
+//! (`time/ddp_seconds`, `time/init_seconds`, `time/optimize_seconds`,
+//! `time/sample_seconds`, `time/eval_seconds`). `models/<name>/` holds `policy.json` (the
+//! network's config, normalization, and the run's name, seed and training terrains),
+//! Burn records (`.bpk`) of the initialization and of every iteration's policy,
+//! `state.json`, `best.bpk` (a copy of θ*) and, when the run ends, `result.json` (the
+//! final JSON).
+//!
+//! # Resume is safe at any instant
+//!
+//! Every file is written to a temporary name and
+//! renamed. Checkpoints are written once, before anything names them, and never change;
+//! `state.json`, written last and atomically after every step (the initialization, θ⁰'s
+//! samples, each iteration), is the run: it names the checkpoint that holds θ*, every
+//! sampled policy with the seed of its samples, the history and every logged number.
+//! `--resume` reads it, rebuilds the sample set by replaying every sampled policy's
+//! rollouts from its checkpoint and seed (rapier is deterministic), repeats the step the
+//! kill interrupted, and rewrites `metrics.jsonl` and the event file from the state, so
+//! they hold every step exactly once (θ*'s pictures in TensorBoard's Images are drawn again
+//! from the checkpoints each step's log names); `best.bpk` is never read back. It compares the
+//! whole config with the run's and refuses any difference, naming the keys and both
+//! values (`gps.wr_initial (1.0 → 2.0)`), except `gps.iterations`, which may grow to
+//! extend a run; a refusal changes no file. A run that never committed its first state
+//! starts over under `--resume`; an existing run is never overwritten without it.
+//! `tests/train.rs` kills a smoke run with SIGKILL at 17 instants spread over the whole
+//! run — two inside DDP, the supervised fit, each file write before and after its
+//! rename (`init.bpk`, `policy.json`, `state.json`, `iter-002.bpk`, `best.bpk`,
+//! `result.json`), the evaluations, sampling, the optimization of Φ, a log append —
+//! using a test-only hook (`GPS_BIPED_KILL_AT=N` stops the process at its N-th kill
+//! point, `GPS_BIPED_KILL_POINTS=list` lists them), resumes each, and checks that the
+//! final JSON, `result.json`, and the whole per-iteration history, sampled policies and
+//! logged numbers equal an uninterrupted run's, with one event file and one
+//! `metrics.jsonl` line per step. `cargo test --release --test train -- --ignored` kills
+//! it at every one of its instants instead.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail, ensure};
@@ -18,6 +58,7 @@ use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 
 use super::config::TrainConfig;
+use super::logger::Metrics;
 use crate::policy::Policy;
 
 /// The run's state, in its model directory.
@@ -64,24 +105,6 @@ pub struct IterationLog {
     pub adaptive_guiding_success: Option<f64>,
     #[serde(default)]
     pub adaptive_seconds: f64,
-}
-
-/// The numbers logged at one step (TensorBoard's scalars and one line of
-/// `metrics.jsonl`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Metrics {
-    pub step: usize,
-    pub values: BTreeMap<String, f64>,
-}
-
-impl Metrics {
-    pub fn new(step: usize, values: &[(&str, f64)]) -> Self {
-        Self {
-            step,
-            values: values.iter().map(|(k, v)| ((*k).to_string(), *v)).collect(),
-        }
-    }
 }
 
 /// A source of samples in the set, in the order it joined: a policy's on-policy

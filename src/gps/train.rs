@@ -6,6 +6,61 @@
 //!
 //! Every step ends in one commit of the run state ([`super::run_state`]), so a run
 //! killed at any instant resumes to the same result; the logs follow the commits.
+//!
+//! # Algorithm 1, step by step
+//!
+//! 1. on each training terrain, DDP from the SIMBICON demonstration (from the cache in
+//!    `runs/cache/ddp/` when present) and 80 guiding samples;
+//! 2. input and output statistics from those samples (fixed, saved with the model), and
+//!    supervised initialization: maximum likelihood of the sampled actions (of the
+//!    samples that walked), then, if the config asks, DAgger rounds: the network drives
+//!    20 trials per terrain, SIMBICON says what it would have done in every state the
+//!    network reached, and the network is refitted to the samples plus every correction;
+//! 3. 10 on-policy samples per terrain from the initial policy;
+//! 4. K iterations: optimize Φ over the working set from θ* (LBFGS for softplus nets,
+//!    gradient descent with a backtracking line search for ReLU nets, as the config
+//!    says), 10 on-policy samples per
+//!    terrain from the new policy, which joins the sampling mixture (log q recomputed for
+//!    every sample), then θ_k against θ* by Φ without the regularizer on every sample:
+//!    accept and divide w_r by 10, or reject, multiply w_r by 10 and draw 10 samples per
+//!    terrain from θ*;
+//!    Optionally (`gps.adaptive_guiding = true`, GPS 2013's adaptive guiding samples),
+//!    right after θ_k's samples: DDP again on every terrain from its latest distribution
+//!    (`gps.adaptive_ddp_iterations`, default 3), its reward now `r + λ log π_θk`
+//!    (`gps.adaptive_weight` λ, default 1; the policy's memory frozen per step as
+//!    SIMBICON's machine is), the new distributions saved under
+//!    `models/<name>/guiding-KKK/` before the state names them, and
+//!    `gps.adaptive_samples` (10) samples per terrain from them, which join the mixture
+//!    q as one more source ([`super::sampling`], [`crate::ddp::biped::adapt`]).
+//!    `ddp --toward <policy.bpk> --weight λ` runs that step on one terrain;
+//! 5. the best θ*, evaluated by the paper's protocol on the training, validation and
+//!    test terrains (after every iteration too).
+//!
+//! # What `train` prints
+//!
+//! It prints one line per iteration and ends with, as its last line, JSON with `run`,
+//! `architecture`, `train_terrains`, `iterations`, `train_success`, `val_success`, `test_success`,
+//! `initial_estimate` and `final_estimate` (estimated returns per terrain of the
+//! supervised initialization and of the result, on the final sample set), `seconds`,
+//! `checkpoint` and `logdir`. Progress bars (DDP, sampling, each optimization) show when
+//! standard output is a terminal.
+//!
+//! # Commands
+//!
+//! ```sh
+//! cargo run --release --bin train -- --config deep50.toml                  # the paper's deep 50 net and recipe, 10 terrains
+//! cargo run --release --bin train -- --config deep50-dagger.toml           # the same with DAgger rounds (SIMBICON as an interactive expert)
+//! cargo run --release --bin train -- --config rnn20 --train-terrains 5     # overrides: --train-terrains --iterations --device --seed --out
+//! cargo run --release --bin train -- --config deep50 --describe            # the network and its parameter counts, as JSON
+//! cargo run --release --bin train -- --config deep50 --resume              # continue an interrupted run
+//! cargo run --release --bin train -- --config deep50 --resume --iterations 15   # extend a finished one
+//! tensorboard --logdir runs                                                # live curves
+//! ```
+//!
+//! `--config` takes a path or the name of a file in `experiments/`. A run writes only
+//! `runs/<name>/` and `models/<name>/` ([`super::run_state`]); the trained models that ship
+//! with the repository live under `models/reference/`, where no config writes (a test
+//! checks it).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -17,7 +72,8 @@ use super::config::TrainConfig;
 use super::init::{Initialization, initialize};
 use super::iteration::{estimate, gps_iteration};
 use super::logger::Logger;
-use super::run_state::{FORMAT, Metrics, RunDir, RunState, checkpoint_name};
+use super::logger::Metrics;
+use super::run_state::{FORMAT, RunDir, RunState, checkpoint_name};
 use super::samples::SampleSet;
 use super::sampling::{add_policy_samples, guiding_set, replay, success_fraction};
 pub use super::setup::{EVAL_SEED, TrainOptions};

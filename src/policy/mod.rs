@@ -3,6 +3,32 @@
 //! ([`PolicyNet`]); fixed input and output statistics ([`Normalization`]) are computed
 //! from the training samples and saved beside it; [`inference`] evaluates a copy of the
 //! weights with plain nalgebra inside the simulator.
+//!
+//! # The networks and their sizes
+//!
+//! Parameter counts (`train --config <net> --describe` prints them):
+//!
+//! | net | weights and biases | + noise model | paper |
+//! |---|---|---|---|
+//! | shallow 50 | 1856 | 1862 | 1880 |
+//! | shallow 100 | 3706 | 3712 | 3730 |
+//! | deep 20 | 1166 | 1172 | 1190 |
+//! | deep 50 | 4406 | 4412 | 4430 |
+//! | recurrent 20 (with learned h₀) | 1166 | 1172 | 1190 |
+//! | recurrent 50 (with learned h₀) | 4406 | 4412 | 4430 |
+//!
+//! Our output noise is a learned log standard deviation per torque: 6 parameters. The
+//! paper's counts are all exactly 24 above the weights and biases; which 24 it added is
+//! not stated (a full 6×6 covariance factor has 21, diagonal mean and std offsets 12).
+//!
+//! Each net's input is standardized (means and deviations of the guiding samples'
+//! features) and its output is in standardized torque units; `log π` in N·m adds the
+//! Jacobian of that scaling. Softplus units are computed as `log σ(z) = −softplus(−z)`,
+//! Burn's fused operation: a softplus unit with its input and output negated, which the
+//! neighbouring weights absorb exactly, so the function class and parameter count are
+//! the same; Burn's own `softplus` is seven tensor passes in the hottest loop. Rollouts
+//! evaluate a copy of the weights in nalgebra ([`inference`]), tested against the
+//! Burn module to 1e-4.
 
 pub mod inference;
 pub mod matmul;

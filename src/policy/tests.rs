@@ -230,6 +230,7 @@ fn log_likelihood_is_the_gaussian_density_written_out() {
     );
 }
 
+#[cfg(feature = "ndarray")]
 #[test]
 fn ndarray_and_flex_give_the_same_loss() {
     let flex = Device::flex();

@@ -1,0 +1,249 @@
+//! From a terrain to guiding samples: DDP's settings (what the cache is keyed on), DDP
+//! from the demonstration or from an earlier distribution toward a policy, the cache,
+//! and the samples.
+
+use std::sync::Arc;
+
+use anyhow::Result;
+use rayon::prelude::*;
+
+use crate::biped::ACTION_DIM;
+use crate::ddp::{Feedback, Matrix, Problem, Vector};
+use crate::rollout::RolloutConfig;
+use crate::seeds;
+use crate::simbicon::Simbicon;
+use crate::simulator::SimConfig;
+use crate::task::RewardConfig;
+use crate::terrain::Terrain;
+
+use super::base::BaseLaw;
+use super::prior::{ActionPrior, PolicyPrior};
+use super::problem::{BipedProblem, DynamicsModel};
+
+/// Bumped whenever the code that computes a distribution changes, so cached
+/// distributions from older code are never reused.
+pub const ALGORITHM_VERSION: u32 = 10;
+
+/// Everything that determines a terrain's distribution besides the terrain, the gait
+/// and the simulator: what the cache is keyed on, with them.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DdpSettings {
+    pub solver: crate::ddp::DdpConfig,
+    /// Covariance multiplier: Σ = T · (−Q_uu)⁻¹.
+    pub temperature: f64,
+    /// Finite-difference steps. Steps this coarse average over contact switches,
+    /// which finer ones turn into huge, misleading derivatives.
+    pub eps_state: f64,
+    pub eps_action: f64,
+    /// Noisy trials scoring each line-search candidate.
+    pub robust_trials: usize,
+    pub dynamics: DynamicsModel,
+    /// What the offsets are added to.
+    pub base: BaseLaw,
+}
+
+impl Default for DdpSettings {
+    fn default() -> Self {
+        Self {
+            solver: crate::ddp::DdpConfig::default(),
+            temperature: 1e-3,
+            eps_state: 1e-2,
+            eps_action: 5.0,
+            robust_trials: 32,
+            dynamics: DynamicsModel::FiniteDifferences,
+            base: BaseLaw::Demonstrator,
+        }
+    }
+}
+
+/// The result of DDP on one terrain.
+pub struct Optimized {
+    pub dist: crate::ddp::LinearGaussian,
+    /// The return DDP started from: the demonstration's (or, adapting, the old law's).
+    pub demo_return: f64,
+    pub history: Vec<crate::ddp::Iteration>,
+}
+
+/// Runs DDP from the SIMBICON demonstration on `terrain` and returns the trajectory
+/// distribution over torques.
+pub fn optimize(
+    terrain: &Arc<Terrain>,
+    gait: crate::simbicon::Gait,
+    sim: SimConfig,
+    reward: RewardConfig,
+    horizon: usize,
+    settings: &DdpSettings,
+    report: impl FnMut(&crate::ddp::Iteration),
+) -> Result<Optimized> {
+    let mut problem =
+        BipedProblem::new(terrain.clone(), sim, reward, horizon).with_settings(settings);
+    let demo = problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
+    let demo_return = demo.total_reward();
+    let solution = crate::ddp::solve(&problem, demo, &settings.solver, report)?;
+    let dist = problem.distribution(&solution, settings.temperature)?;
+    Ok(Optimized {
+        dist,
+        demo_return,
+        history: solution.history,
+    })
+}
+
+/// DDP again from `dist`'s law (on `terrain`, with the problem `dist` was made with),
+/// its reward now `r(x, u) + λ log π(u | x)` for `prior`: the adaptive guiding
+/// distribution of GPS 2013, which moves toward trajectories the policy can follow
+/// (without a prior: plain DDP continued from `dist`). Only a distribution on top of
+/// SIMBICON itself can be adapted: the linearized base's is stored in torques.
+#[allow(clippy::too_many_arguments)]
+pub fn adapt(
+    dist: &crate::ddp::LinearGaussian,
+    terrain: &Arc<Terrain>,
+    gait: crate::simbicon::Gait,
+    sim: SimConfig,
+    reward: RewardConfig,
+    settings: &DdpSettings,
+    prior: Option<PolicyPrior>,
+    report: impl FnMut(&crate::ddp::Iteration),
+) -> Result<Optimized> {
+    anyhow::ensure!(
+        settings.base == BaseLaw::Demonstrator,
+        "adaptive guiding needs DDP's offsets on SIMBICON itself (ddp.base = \"demonstrator\")"
+    );
+    anyhow::ensure!(
+        dist.demonstrator == Some(gait),
+        "the distribution to adapt was not made on top of this SIMBICON gait"
+    );
+    let horizon = dist.horizon();
+    let mut problem =
+        BipedProblem::new(terrain.clone(), sim, reward, horizon).with_settings(settings);
+    problem.demonstration(Simbicon::new(gait, terrain.clone()))?;
+    problem.prior = prior;
+    let states: Vec<Vector> = dist
+        .states
+        .iter()
+        .map(|x| Vector::from_column_slice(x))
+        .collect();
+    let actions: Vec<Vector> = dist
+        .actions
+        .iter()
+        .map(|u| Vector::from_column_slice(u))
+        .collect();
+    let gains: Vec<Matrix> = (0..horizon).map(|t| dist.gain(t)).collect();
+    let zeros_k = vec![Vector::zeros(ACTION_DIM); horizon];
+    let start = problem.rollout(&Feedback {
+        states: &states,
+        actions: &actions,
+        k: &zeros_k,
+        gains: &gains,
+        alpha: 0.0,
+    })?;
+    let start_return = start.total_reward();
+    let solution = crate::ddp::solve_from(&problem, start, gains, &settings.solver, report)?;
+    let dist = problem.distribution(&solution, settings.temperature)?;
+    Ok(Optimized {
+        dist,
+        demo_return: start_return,
+        history: solution.history,
+    })
+}
+
+/// A terrain's distribution from the cache in `cache_dir` when it holds one for these
+/// exact inputs, else from [`optimize`] (then cached). Returns the distribution, the
+/// demonstration's return when DDP ran, and whether it came from the cache.
+pub fn cached_distribution(
+    terrain: &Arc<Terrain>,
+    gait: crate::simbicon::Gait,
+    sim: SimConfig,
+    rollout: &RolloutConfig,
+    settings: &DdpSettings,
+    cache_dir: &std::path::Path,
+    report: impl FnMut(&crate::ddp::Iteration),
+) -> Result<(crate::ddp::LinearGaussian, Option<f64>, bool)> {
+    let key = (
+        ALGORITHM_VERSION,
+        terrain.as_ref(),
+        &gait,
+        &sim,
+        &rollout.reward,
+        rollout.steps,
+        settings,
+    );
+    let mut demo_return = None;
+    let (dist, cached) = crate::ddp::cache::get_or_compute(cache_dir, &terrain.name, &key, || {
+        let result = optimize(
+            terrain,
+            gait,
+            sim,
+            rollout.reward,
+            rollout.steps,
+            settings,
+            report,
+        )?;
+        demo_return = Some(result.demo_return);
+        Ok(result.dist)
+    })?;
+    Ok((dist, demo_return, cached))
+}
+
+/// Draws guiding samples from a distribution under motor noise, in parallel; sample
+/// `k` is trial `k` of `stream` (its motor noise and the distribution's draws).
+pub fn guiding_samples(
+    dist: &crate::ddp::LinearGaussian,
+    terrain: &Arc<Terrain>,
+    sim: &SimConfig,
+    rollout: &RolloutConfig,
+    count: usize,
+    stream: u64,
+) -> Result<Vec<crate::rollout::Trajectory>> {
+    (0..count)
+        .into_par_iter()
+        .map(|k| {
+            let seed = seeds::trial(stream, &terrain.name, k);
+            let mut controller = crate::ddp::LinearGaussianController::new(
+                dist,
+                terrain,
+                true,
+                seeds::controller(seed),
+            );
+            crate::rollout::run_trial(terrain, sim, &mut controller, rollout, seed)
+        })
+        .collect()
+}
+
+/// How far the distribution's expected trajectory is from what `policy` would do
+/// along it: the mean `|u_t − μ(x_t)|`, N·m per joint and step.
+pub fn policy_distance(
+    dist: &crate::ddp::LinearGaussian,
+    terrain: &Arc<Terrain>,
+    sim: &SimConfig,
+    rollout: &RolloutConfig,
+    policy: &dyn ActionPrior,
+) -> Result<f64> {
+    let mean = mean_trajectory(dist, terrain, sim, rollout)?;
+    let mut memory = policy.initial_memory();
+    let sum: f64 = mean
+        .features
+        .iter()
+        .zip(&mean.actions)
+        .map(|(f, u)| {
+            let mu = policy.mean(f, &mut memory);
+            (0..ACTION_DIM).map(|k| (u[k] - mu[k]).abs()).sum::<f64>()
+        })
+        .sum();
+    Ok(sum / (mean.actions.len() * ACTION_DIM).max(1) as f64)
+}
+
+/// The distribution's mean played without any noise: its expected trajectory.
+pub fn mean_trajectory(
+    dist: &crate::ddp::LinearGaussian,
+    terrain: &Arc<Terrain>,
+    sim: &SimConfig,
+    rollout: &RolloutConfig,
+) -> Result<crate::rollout::Trajectory> {
+    let quiet = SimConfig {
+        motor_noise: 0.0,
+        ..*sim
+    };
+    let mut controller = crate::ddp::LinearGaussianController::new(dist, terrain, false, 0);
+    crate::rollout::run_trial(terrain, &quiet, &mut controller, rollout, 0)
+}

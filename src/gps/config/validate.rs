@@ -1,0 +1,138 @@
+//! Every value of a config checked before any work starts, each error naming its key.
+
+use anyhow::{Context, Result, bail, ensure};
+
+use super::{Recipe, TrainConfig};
+use crate::gps::optimizer::Method;
+use crate::policy::Activation;
+
+impl TrainConfig {
+    pub fn validate(&self) -> Result<()> {
+        for (i, &k) in self.ignored_features.iter().enumerate() {
+            ensure!(
+                k < crate::task::FEATURE_DIM,
+                "ignored_features: {k} is not a feature index (0 to {})",
+                crate::task::FEATURE_DIM - 1
+            );
+            ensure!(
+                !self.ignored_features[..i].contains(&k),
+                "ignored_features lists {k} twice"
+            );
+        }
+        ensure!(
+            !self.name.is_empty()
+                && self
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+                && !self.name.starts_with('.'),
+            "name must be non-empty and use only letters, digits, '-', '_' and '.', got '{}'",
+            self.name
+        );
+        ensure!(
+            self.name != "reference",
+            "the run name 'reference' is reserved: models/reference/ holds the trained models that ship with the repository"
+        );
+        self.policy.validate().context("in [policy]")?;
+        self.train_terrains.names()?;
+        ensure!(!self.val_terrains.is_empty(), "val_terrains is empty");
+        ensure!(!self.test_terrains.is_empty(), "test_terrains is empty");
+        self.optimizer.validate().context("in [optimizer]")?;
+        self.init_optimizer
+            .validate()
+            .context("in [init_optimizer]")?;
+        self.dagger.validate()?;
+        match (self.initialization, self.dagger.rounds) {
+            (Some(Recipe::Paper), r) if r > 0 => bail!(
+                "initialization = \"paper\" has no DAgger rounds, but [dagger] sets rounds = {r} (use initialization = \"dagger\", or rounds = 0)"
+            ),
+            (Some(Recipe::Dagger), 0) => {
+                bail!("initialization = \"dagger\" needs [dagger] rounds of at least 1")
+            }
+            _ => {}
+        }
+        ensure!(
+            self.gps.policy_std.is_none_or(|s| s.is_finite() && s > 0.0),
+            "gps.policy_std must be a positive number of N·m"
+        );
+        ensure!(
+            self.dagger.rounds == 0
+                || self.dagger.optimizer.minibatch_steps == 0
+                || self.policy.architecture != crate::policy::Architecture::Recurrent,
+            "in [dagger.optimizer]: minibatch_steps splits trajectories into independent \
+             steps, which a recurrent net cannot use (set minibatch_steps = 0 and minibatch)"
+        );
+        ensure!(
+            self.init_optimizer.minibatch_steps == 0
+                || self.policy.architecture != crate::policy::Architecture::Recurrent,
+            "in [init_optimizer]: minibatch_steps splits trajectories into independent steps, \
+             which a recurrent net cannot use (use minibatch, whole trajectories)"
+        );
+        let g = &self.gps;
+        ensure!(
+            g.guiding_samples >= 2,
+            "gps.guiding_samples must be at least 2"
+        );
+        ensure!(
+            g.on_policy_samples >= 1,
+            "gps.on_policy_samples must be at least 1"
+        );
+        for (key, v) in [
+            ("gps.wr_initial", g.wr_initial),
+            ("gps.wr_min", g.wr_min),
+            ("gps.wr_max", g.wr_max),
+        ] {
+            ensure!(
+                v.is_finite() && v >= 0.0,
+                "{key} must be finite and non-negative"
+            );
+        }
+        ensure!(
+            g.wr_min <= g.wr_initial && g.wr_initial <= g.wr_max,
+            "gps.wr_initial must lie between gps.wr_min and gps.wr_max"
+        );
+        ensure!(
+            g.wr_decrease > 0.0 && g.wr_decrease <= 1.0,
+            "gps.wr_decrease must be in (0, 1]"
+        );
+        ensure!(g.wr_increase >= 1.0, "gps.wr_increase must be at least 1");
+        ensure!(
+            g.working_set == 0 || g.working_set >= 2,
+            "gps.working_set must be 0 (all) or at least 2"
+        );
+        if g.adaptive_guiding {
+            ensure!(
+                g.adaptive_weight > 0.0 && g.adaptive_weight.is_finite(),
+                "gps.adaptive_weight must be positive"
+            );
+            ensure!(
+                g.adaptive_ddp_iterations >= 1,
+                "gps.adaptive_ddp_iterations must be at least 1"
+            );
+            ensure!(
+                g.adaptive_samples >= 1,
+                "gps.adaptive_samples must be at least 1"
+            );
+            ensure!(
+                self.ddp.base == crate::ddp::biped::BaseLaw::Demonstrator,
+                "gps.adaptive_guiding needs ddp.base = \"demonstrator\" (a linearized base's distribution is stored in torques and cannot be adapted)"
+            );
+        }
+        ensure!(
+            (1..=100_000).contains(&self.steps),
+            "steps must be between 1 and 100000"
+        );
+        ensure!(
+            self.motor_noise.is_finite() && self.motor_noise >= 0.0,
+            "motor_noise must be finite and non-negative"
+        );
+        self.ddp.solver.validate().context("in [ddp.solver]")?;
+        ensure!(self.eval_trials >= 1, "eval_trials must be at least 1");
+        if self.policy.activation == Activation::Relu && self.optimizer.method == Method::Lbfgs {
+            eprintln!(
+                "note: the paper found LBFGS struggles with ReLU units; it used gradient descent"
+            );
+        }
+        Ok(())
+    }
+}
