@@ -3,14 +3,26 @@
 
 use std::process::ExitCode;
 
-/// Lets a closed standard output end the program as the shell expects (`grid list |
+/// Lets a closed standard output end a short command as the shell expects (`eval |
 /// head`): Rust ignores SIGPIPE, so `println!` would panic on the closed pipe instead.
+/// The long-running commands (`train`, `grid`) keep ignoring it and print with
+/// [`say!`](crate::say), which drops what a closed pipe cannot take.
 pub fn exit_quietly_on_closed_pipe() {
     // SAFETY: restoring a signal's default disposition at the start of `main`, before
     // any thread is spawned.
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+}
+
+/// `println!` that drops the line when standard output is gone (`train | head`), so a
+/// closed pipe never ends a long run: its work is in its files, not its output.
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
 }
 
 /// Turns a command's result into its exit status, printing the error if any.
@@ -74,6 +86,26 @@ impl RenderArgs {
             anyhow::ensure!(
                 self.render_speed.is_finite() && self.render_speed > 0.0,
                 "--render-speed must be positive"
+            );
+        }
+        Ok(())
+    }
+
+    /// Refuses an animation's `--render-terrain` that is not among the terrains to be
+    /// evaluated, before they are.
+    pub fn check_terrain(
+        &self,
+        terrains: &[std::sync::Arc<crate::terrain::Terrain>],
+    ) -> anyhow::Result<()> {
+        if let (Some(_), Some(name)) = (&self.render, &self.render_terrain) {
+            anyhow::ensure!(
+                terrains.iter().any(|t| &t.name == name),
+                "--render-terrain {name} is not among the evaluated terrains ({})",
+                terrains
+                    .iter()
+                    .map(|t| t.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             );
         }
         Ok(())

@@ -26,6 +26,18 @@ use crate::simulator::SimConfig;
 use crate::task::Failure;
 use crate::terrain::Terrain;
 
+/// The most noisy trials per terrain any command runs (the paper's protocol has 5).
+pub const MAX_TRIALS: usize = 1000;
+
+/// A trial count checked before any work: at least one, at most [`MAX_TRIALS`].
+pub fn check_trials(trials: usize) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1..=MAX_TRIALS).contains(&trials),
+        "trials per terrain must be between 1 and {MAX_TRIALS}, got {trials}"
+    );
+    Ok(())
+}
+
 /// Results on one terrain.
 #[derive(Debug, Clone, Serialize)]
 pub struct TerrainReport {
@@ -158,6 +170,9 @@ where
     C: Controller,
     F: Fn(&Arc<Terrain>) -> C + Sync,
 {
+    check_trials(trials)?;
+    crate::rollout::check_steps(rollout.steps)?;
+    anyhow::ensure!(!terrains.is_empty(), "no terrain to evaluate on");
     let jobs: Vec<(usize, usize)> = (0..terrains.len())
         .flat_map(|t| (0..trials).map(move |k| (t, k)))
         .collect();

@@ -1,10 +1,11 @@
-//! Small file helpers shared by every command that saves work, and the test-only hook
-//! that stops a process at a chosen instant.
+//! Small file helpers shared by every command that saves work: atomic writes, the lock
+//! that keeps one process per run, and the test-only hook that stops a process at a
+//! chosen instant.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 
 /// Writes `bytes` to `path` atomically: a temporary file beside it, then a rename,
 /// so a killed process never leaves a half-written file behind.
@@ -30,6 +31,75 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))?;
     kill_point(&format!("write {}: renamed", file_name.to_string_lossy()));
     Ok(())
+}
+
+/// An exclusive lock held for as long as a process works on a run (or a grid cell): an
+/// `flock` on a lock file, which names the holder's PID. The kernel releases it when
+/// the holder exits or is killed, so a lock left by a killed process never blocks; a
+/// holder that ends normally removes the file.
+pub struct RunLock {
+    _file: std::fs::File,
+    path: PathBuf,
+}
+
+impl RunLock {
+    /// Takes the lock at `path` for `what` (as error messages name it), or fails at once,
+    /// naming the holder's PID, when another process holds it.
+    pub fn take(path: &Path, what: &str) -> Result<Self> {
+        use std::io::Write;
+        use std::os::fd::AsRawFd;
+        use std::os::unix::fs::MetadataExt;
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create directory {}", dir.display()))?;
+        }
+        loop {
+            let file = std::fs::OpenOptions::new()
+                .create(true)
+                .truncate(false)
+                .read(true)
+                .write(true)
+                .open(path)
+                .with_context(|| format!("cannot open the lock file {}", path.display()))?;
+            // SAFETY: flock on a descriptor this process owns.
+            let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+            if rc != 0 {
+                let holder = std::fs::read_to_string(path).unwrap_or_default();
+                let holder = match holder.trim() {
+                    "" => String::new(),
+                    pid => format!(" (PID {pid})"),
+                };
+                bail!(
+                    "{what} is in use by another process{holder}: one process per run (lock {})",
+                    path.display()
+                );
+            }
+            // A holder that just ended may have removed the file we opened: lock the
+            // one at the path now.
+            let same = match (std::fs::metadata(path), file.metadata()) {
+                (Ok(a), Ok(b)) => a.ino() == b.ino() && a.dev() == b.dev(),
+                _ => false,
+            };
+            if !same {
+                continue;
+            }
+            file.set_len(0)
+                .and_then(|()| (&file).write_all(format!("{}\n", std::process::id()).as_bytes()))
+                .with_context(|| format!("cannot write the lock file {}", path.display()))?;
+            return Ok(Self {
+                _file: file,
+                path: path.to_path_buf(),
+            });
+        }
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        // Removed while still held, so no other process can take a lock on a file that
+        // is about to vanish without noticing (`take` checks the path after locking).
+        std::fs::remove_file(&self.path).ok();
+    }
 }
 
 /// Stops the process at its `N`-th kill point, where the environment variable
@@ -58,6 +128,18 @@ pub fn kill_point(label: &str) {
     }
     if at == Some(n) {
         use std::io::Write;
+        // `GPS_BIPED_PAUSE_UNTIL=FILE`: wait there until the file exists, then go on.
+        if let Some(file) = std::env::var_os("GPS_BIPED_PAUSE_UNTIL") {
+            eprintln!(
+                "kill-point {n} {label}: paused until {} exists",
+                Path::new(&file).display()
+            );
+            std::io::stderr().flush().ok();
+            while !Path::new(&file).exists() {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            return;
+        }
         eprintln!("kill-point {n} {label}: stopped, waiting for SIGKILL");
         std::io::stderr().flush().ok();
         loop {

@@ -30,7 +30,8 @@
 //!
 //! Around them: [`seeds`] derives every random stream from (run seed, purpose, index);
 //! [`data`] finds the committed data at run time; [`backend`] picks Burn's device;
-//! [`render`] and [`plot`] draw rollouts and learning curves; [`io`], [`cli`], [`fpu`],
+//! [`render`] and [`plot`] draw rollouts and learning curves, [`tensorboard`] writes
+//! TensorBoard's event files; [`io`], [`cli`], [`fpu`],
 //! [`memory`] and [`usage`] are the small tools every command shares.
 //!
 //! # Example
@@ -76,5 +77,6 @@ pub mod seeds;
 pub mod simbicon;
 pub mod simulator;
 pub mod task;
+pub mod tensorboard;
 pub mod terrain;
 pub mod usage;

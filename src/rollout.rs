@@ -111,6 +111,20 @@ impl Trajectory {
     }
 }
 
+/// The most control steps a trial may have: 100 000 steps are 1000 s, far past the end
+/// of any terrain (a 700-step trial covers about 8.5 m of the 16).
+pub const MAX_STEPS: usize = 100_000;
+
+/// A trial's length checked before any work: at least one step (a trial of none would
+/// count as a success) and at most [`MAX_STEPS`].
+pub fn check_steps(steps: usize) -> Result<()> {
+    anyhow::ensure!(
+        (1..=MAX_STEPS).contains(&steps),
+        "a trial needs between 1 and {MAX_STEPS} control steps, got {steps}"
+    );
+    Ok(())
+}
+
 /// Runs `controller` on `sim` from its current state for `config.steps` steps.
 pub fn rollout(
     sim: &mut Simulator,

@@ -187,7 +187,29 @@ mod tests {
     }
 
     #[test]
-    fn streams_differ_by_run_purpose_and_index_and_repeat_exactly() {
+    fn the_mixers_are_splitmix64_and_fnv1a_and_the_streams_keep_their_values() {
+        // Published values: SplitMix64's first output from state 0, FNV-1a's test vectors.
+        assert_eq!(mix(0, 0), 0xe220_a839_7b1d_cdaf);
+        assert_eq!(fnv1a(""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fnv1a("a"), 0xaf63_dc4c_8601_ec8c);
+        assert_eq!(fnv1a("foobar"), 0x8594_4171_f739_67e8);
+        // The seeds every committed result was drawn with (computed by an independent
+        // implementation of the formulas); a change here changes every run.
+        let s = stream(0, Purpose::GuidingSamples, 0);
+        assert_eq!(s, 0x6239_9cdf_cd32_693f);
+        assert_eq!(
+            stream(3, Purpose::OnPolicySamples, 7),
+            0xdc02_fe5b_f51c_0493
+        );
+        assert_eq!(trial(s, "train-00", 0), 0x985f_5174_9cc6_d2ab);
+        assert_eq!(trial(s, "train-01", 4), 0xfb93_d6ef_cb33_d33e);
+        assert_eq!(controller(trial(s, "train-00", 0)), 0xfced_b777_e8c9_9ced);
+        assert_eq!(evaluation_trial(0, "test-03", 0), 0x75ae_77b6_2d08_9471);
+        assert_eq!(evaluation_trial(2, "val-09", 4), 0xfb81_d708_8b45_1dde);
+    }
+
+    #[test]
+    fn streams_differ_by_run_purpose_and_index() {
         let mut seen = HashSet::new();
         for run in 0..20 {
             for purpose in Purpose::ALL {
@@ -196,10 +218,6 @@ mod tests {
                 }
             }
         }
-        assert_eq!(
-            stream(3, Purpose::OnPolicySamples, 7),
-            stream(3, Purpose::OnPolicySamples, 7)
-        );
         // Trials differ by terrain and number.
         let s = stream(0, Purpose::GuidingSamples, 0);
         assert_ne!(trial(s, "train-00", 0), trial(s, "train-01", 0));

@@ -56,6 +56,39 @@ mod tests {
         }
         let worked = cpu_seconds() - cpu;
         assert!(worked >= 0.19, "0.2 s of work, counted {worked}");
-        assert!(peak_memory_bytes() > 1 << 20);
+    }
+
+    /// A field of `/proc/self/status` in bytes (`VmHWM`, `VmRSS`: the kernel gives kB).
+    fn proc_status_bytes(field: &str) -> u64 {
+        let status = std::fs::read_to_string("/proc/self/status").unwrap();
+        let line = status
+            .lines()
+            .find(|l| l.starts_with(field))
+            .unwrap_or_else(|| panic!("no {field} in /proc/self/status"));
+        let kb: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+        kb * 1024
+    }
+
+    #[test]
+    fn peak_memory_is_the_kernels_high_water_mark_in_bytes() {
+        // 256 MiB written page by page is resident, so the peak is at least that.
+        let mut buffer = vec![0u8; 256 << 20];
+        for i in (0..buffer.len()).step_by(4096) {
+            buffer[i] = 1;
+        }
+        std::hint::black_box(&buffer);
+        let rss = proc_status_bytes("VmRSS:");
+        let peak = peak_memory_bytes();
+        let hwm = proc_status_bytes("VmHWM:");
+        assert!(rss >= 256 << 20, "{rss}");
+        // getrusage and /proc read the same high-water mark, which the kernel updates
+        // from per-thread counters a few pages at a time (and other tests' threads may
+        // raise it between the readings).
+        assert!(
+            peak + (4 << 20) >= rss,
+            "peak {peak} below the resident {rss}"
+        );
+        assert!(peak <= hwm + (64 << 20), "peak {peak}, VmHWM {hwm}");
+        drop(buffer);
     }
 }

@@ -431,3 +431,115 @@ fn eval_animates_a_trial_as_a_gif_in_which_the_walker_moves() {
     refused(ok, &["--render-speed", "0"], "positive");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Every file under `dir` with its bytes.
+fn snapshot(dir: &std::path::Path) -> std::collections::BTreeMap<std::path::PathBuf, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).unwrap().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                out.insert(path.clone(), std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn bad_inputs_are_refused_before_any_work_and_change_no_file() {
+    let dir = std::env::temp_dir().join(format!("bad-inputs-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let gif = dir.join("walk.gif");
+    std::fs::write(&gif, b"an earlier picture").unwrap();
+    let gif = gif.to_str().unwrap();
+    let before = snapshot(&dir);
+    let model = "models/reference/deep50/best.bpk";
+    let run = |program: &str, args: &[&str]| {
+        Command::new(program)
+            .args(args)
+            .current_dir(&dir)
+            .env(
+                "GPS_BIPED_DATA_DIR",
+                env!("CARGO_MANIFEST_DIR").to_owned() + "/experiments",
+            )
+            .output()
+            .unwrap()
+    };
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(model);
+    let model = model.to_str().unwrap();
+    let (eval, demo, ddp) = (
+        env!("CARGO_BIN_EXE_eval"),
+        env!("CARGO_BIN_EXE_demo"),
+        env!("CARGO_BIN_EXE_ddp"),
+    );
+    for (program, args, needle) in [
+        (
+            eval,
+            vec!["--model", model, "--steps", "0"],
+            "control steps",
+        ),
+        (
+            eval,
+            vec!["--model", model, "--steps", "100001"],
+            "control steps",
+        ),
+        (
+            eval,
+            vec!["--model", model, "--trials", "0"],
+            "trials per terrain",
+        ),
+        (
+            eval,
+            vec!["--model", model, "--trials", "1001"],
+            "trials per terrain",
+        ),
+        (
+            eval,
+            vec![
+                "--model",
+                model,
+                "--terrain",
+                "test-03",
+                "--render",
+                gif,
+                "--render-terrain",
+                "test-09",
+            ],
+            "not among the evaluated terrains",
+        ),
+        (demo, vec!["--steps", "0"], "control steps"),
+        (demo, vec!["--trials", "0"], "trials per terrain"),
+        (
+            demo,
+            vec![
+                "--terrain",
+                "train-00",
+                "--render",
+                gif,
+                "--render-terrain",
+                "val-00",
+            ],
+            "not among the evaluated terrains",
+        ),
+        (ddp, vec!["--steps", "0"], "control steps"),
+        (ddp, vec!["--temperature", "0"], "ddp.temperature"),
+        (ddp, vec!["--temperature=-1e-3"], "ddp.temperature"),
+    ] {
+        let out = run(program, &args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+        // Refused before any trial or DDP iteration: nothing was printed.
+        assert!(
+            out.stdout.is_empty(),
+            "{args:?} printed {}",
+            String::from_utf8_lossy(&out.stdout)
+        );
+        assert_eq!(snapshot(&dir), before, "{args:?} changed a file");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

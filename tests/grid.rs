@@ -292,6 +292,68 @@ fn a_fresh_clone_picks_up_the_grid_where_its_committed_record_stopped() {
 }
 
 #[test]
+fn a_corrupt_cell_is_named_and_the_others_go_on() {
+    let dir = scratch("corrupt");
+    let root = dir.join("root");
+    let root_s = root.to_str().unwrap();
+    let file = dir.join("two.toml");
+    std::fs::write(
+        &file,
+        "overrides = { \"gps.iterations\" = 1, \"init_optimizer.iterations\" = 100 }\n[[cells]]\nconfigs = [\"smoke\"]\ntrain_terrains = [1]\nseeds = [0, 1]\n",
+    )
+    .unwrap();
+    let file = file.to_str().unwrap();
+    ok(&output(grid(&["run", file, "--root", root_s])));
+    let good = root.join("smoke-t1-s1/result.json");
+    let good_bytes = std::fs::read(&good).unwrap();
+    for (broken, garbage) in [
+        ("result.json", "{\"train_success\": 0.5,"),
+        ("config.toml", "steps = \"many\""),
+    ] {
+        let path = root.join("smoke-t1-s0").join(broken);
+        let original = std::fs::read(&path).unwrap();
+        std::fs::write(&path, garbage).unwrap();
+        // Listed as corrupt with the reason, the other cell as done.
+        let list = output(grid(&["list", file, "--root", root_s]));
+        ok(&list);
+        let text = String::from_utf8_lossy(&list.stdout);
+        assert!(
+            text.contains("smoke-t1-s0") && text.contains("corrupt:"),
+            "{text}"
+        );
+        assert!(text.contains(broken), "{text}");
+        assert!(text.contains("done: train"), "{text}");
+        // Reported without it, naming it.
+        let out = dir.join(format!("report-{broken}"));
+        let report = output(grid(&[
+            "report",
+            file,
+            "--root",
+            root_s,
+            "--out",
+            out.to_str().unwrap(),
+        ]));
+        ok(&report);
+        assert!(String::from_utf8_lossy(&report.stderr).contains("smoke-t1-s0 is corrupt"));
+        let results = json_file(&out.join("results.json"));
+        assert_eq!(results["cells_finished"], 1, "{results}");
+        // Not trained over: the run names it and fails, the other cell untouched.
+        fails_with(
+            &output(grid(&["run", file, "--root", root_s])),
+            "smoke-t1-s0",
+        );
+        fails_with(
+            &output(grid(&["run", file, "--root", root_s, "--task-index", "0"])),
+            "corrupt",
+        );
+        assert_eq!(std::fs::read(&path).unwrap(), garbage.as_bytes());
+        assert_eq!(std::fs::read(&good).unwrap(), good_bytes);
+        std::fs::write(&path, original).unwrap();
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_listing_cut_short_by_its_reader_ends_quietly() {
     // `grid list | head -1`: the reader closes the pipe after one line; the lister
     // must end by SIGPIPE, as command-line tools do, not panic on the closed pipe.
@@ -317,7 +379,10 @@ fn a_listing_cut_short_by_its_reader_ends_quietly() {
 /// Waits until no process holds the `flock` on `path` (at most a minute).
 fn wait_for_lock(path: &Path) {
     use std::os::fd::AsRawFd;
-    let file = std::fs::File::open(path).unwrap();
+    // A lock whose holder ended normally is gone with it.
+    let Ok(file) = std::fs::File::open(path) else {
+        return;
+    };
     let start = Instant::now();
     // SAFETY: flock on a descriptor this test owns; closing the file releases it.
     while unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {

@@ -243,6 +243,30 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     // are on the final sample set, which θ* was not chosen on: they may go either way.)
     let best = json["best_iteration"].as_u64().unwrap() as usize;
     assert!(best >= 1, "GPS accepted no candidate: {json}");
+    // Every acceptance improved the estimate over θ*'s on that iteration's samples,
+    // every rejection did not, and θ* is the last accepted candidate.
+    let models = PathBuf::from(json["checkpoint"].as_str().unwrap())
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(models.join("state.json")).unwrap()).unwrap();
+    let history = state["history"].as_array().unwrap();
+    let mut last_accepted = 0;
+    for it in history {
+        let (candidate, incumbent) = (
+            it["estimated_return"].as_f64().unwrap(),
+            it["best_estimated_return"].as_f64().unwrap(),
+        );
+        if it["accepted"].as_bool().unwrap() {
+            assert!(candidate > incumbent, "accepted without improving: {it}");
+            last_accepted = it["iteration"].as_u64().unwrap() as usize;
+        } else {
+            assert!(candidate <= incumbent, "rejected an improvement: {it}");
+        }
+    }
+    assert_eq!(best, last_accepted, "{json}");
+    assert_eq!(state["best_checkpoint"], format!("iter-{best:03}"));
 
     // The event file, read independently of the writer.
     let logdir = PathBuf::from(json["logdir"].as_str().unwrap());
@@ -714,6 +738,185 @@ fn a_run_killed_at_every_instant_resumes_to_the_uninterrupted_result() {
 }
 
 #[test]
+fn a_second_process_on_a_running_run_is_refused_at_once_and_the_first_finishes_alone() {
+    let reference = reference();
+    let base = scratch("two-processes");
+    let args = config_and_cache(&smoke_config(&base, ""), &reference.cache);
+    // The first process pauses at a kill point inside its GPS iterations …
+    let go = base.join("go");
+    let n = nth_point(&reference.warm_points, "optimize Φ", 0.5);
+    let mut first = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(&args)
+        .env("GPS_BIPED_KILL_AT", n.to_string())
+        .env("GPS_BIPED_PAUSE_UNTIL", &go)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = first.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if line.contains("paused until") {
+                tx.send(()).ok();
+            }
+        }
+    });
+    rx.recv_timeout(Duration::from_secs(600))
+        .expect("the first process never paused");
+    let models = base.join("models");
+    let before = snapshot_files(&models);
+    // … a second one on the same run, fresh or resuming, is refused, naming the holder.
+    for extra in [&[][..], &["--resume"][..]] {
+        let mut second = strs(&args);
+        second.extend_from_slice(extra);
+        let out = train(&second);
+        fails_with(&out, &format!("PID {}", first.id()));
+        fails_with(&out, "in use by another process");
+    }
+    assert_eq!(
+        snapshot_files(&models),
+        before,
+        "the refusals changed files"
+    );
+    // The first then finishes with the lone run's result.
+    std::fs::write(&go, "").unwrap();
+    let out = first.wait_with_output().unwrap();
+    ok(&out);
+    assert_eq!(
+        outcome(&last_json(&out), &base.join("models/smoke")),
+        reference.expected
+    );
+    // Its lock went with it: a resume of the finished run is not refused.
+    ok(&train(&[&strs(&args)[..], &["--resume"]].concat()));
+    std::fs::remove_dir_all(&base).ok();
+}
+
+#[test]
+fn a_closed_standard_output_does_not_end_a_training() {
+    let reference = reference();
+    let base = scratch("closed-pipe");
+    let args = config_and_cache(&smoke_config(&base, ""), &reference.cache);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(&args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // `train | head -1`: one line read, then the pipe closed.
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut first = String::new();
+    std::io::BufRead::read_line(&mut stdout, &mut first).unwrap();
+    drop(stdout);
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status:?} after the line {first:?}");
+    let models = base.join("models/smoke");
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(models.join("result.json")).unwrap())
+            .unwrap();
+    assert_eq!(outcome(&result, &models), reference.expected);
+    std::fs::remove_dir_all(&base).ok();
+}
+
+/// A size-limited tmpfs mounted at `dir` for as long as the value lives (root only).
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(dir: &Path, size: &str) -> Option<Self> {
+        // SAFETY: geteuid has no preconditions.
+        if unsafe { libc::geteuid() } != 0 {
+            return None;
+        }
+        std::fs::create_dir_all(dir).unwrap();
+        let status = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(dir)
+            .status()
+            .ok()?;
+        status.success().then(|| Self(dir.to_path_buf()))
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        Command::new("umount").arg(&self.0).status().ok();
+    }
+}
+
+#[test]
+fn a_full_disk_ends_the_run_with_a_clear_error_and_a_resume_finishes_it() {
+    let reference = reference();
+    let base = scratch("full-disk");
+    let Some(disk) = Tmpfs::mount(&base.join("disk"), "16m") else {
+        println!("skipped: mounting a size-limited tmpfs needs root");
+        return;
+    };
+    let args = config_and_cache(&smoke_config(&disk.0, ""), &reference.cache);
+    // The run pauses inside its second GPS iteration; meanwhile the disk fills up.
+    let go = base.join("go");
+    let n = nth_point(&reference.warm_points, "optimize Φ", 0.5);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(&args)
+        .env("GPS_BIPED_KILL_AT", n.to_string())
+        .env("GPS_BIPED_PAUSE_UNTIL", &go)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stderr = child.stderr.take().unwrap();
+    let mut seen = Vec::new();
+    {
+        use std::io::Read;
+        let mut byte = [0u8; 1];
+        while !String::from_utf8_lossy(&seen).contains("paused until") {
+            assert_eq!(stderr.read(&mut byte).unwrap(), 1, "the run never paused");
+            seen.push(byte[0]);
+        }
+    }
+    let state_path = disk.0.join("models/smoke/state.json");
+    let filler = disk.0.join("filler");
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&filler).unwrap();
+        let block = vec![0u8; 1 << 16];
+        while f.write_all(&block).is_ok() {}
+        while f.write_all(&block[..512]).is_ok() {}
+    }
+    std::fs::write(&go, "").unwrap();
+    let status = child.wait().unwrap();
+    std::io::Read::read_to_end(&mut stderr, &mut seen).unwrap();
+    let stderr = String::from_utf8_lossy(&seen);
+    assert!(!status.success(), "the run went on on a full disk");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(stderr.contains("error:"), "{stderr}");
+    assert!(
+        stderr.contains(disk.0.to_str().unwrap()),
+        "the error names no file on the full disk: {stderr}"
+    );
+    // The last committed state is intact, …
+    let state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&state_path).unwrap()).unwrap();
+    assert!(state["completed"].as_u64().is_some(), "{state}");
+    // … and once space is freed a resume ends as the uninterrupted run did.
+    std::fs::remove_file(&filler).unwrap();
+    let mut resume = strs(&args);
+    resume.push("--resume");
+    let out = train(&resume);
+    ok(&out);
+    assert_eq!(
+        outcome(&last_json(&out), &disk.0.join("models/smoke")),
+        reference.expected
+    );
+    check_logs(&disk.0.join("runs/smoke"), 3);
+    drop(disk);
+    std::fs::remove_dir_all(&base).ok();
+}
+
+#[test]
 fn adaptive_guiding_samples_join_the_mixture_and_a_killed_run_resumes_to_the_same_result() {
     let base = scratch("adaptive");
     // DDP's first distribution from the shared cache; the adaptive steps run anyway.
@@ -893,6 +1096,46 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         .replace("[ddp]\n", "[ddp]\nbase = \"linearized\"\n");
     std::fs::write(&path, text).unwrap();
     fails_with(&train(&["--config", path.to_str().unwrap()]), "ddp.base");
+    // DDP's settings, steps and trials are checked before DDP runs: each would fail
+    // (NaN derivatives, a degenerate distribution, a trial that cannot fail) only later.
+    for (from, to, message) in [
+        (
+            "robust_trials = 4",
+            "robust_trials = 4\ntemperature = 0.0",
+            "ddp.temperature",
+        ),
+        (
+            "robust_trials = 4",
+            "robust_trials = 4\neps_state = 0.0",
+            "ddp.eps_state",
+        ),
+        (
+            "robust_trials = 4",
+            "robust_trials = 4\neps_action = -5.0",
+            "ddp.eps_action",
+        ),
+        (
+            "robust_trials = 4",
+            "robust_trials = 4000",
+            "ddp.robust_trials",
+        ),
+        ("steps = 200", "steps = 0", "control steps"),
+        ("steps = 200", "steps = 100001", "control steps"),
+        ("eval_trials = 2", "eval_trials = 0", "eval_trials"),
+        ("eval_trials = 2", "eval_trials = 1001", "eval_trials"),
+    ] {
+        let text = std::fs::read_to_string(root().join("experiments/smoke.toml"))
+            .unwrap()
+            .replacen(from, to, 1);
+        assert!(text.contains(to), "{to}");
+        std::fs::write(&path, text).unwrap();
+        let out = train(&["--config", path.to_str().unwrap()]);
+        fails_with(&out, message);
+        assert!(
+            !String::from_utf8_lossy(&out.stdout).contains("guiding samples"),
+            "{message}: refused only after DDP"
+        );
+    }
     // A recurrent net cannot be fitted on independent time steps.
     let text = std::fs::read_to_string(root().join("experiments/rnn20.toml"))
         .unwrap()

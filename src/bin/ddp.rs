@@ -111,7 +111,18 @@ fn run(args: Args) -> Result<()> {
     if let Some(p) = &args.render {
         check_path(p)?;
     }
-    ensure!(args.steps > 0, "--steps must be at least 1");
+    gps_biped::rollout::check_steps(args.steps).context("--steps")?;
+    if let Some(path) = &args.toward {
+        ensure!(
+            args.weight > 0.0 && args.weight.is_finite(),
+            "--weight must be positive"
+        );
+        ensure!(
+            path.is_file(),
+            "--toward {}: no such checkpoint",
+            path.display()
+        );
+    }
     let terrain = Arc::new(terrain::resolve(&args.terrain)?);
     let gait = Gait::committed()?;
     let sim = SimConfig::default();
@@ -137,7 +148,7 @@ fn run(args: Args) -> Result<()> {
             }
         }
     };
-    settings.solver.validate()?;
+    settings.validate()?;
 
     let start = Instant::now();
     let mut history = Vec::new();

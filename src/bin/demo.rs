@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Parser;
 use gps_biped::evaluation::evaluate;
 use gps_biped::rollout::RolloutConfig;
@@ -48,6 +48,8 @@ struct Args {
 
 fn run(args: Args) -> Result<()> {
     args.data.apply()?;
+    gps_biped::evaluation::check_trials(args.trials).context("--trials")?;
+    gps_biped::rollout::check_steps(args.steps).context("--steps")?;
     args.render.check(args.trials)?;
     let gait = Gait::load(&match &args.gait {
         Some(path) => path.clone(),
@@ -59,11 +61,11 @@ fn run(args: Args) -> Result<()> {
         sim.motor_noise = noise;
     }
     sim.validate()?;
+    args.render.check_terrain(&terrains)?;
     let rollout = RolloutConfig {
         steps: args.steps,
         ..RolloutConfig::default()
     };
-    anyhow::ensure!(args.trials > 0, "--trials must be at least 1");
     let (report, trajectories) = evaluate(
         &terrains,
         |t| Simbicon::new(gait, t.clone()),

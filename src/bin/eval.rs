@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Context, Result};
 use clap::Parser;
 use gps_biped::backend::Backend;
 use gps_biped::evaluation::evaluate;
@@ -46,11 +46,17 @@ struct Args {
     /// Base seed of the trials' motor noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Keep denormal floats (by default they are flushed to zero, FTZ/DAZ, as `train`
+    /// does by default, so that `eval` runs a trial in the floating-point environment
+    /// the run's own evaluations ran it in).
+    #[arg(long)]
+    keep_denormals: bool,
 }
 
 fn run(args: Args) -> Result<()> {
     args.data.apply()?;
-    ensure!(args.trials > 0, "--trials must be at least 1");
+    gps_biped::evaluation::check_trials(args.trials).context("--trials")?;
+    gps_biped::rollout::check_steps(args.steps).context("--steps")?;
     args.render.check(args.trials)?;
     let device = Backend::DEFAULT.device()?;
     let policy = Policy::load(&args.model, &device)
@@ -78,6 +84,8 @@ fn run(args: Args) -> Result<()> {
         sim.motor_noise = noise;
     }
     sim.validate()?;
+    args.render.check_terrain(&terrains)?;
+    let flushed = !args.keep_denormals && gps_biped::backend::flush_denormals_everywhere();
     let rollout = RolloutConfig {
         steps: args.steps,
         ..RolloutConfig::default()
@@ -123,6 +131,7 @@ fn run(args: Args) -> Result<()> {
             "seed": args.seed,
             "motor_noise": sim.motor_noise,
             "steps": args.steps,
+            "flush_denormals": flushed,
             "trained_on": trained,
         })
     );

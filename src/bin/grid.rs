@@ -112,7 +112,7 @@ fn exe() -> Result<&'static PathBuf> {
 }
 
 fn main() -> ExitCode {
-    gps_biped::cli::exit_quietly_on_closed_pipe();
+    // SIGPIPE stays ignored: a closed standard output must not end a training.
     gps_biped::memory::retain_freed_memory();
     if let Err(e) = exe() {
         return gps_biped::cli::finish(Err(e));
@@ -132,7 +132,7 @@ fn run(args: Args) -> Result<()> {
             match task_index {
                 Some(i) => {
                     let r = g.run_cell(i)?;
-                    println!("{}", serde_json::to_string(&r)?);
+                    gps_biped::say!("{}", serde_json::to_string(&r)?);
                     Ok(())
                 }
                 None => run_all(&g, &grid, jobs),
@@ -159,8 +159,9 @@ fn run(args: Args) -> Result<()> {
                     Status::Stale(keys) => {
                         format!("stale: ran with another {}", keys.join(", "))
                     }
+                    Status::Corrupt(why) => format!("corrupt: {why}"),
                 };
-                println!("{i:>3}  {:<28} {status}", cell.id);
+                gps_biped::say!("{i:>3}  {:<28} {status}", cell.id);
             }
             Ok(())
         }
@@ -168,8 +169,8 @@ fn run(args: Args) -> Result<()> {
             let g = grid.load()?;
             let out = out.unwrap_or_else(|| report_dir(&g));
             let (done, total) = report::write(&g, &out)?;
-            println!("{done} of {total} cells reported in {}", out.display());
-            println!(
+            gps_biped::say!("{done} of {total} cells reported in {}", out.display());
+            gps_biped::say!(
                 "{}",
                 serde_json::json!({"grid": g.name, "cells_finished": done, "cells_total": total, "out": out})
             );
@@ -234,13 +235,18 @@ fn run_all(g: &Grid, args: &GridArgs, jobs: Option<usize>) -> Result<()> {
     g.refuse_stale()?;
     let mut todo: Vec<usize> = Vec::new();
     let mut done = 0usize;
+    let mut corrupt = Vec::new();
     for (i, cell) in g.cells.iter().enumerate() {
         match g.status(cell)? {
             Status::Done(_) => done += 1,
+            Status::Corrupt(why) => {
+                eprintln!("cell {} is corrupt, so it is skipped: {why}", cell.id);
+                corrupt.push(cell.id.clone());
+            }
             _ => todo.push(i),
         }
     }
-    println!(
+    gps_biped::say!(
         "grid {}: {} cells, {done} finished, {} to train, {jobs} at a time ({threads} threads each); logs in {}/<cell>/train.log",
         g.name,
         g.cells.len(),
@@ -271,7 +277,7 @@ fn run_all(g: &Grid, args: &GridArgs, jobs: Option<usize>) -> Result<()> {
             match cmd.spawn() {
                 Ok(child) => running.push((i, child, Instant::now())),
                 Err(e) => {
-                    println!("FAILED {}: cannot start its process ({e})", cell.id);
+                    gps_biped::say!("FAILED {}: cannot start its process ({e})", cell.id);
                     failed.push(cell.id.clone());
                 }
             }
@@ -300,7 +306,7 @@ fn run_all(g: &Grid, args: &GridArgs, jobs: Option<usize>) -> Result<()> {
                     let per = d[d.len() / 2];
                     format!("{:.0} min", per * left as f64 / jobs as f64 / 60.0)
                 };
-                println!(
+                gps_biped::say!(
                     "{} {id}: {done} done, {} running, {} left, {} failed; {:.0} min so far, about {eta} to go",
                     if status.success() {
                         "finished"
@@ -324,7 +330,13 @@ fn run_all(g: &Grid, args: &GridArgs, jobs: Option<usize>) -> Result<()> {
             failed.join(", ")
         );
     }
-    println!(
+    ensure!(
+        corrupt.is_empty(),
+        "{} cells are corrupt and were not trained: {} (move their directories away to train them again)",
+        corrupt.len(),
+        corrupt.join(", ")
+    );
+    gps_biped::say!(
         "{}",
         serde_json::json!({"grid": g.name, "cells_finished": done, "cells_total": g.cells.len()})
     );
@@ -426,11 +438,11 @@ fn slurm(
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755))?;
     }
-    println!(
+    gps_biped::say!(
         "{n} cells as a job array of at most {max_parallel} tasks at once: run {}/submit.sh",
         out.display()
     );
-    println!(
+    gps_biped::say!(
         "{}",
         serde_json::json!({"grid": g.name, "cells": n, "scripts": out, "submit": out.join("submit.sh")})
     );

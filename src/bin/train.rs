@@ -68,8 +68,8 @@ fn run(args: Args) -> Result<()> {
     if args.describe {
         let device = config.device.device()?;
         let net = config.policy.init_net(&device);
-        println!("{net}");
-        println!(
+        gps_biped::say!("{net}");
+        gps_biped::say!(
             "{}",
             serde_json::json!({
                 "config": path,
@@ -86,7 +86,7 @@ fn run(args: Args) -> Result<()> {
         );
         return Ok(());
     }
-    println!(
+    gps_biped::say!(
         "training {} ({}) from {} on {}",
         config.name,
         gps_biped::gps::train::architecture_name(&config),
@@ -100,15 +100,15 @@ fn run(args: Args) -> Result<()> {
             cache_dir: args.cache_dir,
         },
     )?;
-    println!("training terrains:\n{}", summary.reports.train.table());
-    println!("validation terrains:\n{}", summary.reports.val.table());
-    println!("test terrains:\n{}", summary.reports.test.table());
-    println!("{}", summary.json());
+    gps_biped::say!("training terrains:\n{}", summary.reports.train.table());
+    gps_biped::say!("validation terrains:\n{}", summary.reports.val.table());
+    gps_biped::say!("test terrains:\n{}", summary.reports.test.table());
+    gps_biped::say!("{}", summary.json());
     Ok(())
 }
 
 fn main() -> ExitCode {
-    gps_biped::cli::exit_quietly_on_closed_pipe();
+    // SIGPIPE stays ignored: a closed standard output must not end a training.
     gps_biped::memory::retain_freed_memory();
     gps_biped::cli::finish(run(Args::parse()))
 }

@@ -194,7 +194,7 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
         let (net, report) = fitted.with_context(|| format!("DAgger round {round}"))?;
         progress.finish();
         policy.net = net;
-        println!(
+        crate::say!(
             "DAgger round {round}: the network walked {:.0}% of its {} trials before this refit; {} corrected steps in all; loss {:.3}",
             100.0 * walked,
             settings.trials * setup.train.len(),
@@ -207,14 +207,14 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
         let (_, walked) = run(&policy, settings.rounds + 1);
         let (rate, round, net) = best.expect("called with at least one round");
         if rate > walked {
-            println!(
+            crate::say!(
                 "DAgger keeps the network fitted in round {round} (its trials walked {:.0}%, the last one's {:.0}%)",
                 100.0 * rate,
                 100.0 * walked
             );
             policy.net = net;
         } else {
-            println!(
+            crate::say!(
                 "DAgger keeps the last network (its trials walked {:.0}%)",
                 100.0 * walked
             );

@@ -78,11 +78,11 @@ pub fn gps_iteration(
         best
     };
     if let Some(success) = adaptive_guiding_success {
-        println!(
+        crate::say!(
             "iteration {k:>3}: adaptive guiding samples walk {success:.2} ({adaptive_seconds:.0} s DDP and sampling)"
         );
     }
-    println!(
+    crate::say!(
         "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  effective samples {:.1}, on guiding samples {:.2}  ({:.0} s optimize, {:.0} s sample)",
         -report.initial_loss * (set.steps * set.terrains.len()) as f64,
         phi,

@@ -9,7 +9,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
-use tensorboard_rs::summary_writer::FileWriter;
+
+use crate::tensorboard::EventWriter;
 
 /// The numbers logged at one step (TensorBoard's scalars and one line of
 /// `metrics.jsonl`).
@@ -31,7 +32,7 @@ impl Metrics {
 
 /// TensorBoard event file plus a plain JSON-lines record of the same numbers.
 pub struct Logger {
-    tb: FileWriter,
+    tb: EventWriter,
     jsonl: PathBuf,
 }
 
@@ -70,13 +71,13 @@ impl Logger {
         }
         crate::io::write_atomic(&jsonl, text.as_bytes())?;
         let mut logger = Self {
-            tb: FileWriter::new(dir),
+            tb: EventWriter::create(dir)?,
             jsonl,
         };
         for r in records {
-            logger.add_scalars(r);
+            logger.add_scalars(r)?;
         }
-        logger.tb.flush();
+        logger.tb.flush()?;
         for old in old_events {
             std::fs::remove_file(&old)
                 .with_context(|| format!("cannot remove the old event file {}", old.display()))?;
@@ -84,33 +85,24 @@ impl Logger {
         Ok(logger)
     }
 
-    fn add_scalars(&mut self, record: &Metrics) {
+    fn add_scalars(&mut self, record: &Metrics) -> Result<()> {
         for (tag, v) in &record.values {
-            self.tb
-                .add_summary(tensorboard_rs::summary::scalar(tag, *v as f32), record.step);
+            self.tb.scalar(tag, record.step, *v as f32)?;
         }
+        Ok(())
     }
 
     /// Adds a picture (RGB pixels, row-major) at `step` to the event file.
-    pub fn image(&mut self, tag: &str, step: usize, picture: &crate::render::Rgb) {
-        let (rgb, width, height) = (&picture.pixels, picture.width, picture.height);
-        // tensorboard-rs reads `dim` as [3, width, height] of row-major RGB, and writes
-        // the two sizes into the summary swapped: set them right.
-        let mut summary =
-            tensorboard_rs::summary::image(tag, rgb, &[3, width as usize, height as usize]);
-        for value in summary.mut_value().iter_mut() {
-            let image = value.mut_image();
-            image.set_width(width as i32);
-            image.set_height(height as i32);
-        }
-        self.tb.add_summary(summary, step);
-        self.tb.flush();
+    pub fn image(&mut self, tag: &str, step: usize, picture: &crate::render::Rgb) -> Result<()> {
+        self.tb
+            .image(tag, step, &picture.pixels, picture.width, picture.height)?;
+        self.tb.flush()
     }
 
     /// Logs one more committed step.
     pub fn append(&mut self, record: &Metrics) -> Result<()> {
-        self.add_scalars(record);
-        self.tb.flush();
+        self.add_scalars(record)?;
+        self.tb.flush()?;
         use std::io::Write;
         let mut f = std::fs::OpenOptions::new()
             .create(true)

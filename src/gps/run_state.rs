@@ -24,6 +24,14 @@
 //! `state.json`, `best.bpk` (a copy of θ*) and, when the run ends, `result.json` (the
 //! final JSON).
 //!
+//! # One process per run
+//!
+//! A process holds the run's lock ([`crate::io::RunLock`], `models/.<name>.lock` beside
+//! the run) for as long as it works on it, taken before anything else is read or
+//! written: a second `train`, `train --resume` or grid task on the same run refuses at
+//! once, naming the holder's PID, and changes no file. The kernel releases the lock
+//! when its holder dies, so a killed run never blocks its resume.
+//!
 //! # Resume is safe at any instant
 //!
 //! Every file is written to a temporary name and
@@ -156,9 +164,19 @@ pub fn checkpoint_name(k: usize) -> String {
     }
 }
 
-/// A run's directory.
+/// A run's directory, held by this process alone while the value lives.
 pub struct RunDir {
     dir: PathBuf,
+    _lock: crate::io::RunLock,
+}
+
+/// The lock file of the run in `model_dir`: beside it, so that it is no file of the run.
+pub fn lock_path(model_dir: &Path) -> PathBuf {
+    let name = model_dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "run".to_string());
+    model_dir.with_file_name(format!(".{name}.lock"))
 }
 
 impl RunDir {
@@ -173,8 +191,13 @@ impl RunDir {
         config: &TrainConfig,
         resume: bool,
     ) -> Result<(Self, Option<RunState>)> {
+        let lock = crate::io::RunLock::take(
+            &lock_path(model_dir),
+            &format!("the run in {}", model_dir.display()),
+        )?;
         let run = Self {
             dir: model_dir.to_path_buf(),
+            _lock: lock,
         };
         let state_path = run.state_path();
         if state_path.exists() {
@@ -197,7 +220,7 @@ impl RunDir {
                 "--resume: there is no run in {} to resume",
                 model_dir.display()
             );
-            println!(
+            crate::say!(
                 "{} holds no committed state yet (the run stopped before its initialization was saved): starting it over",
                 model_dir.display()
             );

@@ -644,8 +644,10 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
             cum[3] += gaussian(u, &means2[t], &sigma2);
             let terms: Vec<f64> = (0..4).map(|j| cum[j] + (counts[j] / 8.0f64).ln()).collect();
             let expected = plain_log_sum_exp(&terms);
+            // The policies' densities come from the f32 network: a few 1e-5 of |log q|,
+            // well under a normalization error (ln(9/8) ≈ 0.12 for a miscounted source).
             assert!(
-                (log_q[t] - expected).abs() < 1e-3 * expected.abs().max(1.0),
+                (log_q[t] - expected).abs() < 1e-2 + 2e-5 * expected.abs(),
                 "sample {i} step {t}: {} vs {expected}",
                 log_q[t]
             );

@@ -137,7 +137,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     let mut set = guiding_set(&setup)?;
     let ddp_seconds = t0.elapsed().as_secs_f64();
     let guiding_success = success_fraction(set.terrains.iter().flat_map(|t| &t.samples));
-    println!(
+    crate::say!(
         "{} guiding samples on {} terrains ({:.0}% walk) in {:.1} s",
         set.len(),
         set.terrains.len(),
@@ -191,9 +191,12 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         log.train_success = eval.train.success_rate;
         log.val_success = eval.val.success_rate;
         log.test_success = eval.test.success_rate;
-        println!(
+        crate::say!(
             "iteration {k:>3}: θ* from iteration {} walks train {:.2} val {:.2} test {:.2}",
-            state.best_iteration, log.train_success, log.val_success, log.test_success
+            state.best_iteration,
+            log.train_success,
+            log.val_success,
+            log.test_success
         );
         let record = iteration_metrics(&log, state.supervised_loss);
         state.metrics.push(record.clone());
@@ -282,7 +285,7 @@ fn commit_initialization(
     policy.save_trained(&run.checkpoint("init"), Some(trained))?;
     let initial_estimate = estimate(&policy, set, setup)?;
     let eval = setup.evaluate(&policy)?;
-    println!(
+    crate::say!(
         "supervised initialization: loss {:.3} → {:.3} ({} evaluations, {:.1} s); estimated return {:.1}; success train {:.2} val {:.2} test {:.2}",
         init.initial_loss,
         init.final_loss,
@@ -334,9 +337,12 @@ fn resume(
 ) -> Result<(RunState, Policy)> {
     replay(setup, run, set, &state)?;
     let best = run.load_policy(&state.best_checkpoint, &setup.device)?;
-    println!(
+    crate::say!(
         "resumed {} after iteration {} (w_r {:.3e}, θ* from iteration {})",
-        setup.config.name, state.completed, state.wr, state.best_iteration
+        setup.config.name,
+        state.completed,
+        state.wr,
+        state.best_iteration
     );
     Ok((state, best))
 }
@@ -344,7 +350,7 @@ fn resume(
 /// θ*'s rollouts on a training and a test terrain, into TensorBoard's images at `step`.
 fn log_pictures(setup: &Setup, logger: &mut Logger, theta: &Policy, step: usize) -> Result<()> {
     for (tag, picture) in setup.rollout_pictures(theta)? {
-        logger.image(&tag, step, &picture);
+        logger.image(&tag, step, &picture)?;
     }
     Ok(())
 }

@@ -147,6 +147,9 @@ pub enum Status {
     Done(Box<CellResult>),
     /// It ran (or began) with another config than the grid's now: these keys differ.
     Stale(Vec<String>),
+    /// Its `config.toml` or `result.json` cannot be read: why. It is neither reported
+    /// nor trained over, and the other cells go on.
+    Corrupt(String),
 }
 
 /// Keys that say where a cell lives, not what it trains: moving a grid's directory
@@ -288,7 +291,10 @@ impl Grid {
     /// What `dir` (a run directory or a recorded cell) says: stale if its `config.toml`
     /// differs from the cell's, finished if it holds a result, else nothing.
     fn finished_in(&self, cell: &Cell, dir: &Path) -> Result<Option<Status>> {
-        let stale = stale_keys(cell, &dir.join("config.toml"))?;
+        let stale = match stale_keys(cell, &dir.join("config.toml")) {
+            Ok(stale) => stale,
+            Err(e) => return Ok(Some(Status::Corrupt(format!("{e:#}")))),
+        };
         if !stale.is_empty() {
             return Ok(Some(Status::Stale(stale)));
         }
@@ -296,10 +302,16 @@ impl Grid {
         if !result.is_file() {
             return Ok(None);
         }
-        let text = std::fs::read_to_string(&result)?;
-        let r: CellResult = serde_json::from_str(&text)
-            .with_context(|| format!("{} is not a cell result", result.display()))?;
-        Ok(Some(Status::Done(Box::new(r))))
+        let read = std::fs::read_to_string(&result)
+            .with_context(|| format!("cannot read {}", result.display()))
+            .and_then(|text| {
+                serde_json::from_str::<CellResult>(&text)
+                    .with_context(|| format!("{} is not a cell result", result.display()))
+            });
+        Ok(Some(match read {
+            Ok(r) => Status::Done(Box::new(r)),
+            Err(e) => Status::Corrupt(format!("{e:#}")),
+        }))
     }
 
     /// The stale cells, each with the keys that differ: an error naming them, or none.
@@ -336,13 +348,17 @@ impl Grid {
         })?;
         let dir = self.cell_dir(cell);
         std::fs::create_dir_all(&dir)?;
-        let _lock = CellLock::take(&dir.join("lock"))
-            .with_context(|| format!("cell {} is being trained by another process", cell.id))?;
+        let _lock = crate::io::RunLock::take(&dir.join("lock"), &format!("grid cell {}", cell.id))?;
         match self.status(cell)? {
             Status::Done(r) => {
-                println!("cell {} already finished", cell.id);
+                crate::say!("cell {} already finished", cell.id);
                 return Ok(*r);
             }
+            Status::Corrupt(why) => bail!(
+                "cell {} is corrupt ({why}); move {} away to train it again",
+                cell.id,
+                self.result_dir(cell).display()
+            ),
             Status::Stale(keys) => bail!(
                 "cell {} ran with another config than the grid's now ({}); move {} away to train it again",
                 cell.id,
@@ -353,7 +369,7 @@ impl Grid {
         }
         crate::io::write_atomic(&dir.join("config.toml"), cell.config_text.as_bytes())?;
         let resume = cell.model_dir().exists();
-        println!(
+        crate::say!(
             "cell {} ({} of {}): {}",
             cell.id,
             index + 1,
@@ -479,25 +495,6 @@ fn set_dotted(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<
     }
     here.insert(last.to_string(), value);
     Ok(())
-}
-
-/// An exclusive `flock` on a file, released when dropped (or when the process dies):
-/// the open file is the lock.
-struct CellLock(#[allow(dead_code)] std::fs::File);
-
-impl CellLock {
-    fn take(path: &Path) -> Result<Self> {
-        use std::os::fd::AsRawFd;
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(path)?;
-        // SAFETY: flock on a descriptor this process owns.
-        let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
-        ensure!(rc == 0, "{} is locked", path.display());
-        Ok(Self(file))
-    }
 }
 
 #[cfg(test)]

@@ -195,6 +195,13 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
                 results.push(*r);
                 finished.push(cell);
             }
+            Status::Corrupt(why) => {
+                eprintln!(
+                    "cell {} is corrupt, so it is left out of the report: {why}",
+                    cell.id
+                );
+                missing.push(cell.id.as_str());
+            }
             _ => missing.push(cell.id.as_str()),
         }
     }
@@ -398,13 +405,47 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_tabulated_quantiles_are_students_t() {
+        // With T = √ν tan θ, P(0 ≤ T ≤ t) / P(T ≥ 0) = ∫₀^atan(t/√ν) cos^(ν−1) θ dθ over
+        // the same integral to π/2, which is 0.95 at the 97.5% quantile: integrated by
+        // Simpson's rule, solved by bisection.
+        let integral = |nu: f64, upper: f64| {
+            let n = 2000;
+            let h = upper / n as f64;
+            let f = |x: f64| x.cos().powf(nu - 1.0);
+            let inner: f64 = (1..n)
+                .map(|i| if i % 2 == 1 { 4.0 } else { 2.0 } * f(i as f64 * h))
+                .sum();
+            h / 3.0 * (f(0.0) + inner + f(upper))
+        };
+        for df in 1..=20 {
+            let nu = df as f64;
+            let total = integral(nu, std::f64::consts::FRAC_PI_2);
+            let (mut lo, mut hi) = (0.0, 100.0);
+            for _ in 0..100 {
+                let mid = 0.5 * (lo + hi);
+                if integral(nu, (mid / nu.sqrt()).atan()) / total < 0.95 {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            assert!(
+                (t_975(df) - lo).abs() < 6e-4,
+                "df {df}: {} vs {lo}",
+                t_975(df)
+            );
+        }
+    }
+
+    #[test]
     fn intervals_are_students_t_over_seeds() {
-        // Three seeds 0.5, 0.6, 0.7: sd 0.1, half-width t(2) · 0.1 / √3.
+        // R: t.test(c(0.5, 0.6, 0.7))$conf.int is [0.3515862, 0.8484138].
         let i = Interval::of(&[0.5, 0.6, 0.7], true);
-        let half = 4.303 * 0.1 / 3f64.sqrt();
         assert!((i.mean - 0.6).abs() < 1e-12);
         assert!(
-            (i.high - (0.6 + half).min(1.0)).abs() < 1e-12 && (i.low - (0.6 - half)).abs() < 1e-12
+            (i.low - 0.351_586_2).abs() < 1e-4 && (i.high - 0.848_413_8).abs() < 1e-4,
+            "{i:?}"
         );
         assert_eq!(
             Interval::of(&[0.9], true),

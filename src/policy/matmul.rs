@@ -203,8 +203,15 @@ mod tests {
 
     #[test]
     fn the_product_and_its_gradients_equal_the_definition_in_f64() {
+        // A layer's shape; one at which gemm splits the work over threads (≥ 192³);
+        // and an empty inner dimension, whose product is zero.
+        for (m, k, n) in [(300, 17, 9), (256, 256, 256), (5, 0, 4)] {
+            product_and_gradients_by_definition(m, k, n);
+        }
+    }
+
+    fn product_and_gradients_by_definition(m: usize, k: usize, n: usize) {
         let device = Device::flex().autodiff();
-        let (m, k, n) = (300, 17, 9);
         let x = matrix(m, k, 1, DType::F64, &device).require_grad();
         let w = matrix(k, n, 2, DType::F64, &device).require_grad();
         let g = matrix(m, n, 3, DType::F64, &device);

@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use anyhow::Result;
+use anyhow::{Context, Result, ensure};
 use rayon::prelude::*;
 
 use crate::biped::ACTION_DIM;
@@ -54,6 +54,37 @@ impl Default for DdpSettings {
             dynamics: DynamicsModel::FiniteDifferences,
             base: BaseLaw::Demonstrator,
         }
+    }
+}
+
+impl DdpSettings {
+    /// Every value checked before DDP runs: a zero or negative step or temperature gives
+    /// NaN derivatives or a degenerate distribution long after the command started.
+    pub fn validate(&self) -> Result<()> {
+        self.solver.validate().context("in [ddp.solver]")?;
+        for (name, v) in [
+            ("temperature", self.temperature),
+            ("eps_state", self.eps_state),
+            ("eps_action", self.eps_action),
+        ] {
+            ensure!(
+                v.is_finite() && v > 0.0,
+                "ddp.{name} must be positive and finite, got {v}"
+            );
+        }
+        ensure!(
+            self.robust_trials <= crate::evaluation::MAX_TRIALS,
+            "ddp.robust_trials must be at most {}, got {}",
+            crate::evaluation::MAX_TRIALS,
+            self.robust_trials
+        );
+        if let DynamicsModel::LeastSquares { rollouts, .. } = self.dynamics {
+            ensure!(
+                rollouts >= 1,
+                "ddp.dynamics: least squares needs at least one rollout"
+            );
+        }
+        Ok(())
     }
 }
 

@@ -118,16 +118,13 @@ impl TrainConfig {
                 "gps.adaptive_guiding needs ddp.base = \"demonstrator\" (a linearized base's distribution is stored in torques and cannot be adapted)"
             );
         }
-        ensure!(
-            (1..=100_000).contains(&self.steps),
-            "steps must be between 1 and 100000"
-        );
+        crate::rollout::check_steps(self.steps).context("steps")?;
         ensure!(
             self.motor_noise.is_finite() && self.motor_noise >= 0.0,
             "motor_noise must be finite and non-negative"
         );
-        self.ddp.solver.validate().context("in [ddp.solver]")?;
-        ensure!(self.eval_trials >= 1, "eval_trials must be at least 1");
+        self.ddp.validate()?;
+        crate::evaluation::check_trials(self.eval_trials).context("eval_trials")?;
         if self.policy.activation == Activation::Relu && self.optimizer.method == Method::Lbfgs {
             eprintln!(
                 "note: the paper found LBFGS struggles with ReLU units; it used gradient descent"
