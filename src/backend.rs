@@ -50,8 +50,8 @@ impl Backend {
 }
 
 #[cfg(feature = "ndarray")]
+#[allow(deprecated)]
 fn ndarray_device() -> Result<Device> {
-    #[allow(deprecated)]
     Ok(Device::ndarray())
 }
 
