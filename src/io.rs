@@ -33,6 +33,18 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Checks that files can be written in `dir` (creating it), with a probe file made and
+/// removed at once: an unwritable output is found in the first second, not hours in.
+pub fn probe_writable(dir: &Path, what: &str) -> Result<()> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create the {what} {}", dir.display()))?;
+    let probe = dir.join(format!(".probe-{}", std::process::id()));
+    std::fs::write(&probe, b"probe")
+        .with_context(|| format!("cannot write in the {what} {}", dir.display()))?;
+    std::fs::remove_file(&probe).with_context(|| format!("cannot remove {}", probe.display()))?;
+    Ok(())
+}
+
 /// An exclusive lock held for as long as a process works on a run (or a grid cell): an
 /// `flock` on a lock file, which names the holder's PID. The kernel releases it when
 /// the holder exits or is killed, so a lock left by a killed process never blocks; a

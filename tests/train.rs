@@ -1136,6 +1136,55 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
             "{message}: refused only after DDP"
         );
     }
+    // Every output is tried before DDP runs: a log directory or DDP cache that cannot
+    // be made (here, under a file) is an error naming it.
+    let blocker = dir.join("a-file");
+    std::fs::write(&blocker, "").unwrap();
+    let smoke = std::fs::read_to_string(root().join("experiments/smoke.toml")).unwrap();
+    let unwritable_logs = dir.join("unwritable-logs.toml");
+    std::fs::write(
+        &unwritable_logs,
+        format!(
+            "runs_dir = {:?}\nmodels_dir = {:?}\n{smoke}",
+            blocker.join("runs"),
+            dir.join("models-a")
+        ),
+    )
+    .unwrap();
+    let writable = dir.join("writable.toml");
+    std::fs::write(
+        &writable,
+        format!(
+            "runs_dir = {:?}\nmodels_dir = {:?}\n{smoke}",
+            dir.join("runs-b"),
+            dir.join("models-b")
+        ),
+    )
+    .unwrap();
+    let no_cache = blocker.join("cache");
+    for (args, needle) in [
+        (
+            vec!["--config", unwritable_logs.to_str().unwrap()],
+            "log directory",
+        ),
+        (
+            vec![
+                "--config",
+                writable.to_str().unwrap(),
+                "--cache-dir",
+                no_cache.to_str().unwrap(),
+            ],
+            "DDP cache",
+        ),
+    ] {
+        let out = train(&args);
+        fails_with(&out, needle);
+        fails_with(&out, blocker.to_str().unwrap());
+        assert!(
+            !String::from_utf8_lossy(&out.stdout).contains("guiding samples"),
+            "{needle}: found only after DDP"
+        );
+    }
     // A recurrent net cannot be fitted on independent time steps.
     let text = std::fs::read_to_string(root().join("experiments/rnn20.toml"))
         .unwrap()

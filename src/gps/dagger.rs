@@ -175,7 +175,28 @@ mod tests {
         );
         assert_eq!(runs.len(), 2);
         assert!((0.0..=1.0).contains(&rate));
-        for run in &runs {
+        for (k, run) in runs.iter().enumerate() {
+            // The states are the network's own: driving it alone with the trial's seed
+            // gives them again; and the labels are not what it did.
+            let mut learner = PolicyController::new(&inference, false, 0);
+            let seed = seeds::trial(7, &terrain.name, k);
+            let driven = run_trial(
+                &terrain,
+                &SimConfig::default(),
+                &mut learner,
+                &rollout,
+                seed,
+            )
+            .unwrap();
+            assert_eq!(
+                driven.states[..run.states.len()],
+                run.states[..],
+                "trial {k}"
+            );
+            assert!(
+                run.actions.iter().zip(&driven.actions).any(|(a, b)| a != b),
+                "trial {k}: the labels are the network's own torques"
+            );
             assert_eq!(run.actions.len(), run.features.len());
             assert!(run.states.len() == run.actions.len() + 1);
             if let Some((_, step)) = run.outcome.failure {

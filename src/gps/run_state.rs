@@ -246,6 +246,11 @@ impl RunDir {
         Ok((run, None))
     }
 
+    /// The run's directory, `models/<name>/`.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
     /// The directory of adaptive guiding distributions named `name` in a state.
     pub fn guiding_dir(&self, name: &str) -> PathBuf {
         self.dir.join(name)

@@ -490,6 +490,49 @@ fn the_chunked_gradient_is_the_whole_batch_gradient() {
     }
 }
 
+#[test]
+fn phi_and_its_gradient_do_not_depend_on_the_number_of_threads() {
+    use super::objective::loss_and_gradient_by_parts;
+    // f32, as `train` runs it, at a size where gemm splits the first layer's products
+    // over threads (9600 rows × 30 × 50 ≥ 192³): one thread and two give the same bits.
+    let device = Device::flex().autodiff();
+    let (n, steps) = (48, 200);
+    let trajs = trajectories(n, steps);
+    let refs: Vec<&Trajectory> = trajs.iter().collect();
+    let norm = Normalization::fit(&refs).unwrap();
+    let batch = TrajectoryBatch::new(&refs, steps, &norm, &device).unwrap();
+    let imp = importance(n, steps, 2, 0.0, &device);
+    let terrains: Vec<_> = (0..imp.groups.len()).map(|g| imp.terrain(g)).collect();
+    let net = PolicyConfig::preset("deep50").unwrap().init_net(&device);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let (value, grads) = loss_and_gradient_by_parts(
+                &net,
+                &batch.clone().split_groups(&imp.groups, 2),
+                |m, c| m.log_prob(c.features.clone(), c.actions.clone()),
+                |g, log_pi| gps_objective(log_pi, &terrains[g], 0.1).phi,
+            );
+            (value, flat_gradient(&net, &grads))
+        })
+    };
+    let (one, two) = (run(1), run(2));
+    assert_eq!(
+        one.0.to_bits(),
+        two.0.to_bits(),
+        "Φ: {} vs {}",
+        one.0,
+        two.0
+    );
+    assert_eq!(one.1.len(), two.1.len());
+    for (k, (a, b)) in one.1.iter().zip(&two.1).enumerate() {
+        assert_eq!(a.to_bits(), b.to_bits(), "gradient [{k}]: {a} vs {b}");
+    }
+}
+
 /// `log Σ exp`, written plainly in f64.
 fn plain_log_sum_exp(values: &[f64]) -> f64 {
     let m = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);

@@ -125,12 +125,14 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     if setup.config.flush_denormals {
         crate::backend::flush_denormals_everywhere();
     }
+    probe_outputs(&setup)?;
     let (run, committed) = RunDir::open(
         &setup.model_dir,
         &setup.log_dir,
         &setup.config,
         options.resume,
     )?;
+    crate::io::probe_writable(run.dir(), "run directory")?;
 
     // 1–2. DDP distributions and guiding samples.
     let t0 = Instant::now();
@@ -345,6 +347,13 @@ fn resume(
         state.best_iteration
     );
     Ok((state, best))
+}
+
+/// The places a run writes besides its own directory, tried before any work: its log
+/// directory and the DDP cache.
+fn probe_outputs(setup: &Setup) -> Result<()> {
+    crate::io::probe_writable(&setup.log_dir, "log directory")?;
+    crate::io::probe_writable(&setup.cache_dir, "DDP cache")
 }
 
 /// θ*'s rollouts on a training and a test terrain, into TensorBoard's images at `step`.

@@ -650,6 +650,42 @@ mod tests {
     }
 
     #[test]
+    fn the_fused_states_are_the_recurrences_definition() {
+        // h_t = a(x_t W + h_{t−1} U + b) from h_0, written out in f64 loops: softplus
+        // units as log σ(z) = −ln(1 + e^(−z)), ReLU as max(0, z).
+        let v = inputs();
+        let (x, w, u, b, h0) = (&v[0], &v[1], &v[2], &v[3], &v[4]);
+        for unit in [Activation::Softplus, Activation::Relu] {
+            let fused = pulled_back(recurrent_states, unit, &v, DType::F64).1[0].clone();
+            let a = |z: f64| match unit {
+                Activation::Softplus => -(-z).exp().ln_1p(),
+                Activation::Relu => z.max(0.0),
+            };
+            let mut h: Vec<Vec<f64>> = vec![h0.clone(); N];
+            for t in 0..T {
+                for (i, hi) in h.iter_mut().enumerate() {
+                    let next: Vec<f64> = (0..H)
+                        .map(|j| {
+                            let xw: f64 =
+                                (0..F).map(|f| x[(t * N + i) * F + f] * w[f * H + j]).sum();
+                            let hu: f64 = (0..H).map(|l| hi[l] * u[l * H + j]).sum();
+                            a(xw + hu + b[j])
+                        })
+                        .collect();
+                    for (j, want) in next.iter().enumerate() {
+                        let got = fused[(t * N + i) * H + j];
+                        assert!(
+                            (got - want).abs() <= 1e-12 * (1.0 + want.abs()),
+                            "{unit:?} h[{t}][{i}][{j}]: {got} vs {want}"
+                        );
+                    }
+                    *hi = next;
+                }
+            }
+        }
+    }
+
+    #[test]
     fn the_fused_gradient_matches_central_differences_in_f64() {
         let (unit, eps) = (Activation::Softplus, 1e-6);
         let mut v = inputs();
