@@ -154,7 +154,16 @@ fn a_cell_trained_with_another_config_is_stale_not_skipped_resumed_or_reported()
         text.contains("stale: ran with another gps.iterations"),
         "{text}"
     );
+    let scripts = dir.join("slurm");
     for args in [
+        vec![
+            "slurm",
+            changed.as_str(),
+            "--root",
+            root_s,
+            "--out",
+            scripts.to_str().unwrap(),
+        ],
         vec!["run", changed.as_str(), "--root", root_s],
         vec![
             "run",
@@ -181,6 +190,11 @@ fn a_cell_trained_with_another_config_is_stale_not_skipped_resumed_or_reported()
     );
     assert_eq!(std::fs::read(&result).unwrap(), recorded);
     assert!(!out.exists(), "a refused report wrote {}", out.display());
+    assert!(
+        !scripts.exists(),
+        "a refused slurm wrote {}",
+        scripts.display()
+    );
 
     // Moved elsewhere, the cell is what it was: where it lives is not its recipe.
     let moved = dir.join("moved");

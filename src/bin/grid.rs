@@ -374,6 +374,8 @@ fn slurm(
         "--max-parallel, --cpus-per-task and --mem-gb must be positive"
     );
     let g = args.load()?;
+    // A job array over stale cells would skip or resume them under another recipe.
+    g.refuse_stale()?;
     let abs = |p: &Path| -> Result<PathBuf> {
         std::path::absolute(p).with_context(|| format!("cannot resolve {}", p.display()))
     };
