@@ -305,6 +305,47 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_drawn_curve_is_the_logged_numbers() {
+        // One run that logged only training success 0, 0.5, 1 at steps 0, 1, 2: its curve
+        // in the SVG is three points, equally spaced in x, and in y each the same step
+        // higher (a linear axis) — the numbers, not the picture of some other run.
+        let dir = std::env::temp_dir().join(format!("plot-known-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("metrics.jsonl"),
+            "{\"step\":0,\"eval/train_success\":0.0}\n{\"step\":1,\"eval/train_success\":0.5}\n{\"step\":2,\"eval/train_success\":1.0}\n",
+        )
+        .unwrap();
+        let svg = dir.join("curves.svg");
+        plot(&svg, &[RunMetrics::load(&dir).unwrap()]).unwrap();
+        let text = std::fs::read_to_string(&svg).unwrap();
+        let curves: Vec<Vec<(f64, f64)>> = text
+            .split("<polyline")
+            .skip(1)
+            .filter_map(|p| {
+                let points = p.split("points=\"").nth(1)?.split('"').next()?;
+                Some(
+                    points
+                        .split_whitespace()
+                        .map(|xy| {
+                            let (x, y) = xy.split_once(',').unwrap();
+                            (x.parse().unwrap(), y.parse().unwrap())
+                        })
+                        .collect(),
+                )
+            })
+            .filter(|c: &Vec<(f64, f64)>| c.len() == 3)
+            .collect();
+        assert_eq!(curves.len(), 1, "{curves:?}");
+        let c = &curves[0];
+        let (dx, dy) = (c[1].0 - c[0].0, c[1].1 - c[0].1);
+        assert!(dx > 0.0 && dy < 0.0, "{c:?}");
+        assert!((c[2].0 - c[1].0 - dx).abs() <= 1.0, "{c:?}");
+        assert!((c[2].1 - c[1].1 - dy).abs() <= 1.0, "{c:?}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn a_corrupt_line_is_named_by_its_number() {
         let dir = std::env::temp_dir().join(format!("plot-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
