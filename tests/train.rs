@@ -717,8 +717,9 @@ fn a_run_killed_during_its_iterations_resumes_to_the_uninterrupted_result() {
 }
 
 /// Every kill point of the run rather than a spread of them: each DDP iteration from
-/// an empty cache, then every later instant with DDP cached. Minutes, not seconds, so
-/// not in the default run: `cargo test --release --test train -- --ignored`.
+/// an empty cache, then every later instant with DDP cached (about 690 in all, some 5 s
+/// each on 2 cores), so not in the default run:
+/// `cargo test --release --test train -- --ignored`.
 #[test]
 #[ignore]
 fn a_run_killed_at_every_instant_resumes_to_the_uninterrupted_result() {

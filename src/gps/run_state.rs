@@ -57,7 +57,7 @@
 //! final JSON, `result.json`, and the whole per-iteration history, sampled policies and
 //! logged numbers equal an uninterrupted run's, with one event file and one
 //! `metrics.jsonl` line per step. `cargo test --release --test train -- --ignored` kills
-//! it at every one of its instants instead.
+//! it at every one of its ~690 instants instead (about 5 s each).
 
 use std::path::{Path, PathBuf};
 
