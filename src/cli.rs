@@ -97,18 +97,33 @@ impl RenderArgs {
         &self,
         terrains: &[std::sync::Arc<crate::terrain::Terrain>],
     ) -> anyhow::Result<()> {
-        if let (Some(_), Some(name)) = (&self.render, &self.render_terrain) {
-            anyhow::ensure!(
-                terrains.iter().any(|t| &t.name == name),
-                "--render-terrain {name} is not among the evaluated terrains ({})",
-                terrains
-                    .iter()
-                    .map(|t| t.name.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
+        match self.render {
+            Some(_) => self.terrain_index(terrains).map(|_| ()),
+            None => Ok(()),
         }
-        Ok(())
+    }
+
+    /// The index of the animation's terrain among `terrains` (the first by default).
+    fn terrain_index(
+        &self,
+        terrains: &[std::sync::Arc<crate::terrain::Terrain>],
+    ) -> anyhow::Result<usize> {
+        let Some(name) = &self.render_terrain else {
+            return Ok(0);
+        };
+        terrains
+            .iter()
+            .position(|t| &t.name == name)
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "--render-terrain {name} is not among the evaluated terrains ({})",
+                    terrains
+                        .iter()
+                        .map(|t| t.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })
     }
 
     /// Draws what was asked from `trajectories` (terrain-major, `trials` per terrain,
@@ -125,22 +140,7 @@ impl RenderArgs {
         };
         let k = self.render_trial;
         if path.extension().is_some_and(|e| e == "gif") {
-            let index = match &self.render_terrain {
-                None => 0,
-                Some(name) => terrains
-                    .iter()
-                    .position(|t| &t.name == name)
-                    .with_context(|| {
-                        format!(
-                            "--render-terrain {name} is not among the evaluated terrains ({})",
-                            terrains
-                                .iter()
-                                .map(|t| t.name.as_str())
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        )
-                    })?,
-            };
+            let index = self.terrain_index(terrains)?;
             let trial = &trajectories[index * trials + k];
             let animation = crate::render::Animation {
                 speed: self.render_speed,

@@ -2,6 +2,8 @@
 
 use std::process::Command;
 
+mod common;
+
 fn demo(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_demo"))
         .args(args)
@@ -432,23 +434,6 @@ fn eval_animates_a_trial_as_a_gif_in_which_the_walker_moves() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// Every file under `dir` with its bytes.
-fn snapshot(dir: &std::path::Path) -> std::collections::BTreeMap<std::path::PathBuf, Vec<u8>> {
-    let mut out = std::collections::BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for entry in std::fs::read_dir(&d).unwrap().flatten() {
-            let path = entry.path();
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                out.insert(path.clone(), std::fs::read(&path).unwrap());
-            }
-        }
-    }
-    out
-}
-
 #[test]
 fn bad_inputs_are_refused_before_any_work_and_change_no_file() {
     let dir = std::env::temp_dir().join(format!("bad-inputs-{}", std::process::id()));
@@ -456,7 +441,7 @@ fn bad_inputs_are_refused_before_any_work_and_change_no_file() {
     let gif = dir.join("walk.gif");
     std::fs::write(&gif, b"an earlier picture").unwrap();
     let gif = gif.to_str().unwrap();
-    let before = snapshot(&dir);
+    let before = common::snapshot_files(&dir);
     let model = "models/reference/deep50/best.bpk";
     let run = |program: &str, args: &[&str]| {
         Command::new(program)
@@ -539,7 +524,11 @@ fn bad_inputs_are_refused_before_any_work_and_change_no_file() {
             "{args:?} printed {}",
             String::from_utf8_lossy(&out.stdout)
         );
-        assert_eq!(snapshot(&dir), before, "{args:?} changed a file");
+        assert_eq!(
+            common::snapshot_files(&dir),
+            before,
+            "{args:?} changed a file"
+        );
     }
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -7,7 +7,7 @@ use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
 mod common;
-use common::{fails_with, ok, repo as root};
+use common::{fails_with, ok, repo as root, snapshot_files};
 
 fn scratch(name: &str) -> PathBuf {
     common::scratch("train", name)
@@ -983,23 +983,6 @@ fn adaptive_guiding_samples_join_the_mixture_and_a_killed_run_resumes_to_the_sam
         "killed at {line}"
     );
     std::fs::remove_dir_all(&base).ok();
-}
-
-/// Every file under `dir` with its bytes.
-fn snapshot_files(dir: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = std::collections::BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for entry in std::fs::read_dir(&d).unwrap().flatten() {
-            let path = entry.path();
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                out.insert(path.clone(), std::fs::read(&path).unwrap());
-            }
-        }
-    }
-    out
 }
 
 #[test]
