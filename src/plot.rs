@@ -1,7 +1,9 @@
 //! Learning curves as pictures, without TensorBoard: one or more runs' `metrics.jsonl`
-//! drawn in four panels — success on the training, validation and test terrains; the
+//! drawn in six panels — success on the training, validation and test terrains; the
 //! estimated return of each candidate and of θ*; w_r, with each iteration's acceptance
-//! marked; seconds per phase. Runs are overlaid, one colour each.
+//! marked; seconds per phase; the share of the new policy's importance weight on the
+//! guiding samples, the earlier policies' samples and its own; the effective number of
+//! samples. Runs are overlaid, one colour each.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -70,9 +72,11 @@ struct Panel {
     /// (tag in metrics.jsonl, label) of each series.
     series: &'static [(&'static str, &'static str)],
     log_scale: bool,
+    /// A fraction: drawn from 0 to 1.
+    fraction: bool,
 }
 
-const PANELS: [Panel; 4] = [
+const PANELS: [Panel; 6] = [
     Panel {
         title: "success rate",
         series: &[
@@ -81,6 +85,7 @@ const PANELS: [Panel; 4] = [
             ("eval/test_success", "test"),
         ],
         log_scale: false,
+        fraction: true,
     },
     Panel {
         title: "estimated return per terrain",
@@ -89,11 +94,13 @@ const PANELS: [Panel; 4] = [
             ("gps/best_estimated_return", "θ* before"),
         ],
         log_scale: false,
+        fraction: false,
     },
     Panel {
         title: "w_r (● accepted, × rejected)",
         series: &[("gps/wr", "w_r")],
         log_scale: true,
+        fraction: false,
     },
     Panel {
         title: "seconds",
@@ -103,11 +110,28 @@ const PANELS: [Panel; 4] = [
             ("time/eval_seconds", "evaluate"),
         ],
         log_scale: false,
+        fraction: false,
+    },
+    Panel {
+        title: "the new policy's importance weight on",
+        series: &[
+            ("weights/guiding", "guiding samples"),
+            ("weights/earlier", "earlier policies' samples"),
+            ("weights/newest", "its own samples"),
+        ],
+        log_scale: false,
+        fraction: true,
+    },
+    Panel {
+        title: "effective samples per terrain",
+        series: &[("gps/effective_samples", "1 / Σ w²")],
+        log_scale: false,
+        fraction: false,
     },
 ];
 
 /// The picture's size in pixels.
-pub const SIZE: (u32, u32) = (1200, 800);
+pub const SIZE: (u32, u32) = (1200, 1200);
 
 /// Draws the runs' curves to `path` (`.png` or `.svg`), written to a temporary file
 /// and renamed.
@@ -153,11 +177,12 @@ where
         .unwrap_or(1)
         .max(1) as f64;
     let ticks = (last_step as usize + 1).min(12);
-    for (area, panel) in root.split_evenly((2, 2)).iter().zip(PANELS) {
+    for (area, panel) in root.split_evenly((3, 2)).iter().zip(PANELS) {
         let Panel {
             title,
             series,
             log_scale: log,
+            fraction,
         } = panel;
         let points: Vec<Vec<Vec<(f64, f64)>>> = runs
             .iter()
@@ -229,7 +254,7 @@ where
             legend(&mut chart)?;
             continue;
         }
-        let (lo, hi) = if title == "success rate" {
+        let (lo, hi) = if fraction {
             (0.0, 1.05)
         } else if lo.is_finite() && hi > lo {
             let pad = 0.05 * (hi - lo);

@@ -49,10 +49,13 @@ pub enum Purpose {
     /// The noisy rollouts a least-squares dynamics model is fitted to (index 0, run
     /// seed [`DDP_SEED`]; index 1: `bench dynamics`'s held-out rollouts).
     DdpDynamicsFit,
+    /// Dropout's masks in the optimization of Φ in GPS iteration `index` (0: a
+    /// supervised fit by LBFGS on the whole batch).
+    Dropout,
 }
 
 impl Purpose {
-    pub const ALL: [Purpose; 9] = [
+    pub const ALL: [Purpose; 10] = [
         Purpose::GuidingSamples,
         Purpose::OnPolicySamples,
         Purpose::ResampleBest,
@@ -62,6 +65,7 @@ impl Purpose {
         Purpose::NetworkInit,
         Purpose::DdpScoring,
         Purpose::DdpDynamicsFit,
+        Purpose::Dropout,
     ];
 
     fn tag(self) -> u64 {
@@ -75,6 +79,7 @@ impl Purpose {
             Purpose::NetworkInit => "network-init",
             Purpose::DdpScoring => "ddp-scoring",
             Purpose::DdpDynamicsFit => "ddp-dynamics-fit",
+            Purpose::Dropout => "dropout",
         })
     }
 }

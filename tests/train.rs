@@ -304,6 +304,32 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
             s.2
         );
     }
+    // The weight-share diagnostic, read back from the event file: at every iteration the
+    // new policy's weight on guiding, earlier and its own samples sums to one, overall
+    // and in each tenth of the trajectory; one effective-sample count per terrain.
+    for step in 1..=3 {
+        let at = |tag: &str| {
+            scalars
+                .iter()
+                .find(|s| s.0 == step && s.1 == tag)
+                .unwrap_or_else(|| panic!("no {tag} at step {step}"))
+                .2 as f64
+        };
+        let total = at("weights/guiding") + at("weights/earlier") + at("weights/newest");
+        assert!((total - 1.0).abs() < 1e-4, "step {step}: shares sum to {total}");
+        for bin in 0..10 {
+            let total: f64 = ["guiding", "earlier", "newest"]
+                .iter()
+                .map(|g| at(&format!("weights/{g}_by_time/{bin}")))
+                .sum();
+            assert!((total - 1.0).abs() < 1e-4, "step {step} tenth {bin}: {total}");
+        }
+        let ess = at("weights/effective_samples/train-00");
+        assert!((1.0 - 1e-6..=32.0).contains(&ess), "{ess}");
+        // One terrain: its count is the mean.
+        assert!((ess - at("gps/effective_samples")).abs() < 1e-3 * ess, "{ess}");
+        assert!(at("weights/newest") > 0.0, "step {step}");
+    }
     let steps: Vec<i64> = scalars
         .iter()
         .filter(|s| s.1 == "gps/wr")
@@ -321,7 +347,7 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     // The curves: written by train at the end, and by plot for any runs.
     assert_eq!(
         png_size(&std::fs::read(logdir.join("curves.png")).unwrap()),
-        (1200, 800)
+        (1200, 1200)
     );
     let cmp = dir.join("cmp.svg");
     let out = Command::new(env!("CARGO_BIN_EXE_plot"))
@@ -334,14 +360,16 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
         .output()
         .unwrap();
     ok(&out);
-    assert!(std::fs::read_to_string(&cmp).unwrap().contains("<svg"));
+    let svg = std::fs::read_to_string(&cmp).unwrap();
+    assert!(svg.contains("<svg"));
+    assert!(svg.contains("importance weight on"), "no weight-share panel");
     let png = dir.join("curves.png");
     let out = Command::new(env!("CARGO_BIN_EXE_plot"))
         .args([logdir.to_str().unwrap(), "--out", png.to_str().unwrap()])
         .output()
         .unwrap();
     ok(&out);
-    assert_eq!(png_size(&std::fs::read(&png).unwrap()), (1200, 800));
+    assert_eq!(png_size(&std::fs::read(&png).unwrap()), (1200, 1200));
     let corrupt = dir.join("corrupt.jsonl");
     std::fs::write(&corrupt, "{\"step\": 0}\n{\"step\": 1\n").unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_plot"))
@@ -389,6 +417,31 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     assert_eq!(eval["per_terrain"][0]["name"], "test-00");
     assert!(eval["success_rate"].as_f64().is_some() && eval["mean_return"].as_f64().is_some());
     assert!(png.metadata().unwrap().len() > 1000);
+    // `eval` reproduces the run's own final evaluation bit for bit: the same trials, seeds
+    // and floating-point environment (serde_json writes and reads f64 exactly).
+    let out = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .args([
+            "--model", model, "--set", "test", "--trials", "2", "--steps", "200",
+        ])
+        .output()
+        .unwrap();
+    ok(&out);
+    let eval = last_json(&out);
+    let record: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("models/smoke/result.json")).unwrap(),
+    )
+    .unwrap();
+    let recorded = &record["evaluations"]["test"];
+    assert_eq!(eval["per_terrain"], recorded["per_terrain"]);
+    for key in ["success_rate", "mean_return", "mean_speed", "mean_head_height"] {
+        assert_eq!(
+            eval[key].as_f64().map(f64::to_bits),
+            recorded[key].as_f64().map(f64::to_bits),
+            "{key}: eval {} vs train {}",
+            eval[key],
+            recorded[key]
+        );
+    }
     // `--set train` is the run's own training terrains, as policy.json records them.
     let out = Command::new(env!("CARGO_BIN_EXE_eval"))
         .args([
@@ -533,6 +586,32 @@ fn check_logs(logdir: &Path, iterations: i64) {
         .collect();
     assert_eq!(events.len(), 1, "{events:?}");
     let scalars = read_scalars(&events[0]);
+    // The weight-share diagnostic, read back from the event file: at every iteration the
+    // new policy's weight on guiding, earlier and its own samples sums to one, overall
+    // and in each tenth of the trajectory; one effective-sample count per terrain.
+    for step in 1..=3 {
+        let at = |tag: &str| {
+            scalars
+                .iter()
+                .find(|s| s.0 == step && s.1 == tag)
+                .unwrap_or_else(|| panic!("no {tag} at step {step}"))
+                .2 as f64
+        };
+        let total = at("weights/guiding") + at("weights/earlier") + at("weights/newest");
+        assert!((total - 1.0).abs() < 1e-4, "step {step}: shares sum to {total}");
+        for bin in 0..10 {
+            let total: f64 = ["guiding", "earlier", "newest"]
+                .iter()
+                .map(|g| at(&format!("weights/{g}_by_time/{bin}")))
+                .sum();
+            assert!((total - 1.0).abs() < 1e-4, "step {step} tenth {bin}: {total}");
+        }
+        let ess = at("weights/effective_samples/train-00");
+        assert!((1.0 - 1e-6..=32.0).contains(&ess), "{ess}");
+        // One terrain: its count is the mean.
+        assert!((ess - at("gps/effective_samples")).abs() < 1e-3 * ess, "{ess}");
+        assert!(at("weights/newest") > 0.0, "step {step}");
+    }
     let steps: Vec<i64> = scalars
         .iter()
         .filter(|s| s.1 == "gps/wr")

@@ -172,6 +172,7 @@ pub fn synthetic(
         steps,
         count: n,
         mask: None,
+        dropout: None,
     };
     let importance = ImportanceBatch::new(&log_q, &rewards, steps, groups, device)?;
     Ok((batch, importance))

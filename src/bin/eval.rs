@@ -100,20 +100,6 @@ fn run(args: Args) -> Result<()> {
     )?;
     print!("{}", report.table());
     args.render.write(&terrains, &trajectories, args.trials)?;
-    let per_terrain: Vec<_> = report
-        .per_terrain
-        .iter()
-        .map(|t| {
-            serde_json::json!({
-                "name": t.name,
-                "successes": t.successes,
-                "trials": t.trials,
-                "mean_speed": t.mean_speed,
-                "mean_return": t.mean_return,
-                "failures": t.failures,
-            })
-        })
-        .collect();
     println!(
         "{}",
         serde_json::json!({
@@ -123,7 +109,7 @@ fn run(args: Args) -> Result<()> {
             "activation": policy.config.activation,
             "success_rate": report.success_rate,
             "trials": report.trials,
-            "per_terrain": per_terrain,
+            "per_terrain": report.per_terrain,
             "mean_return": report.mean_return,
             "mean_speed": report.mean_speed,
             "mean_head_height": report.mean_head_height,

@@ -7,14 +7,14 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::tensor::Tensor;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand::rngs::Xoshiro256PlusPlus;
 
 use super::objective::{loss_and_gradient_by_chunks, masked_supervised_loss, supervised_loss};
 use super::optimizer::{OptimizeReport, OptimizerConfig, minimize_stochastic, minimize_with};
 use super::samples::SampleSet;
 use super::setup::{Progress, Setup, snapshot};
-use crate::policy::{InferencePolicy, Normalization, Policy, PolicyNet, TrajectoryBatch};
+use crate::policy::{Dropout, InferencePolicy, Normalization, Policy, PolicyNet, TrajectoryBatch};
 use crate::rollout::{RolloutConfig, Trajectory};
 use crate::seeds::{self, Purpose};
 
@@ -55,14 +55,20 @@ pub fn initialize(setup: &Setup, set: &SampleSet) -> Result<Initialization> {
 /// `log π(u | x)` in torque units for a batch, through any network (the closure form
 /// the optimizers need).
 pub fn log_prob(net: &PolicyNet, norm: &Normalization, batch: &TrajectoryBatch) -> Tensor<2> {
-    net.log_prob(batch.features.clone(), batch.actions.clone())
-        .add_scalar(norm.log_jacobian())
+    net.log_prob_masked(
+        batch.features.clone(),
+        batch.actions.clone(),
+        None,
+        batch.dropout.as_deref(),
+    )
+    .add_scalar(norm.log_jacobian())
 }
 
 /// The samples the supervised initialization imitates, and its normalization is fitted
-/// to: the guiding samples, those that walked only if the config says so.
+/// to: the guiding samples of the active terrains (a curriculum's first stage, or all),
+/// those that walked only if the config says so.
 fn imitated_samples<'a>(setup: &Setup, set: &'a SampleSet) -> Vec<&'a Trajectory> {
-    let all: Vec<&Trajectory> = set.terrains.iter().flat_map(|t| t.samples.iter()).collect();
+    let all: Vec<&Trajectory> = set.active_terrains().flat_map(|t| t.samples.iter()).collect();
     let walked: Vec<&Trajectory> = all.iter().copied().filter(|t| t.outcome.success).collect();
     if setup.config.gps.init_successful_only && !walked.is_empty() {
         walked
@@ -81,19 +87,27 @@ fn supervised_fit(
     let config = &setup.config.init_optimizer;
     let progress = Progress::new(config.iterations as u64, "supervised");
     let norm = policy.normalization.clone();
-    let seed = setup.stream(Purpose::Minibatches, 0);
+    let draw = |size| Minibatches {
+        size,
+        seed: setup.stream(Purpose::Minibatches, 0),
+        dropout: policy.config.dropout,
+        hidden: policy.config.hidden,
+    };
     let (net, report) = if config.minibatch_steps > 0 {
         let steps = TrajectoryBatch::steps_of(&samples, &norm, &setup.device)?;
-        let size = config.minibatch_steps;
-        fit_minibatches(policy.net, &norm, &steps, size, config, seed, &progress)
+        let draw = draw(config.minibatch_steps);
+        fit_minibatches(policy.net, &norm, &steps, draw, config, &progress)
             .context("supervised initialization")?
     } else {
         let batch = TrajectoryBatch::new(&samples, set.steps, &norm, &setup.device)?;
         if config.minibatch > 0 {
-            let size = config.minibatch;
-            fit_minibatches(policy.net, &norm, &batch, size, config, seed, &progress)
+            let draw = draw(config.minibatch);
+            fit_minibatches(policy.net, &norm, &batch, draw, config, &progress)
                 .context("supervised initialization")?
         } else {
+            // One function for LBFGS: dropout's masks fixed for the whole fit.
+            let seed = setup.stream(Purpose::Dropout, 0);
+            let batch = batch.with_dropout(&policy.config.dropout, policy.config.hidden, seed);
             let chunks = batch.split(super::objective::CHUNKS);
             minimize_with(config, policy.net, |m| {
                 progress.inc();
@@ -112,23 +126,37 @@ fn supervised_fit(
     Ok((policy, report))
 }
 
+/// How a supervised fit draws its minibatches.
+struct Minibatches {
+    /// Columns per minibatch.
+    size: usize,
+    /// The stream of the columns and of dropout's masks.
+    seed: u64,
+    /// Fresh masks for every minibatch, when on.
+    dropout: Dropout,
+    hidden: usize,
+}
+
 /// Adam or SGD on `size` random columns of `batch` per step: time steps of a
 /// [`TrajectoryBatch::steps_of`] batch (feed-forward nets) or whole trajectories
 /// (recurrent nets need them); padded steps (the batch's mask) count for nothing. The
-/// report's final loss is on every real step.
+/// report's final loss is on every real step, of the deterministic net.
 fn fit_minibatches(
     net: PolicyNet,
     norm: &Normalization,
     batch: &TrajectoryBatch,
-    size: usize,
+    draw: Minibatches,
     config: &OptimizerConfig,
-    seed: u64,
     progress: &Progress,
 ) -> Result<(PolicyNet, OptimizeReport)> {
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(draw.seed);
     let (net, mut report) = minimize_stochastic(config, net, |m, _| {
         progress.inc();
-        let mini = batch.random_columns(&mut rng, size);
+        let mut mini = batch.random_columns(&mut rng, draw.size);
+        if !draw.dropout.is_off() {
+            // Drawn only with dropout on, so that the columns' stream is otherwise the same.
+            mini = mini.with_dropout(&draw.dropout, draw.hidden, rng.next_u64());
+        }
         let mask = mini.mask.clone();
         // Both cores on every step: the minibatch's columns in parallel chunks.
         loss_and_gradient_by_chunks(
@@ -189,8 +217,13 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
             let batch = TrajectoryBatch::padded(&data, set.steps, norm, &setup.device)?;
             (batch, optimizer.minibatch)
         };
-        let seed = seeds::stream(setup.config.seed, Purpose::Minibatches, round as u64);
-        let fitted = fit_minibatches(policy.net, norm, &batch, size, optimizer, seed, &progress);
+        let draw = Minibatches {
+            size,
+            seed: seeds::stream(setup.config.seed, Purpose::Minibatches, round as u64),
+            dropout: policy.config.dropout,
+            hidden: policy.config.hidden,
+        };
+        let fitted = fit_minibatches(policy.net, norm, &batch, draw, optimizer, &progress);
         let (net, report) = fitted.with_context(|| format!("DAgger round {round}"))?;
         progress.finish();
         policy.net = net;

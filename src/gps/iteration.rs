@@ -18,7 +18,7 @@ use super::samples::SampleSet;
 use super::sampling::{add_adaptive_guiding, add_policy_samples, success_fraction};
 use super::setup::{Progress, Setup, snapshot};
 use crate::policy::{Policy, TrajectoryBatch};
-use crate::seeds::Purpose;
+use crate::seeds::{self, Purpose};
 
 /// Runs GPS iteration `k` from θ* = `best`: updates the sample set and the run state
 /// (w_r, θ*, the sampled policies) and returns θ* after it, with the iteration's
@@ -31,10 +31,11 @@ pub fn gps_iteration(
     best: Policy,
     k: usize,
 ) -> Result<(Policy, IterationLog)> {
-    let gps = setup.config.gps;
+    let gps = &setup.config.gps;
+    let curriculum_terrains = gps.curriculum.is_some().then(|| set.active_count());
     let t0 = Instant::now();
     let selection = working_set(setup, set, k);
-    let (phi, candidate, report) = optimize_phi(setup, &best, set, &selection, state.wr)?;
+    let (phi, candidate, report) = optimize_phi(setup, &best, set, &selection, state.wr, k)?;
     let optimize_seconds = t0.elapsed().as_secs_f64();
 
     // The candidate's checkpoint is written before anything names it.
@@ -57,7 +58,7 @@ pub fn gps_iteration(
     let adaptive_seconds = t0.elapsed().as_secs_f64();
 
     // Compare by the estimate without the regularizer, on every sample.
-    let (new_estimate, spread, guiding_weight) = estimate_and_spread(&candidate, set, setup)?;
+    let (new_estimate, shares) = estimate_and_spread(&candidate, set, setup)?;
     let best_estimate = estimate(&best, set, setup)?;
     let accepted = new_estimate > best_estimate;
     let best = if accepted {
@@ -83,8 +84,8 @@ pub fn gps_iteration(
         );
     }
     crate::say!(
-        "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  effective samples {:.1}, on guiding samples {:.2}  ({:.0} s optimize, {:.0} s sample)",
-        -report.initial_loss * (set.steps * set.terrains.len()) as f64,
+        "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  effective samples {:.1}, weight on guiding / earlier / own samples {:.4} / {:.2} / {:.2}  ({:.0} s optimize, {:.0} s sample)",
+        -report.initial_loss * (set.steps * set.active_count()) as f64,
         phi,
         report.evaluations,
         new_estimate,
@@ -93,8 +94,10 @@ pub fn gps_iteration(
         state.wr,
         set.len(),
         on_policy_success,
-        spread,
-        guiding_weight,
+        shares.effective_samples,
+        shares.guiding,
+        shares.earlier,
+        shares.newest,
         optimize_seconds,
         sample_seconds
     );
@@ -108,8 +111,10 @@ pub fn gps_iteration(
         accepted,
         samples: set.len(),
         on_policy_success,
-        effective_samples: spread,
-        guiding_weight,
+        effective_samples: shares.effective_samples,
+        guiding_weight: shares.guiding,
+        weight_shares: Some(shares.clone()),
+        curriculum_terrains,
         train_success: f64::NAN,
         val_success: f64::NAN,
         test_success: f64::NAN,
@@ -130,9 +135,12 @@ fn working_set(setup: &Setup, set: &SampleSet, iteration: usize) -> Vec<Vec<usiz
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     set.terrains
         .iter()
-        .map(|t| {
+        .zip(&set.active)
+        .map(|(t, &active)| {
             let n = t.samples.len();
-            if size == 0 || size >= n {
+            if !active {
+                Vec::new()
+            } else if size == 0 || size >= n {
                 (0..n).collect()
             } else {
                 let mut chosen = rand::seq::index::sample(&mut rng, n, size).into_vec();
@@ -143,16 +151,35 @@ fn working_set(setup: &Setup, set: &SampleSet, iteration: usize) -> Vec<Vec<usiz
         .collect()
 }
 
-/// θ_k = argmax Φ from θ*, returning Φ(θ_k) too.
+/// θ_k = argmax Φ from θ*, returning Φ(θ_k) too (of the net with iteration `k`'s
+/// dropout masks, when dropout is on).
 fn optimize_phi(
     setup: &Setup,
     start: &Policy,
     set: &SampleSet,
     selection: &[Vec<usize>],
     wr: f64,
+    k: usize,
 ) -> Result<(f64, Policy, OptimizeReport)> {
     // Φ is a sum over terrains: one terrain's graphs at a time, on both cores.
     let (parts, importance) = set.terrain_batches(selection, start, CHUNKS, &setup.device)?;
+    // Dropout's masks, fixed for this whole optimization (LBFGS needs one function).
+    let dropout = start.config.dropout;
+    let stream = setup.stream(Purpose::Dropout, k);
+    let parts: Vec<Vec<TrajectoryBatch>> = parts
+        .into_iter()
+        .enumerate()
+        .map(|(g, chunks)| {
+            chunks
+                .into_iter()
+                .enumerate()
+                .map(|(c, chunk)| {
+                    let seed = seeds::indexed(stream, (g * CHUNKS + c) as u64);
+                    chunk.with_dropout(&dropout, start.config.hidden, seed)
+                })
+                .collect()
+        })
+        .collect();
     let norm = start.normalization.clone();
     // The policy's noise stays where the supervised fit put it: with a learned noise,
     // Φ is unbounded (log Z_t grows without limit as σ → 0 around any one sample the
@@ -179,8 +206,13 @@ fn optimize_phi(
             m,
             &parts,
             |m, c| {
-                m.log_prob_with(c.features.clone(), c.actions.clone(), Some(&fixed_log_std))
-                    .add_scalar(jacobian)
+                m.log_prob_masked(
+                    c.features.clone(),
+                    c.actions.clone(),
+                    Some(&fixed_log_std),
+                    c.dropout.as_deref(),
+                )
+                .add_scalar(jacobian)
             },
             |g, log_pi| {
                 gps_objective(log_pi, &terrains[g], wr)
@@ -239,44 +271,126 @@ fn estimate_from(log_pi: Tensor<2>, importance: &ImportanceBatch, terrains: usiz
 /// The estimated return per training terrain (Φ without regularizer, all samples).
 pub fn estimate(policy: &Policy, set: &SampleSet, setup: &Setup) -> Result<f64> {
     let (log_pi, importance) = log_pi_of_everything(policy, set, setup)?;
-    estimate_from(log_pi, &importance, set.terrains.len())
+    estimate_from(log_pi, &importance, set.active_count())
 }
 
-/// [`estimate`], and how `policy`'s importance weights spread over all samples,
-/// averaged over the steps and terrains: the effective number of samples
-/// `1 / Σ_i (w_t^i)²` (1: all weight on one sample) and the share on the terrain's
-/// guiding samples. One pass of the network serves both.
+/// [`estimate`], and how `policy`'s importance weights spread over all samples
+/// ([`WeightShares`]). One pass of the network serves both.
 pub fn estimate_and_spread(
     policy: &Policy,
     set: &SampleSet,
     setup: &Setup,
-) -> Result<(f64, f64, f64)> {
+) -> Result<(f64, WeightShares)> {
     let (log_pi, importance) = log_pi_of_everything(policy, set, setup)?;
-    let value = estimate_from(log_pi.clone(), &importance, set.terrains.len())?;
+    let value = estimate_from(log_pi.clone(), &importance, set.active_count())?;
     let w = super::objective::normalized_weights(log_pi, &importance);
     let [steps, n] = w.dims();
-    let w: Vec<f32> = w
+    let w: Vec<f64> = w
         .into_data()
-        .convert::<f32>()
-        .try_to_vec::<f32>()
+        .convert::<f64>()
+        .try_to_vec::<f64>()
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let (mut ess, mut guiding) = (0.0, 0.0);
-    for (group, ts) in importance.groups.iter().zip(&set.terrains) {
-        for t in 0..steps {
-            let row = &w[t * n + group.start..t * n + group.end];
-            ess += 1.0
-                / row
-                    .iter()
-                    .map(|&v| f64::from(v) * f64::from(v))
-                    .sum::<f64>();
-            guiding += row
-                .iter()
-                .enumerate()
-                .filter(|&(i, _)| set.is_guiding(ts, i))
-                .map(|(_, &v)| f64::from(v))
-                .sum::<f64>();
+    Ok((value, WeightShares::of(&w, steps, n, &importance.groups, set)))
+}
+
+/// Where a policy's normalized importance weights `w_t^i` lie: on which samples, over
+/// which steps, and how many samples effectively carry them. This is the diagnosis of
+/// how close GPS stays to an on-policy search: a share near 1 on the newest policy's
+/// own samples means the guiding samples no longer steer it.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WeightShares {
+    /// `1 / Σ_i (w_t^i)²` averaged over the steps and terrains (1: all weight on one
+    /// sample).
+    pub effective_samples: f64,
+    /// The same per training terrain (by name), averaged over the steps.
+    pub effective_per_terrain: std::collections::BTreeMap<String, f64>,
+    /// The share of the weight on the guiding samples, on the samples of the policies
+    /// sampled before the newest, and on the newest policy's own samples, averaged over
+    /// the steps and terrains (the three sum to 1).
+    pub guiding: f64,
+    pub earlier: f64,
+    pub newest: f64,
+    /// The three shares in each tenth of the trajectory's steps, in order.
+    pub guiding_by_time: Vec<f64>,
+    pub earlier_by_time: Vec<f64>,
+    pub newest_by_time: Vec<f64>,
+}
+
+/// Tenths of a trajectory in [`WeightShares`]'s time profile.
+pub const TIME_BINS: usize = 10;
+
+impl WeightShares {
+    /// Their names in TensorBoard and `metrics.jsonl`: `weights/{guiding,earlier,newest}`,
+    /// `weights/{…}_by_time/{0..9}` (tenths of the trajectory) and
+    /// `weights/effective_samples/<terrain>`.
+    pub fn metrics(&self) -> Vec<(String, f64)> {
+        let mut out = Vec::new();
+        for (name, total, by_time) in [
+            ("guiding", self.guiding, &self.guiding_by_time),
+            ("earlier", self.earlier, &self.earlier_by_time),
+            ("newest", self.newest, &self.newest_by_time),
+        ] {
+            out.push((format!("weights/{name}"), total));
+            for (bin, &v) in by_time.iter().enumerate() {
+                out.push((format!("weights/{name}_by_time/{bin}"), v));
+            }
         }
+        for (terrain, &v) in &self.effective_per_terrain {
+            out.push((format!("weights/effective_samples/{terrain}"), v));
+        }
+        out
     }
-    let cells = (steps * importance.groups.len()) as f64;
-    Ok((value, ess / cells, guiding / cells))
+
+    /// From the weights `w` (`[steps, n]`, row-major) of the samples in `groups` (one per
+    /// active terrain of `set`, all its samples in order).
+    fn of(w: &[f64], steps: usize, n: usize, groups: &[std::ops::Range<usize>], set: &SampleSet) -> Self {
+        use super::samples::Source;
+        let newest = set.policies.len().checked_sub(1);
+        let mut out = WeightShares {
+            guiding_by_time: vec![0.0; TIME_BINS],
+            earlier_by_time: vec![0.0; TIME_BINS],
+            newest_by_time: vec![0.0; TIME_BINS],
+            ..Default::default()
+        };
+        let mut per_bin = vec![0usize; TIME_BINS];
+        for (group, ts) in groups.iter().zip(set.active_terrains()) {
+            let mut ess = 0.0;
+            for t in 0..steps {
+                let bin = t * TIME_BINS / steps;
+                per_bin[bin] += 1;
+                let row = &w[t * n + group.start..t * n + group.end];
+                ess += 1.0 / row.iter().map(|v| v * v).sum::<f64>();
+                for (i, &v) in row.iter().enumerate() {
+                    let (total, by_time) = match set.sources[ts.source_of[i]] {
+                        Source::Guiding(_) => (&mut out.guiding, &mut out.guiding_by_time),
+                        Source::Policy(p) if Some(p) == newest => {
+                            (&mut out.newest, &mut out.newest_by_time)
+                        }
+                        Source::Policy(_) => (&mut out.earlier, &mut out.earlier_by_time),
+                    };
+                    *total += v;
+                    by_time[bin] += v;
+                }
+            }
+            out.effective_per_terrain
+                .insert(ts.terrain.name.clone(), ess / steps as f64);
+            out.effective_samples += ess;
+        }
+        let cells = (steps * groups.len()) as f64;
+        out.effective_samples /= cells;
+        for share in [&mut out.guiding, &mut out.earlier, &mut out.newest] {
+            *share /= cells;
+        }
+        for by_time in [
+            &mut out.guiding_by_time,
+            &mut out.earlier_by_time,
+            &mut out.newest_by_time,
+        ] {
+            for (v, &count) in by_time.iter_mut().zip(&per_bin) {
+                *v /= count.max(1) as f64;
+            }
+        }
+        out
+    }
 }

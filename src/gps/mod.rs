@@ -1,7 +1,7 @@
 //! Guided policy search: the importance-sampled objective, the optimizers, the sample
 //! set with its mixture sampling density, and the training loop (Algorithm 1) in its
 //! parts: the run's setup, the samples, the initialization, one GPS iteration, the run
-//! state on disk, and the logs.
+//! state on disk, and the logs; and the paper's proposed curriculum over terrains.
 
 pub mod objective;
 pub mod optimizer;
@@ -13,6 +13,7 @@ pub use optimizer::{
     Method, OptimizeReport, OptimizerConfig, minimize, minimize_stochastic, minimize_with,
 };
 pub mod config;
+pub mod curriculum;
 pub mod dagger;
 pub mod init;
 pub mod iteration;

@@ -66,10 +66,15 @@
 use std::ops::Range;
 
 use anyhow::{Result, ensure};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{DType, Device, Tensor, TensorData};
 
 /// The importance-sampling inputs of a set of samples, all `[T, N]` (time-major), with
 /// the columns of each terrain.
+///
+/// They are held in f64 where the device computes in f64 (flex, ndarray), and Φ is then
+/// computed in f64 from the network's f32 `log π`: `log ρ` is a cumulative sum over 700
+/// steps of terms whose sum reaches about 10⁴, where f32's rounding alone is about 10⁻²
+/// nat. On a device without f64 (wgpu) they fall back to f32.
 pub struct ImportanceBatch {
     /// `log q(ζ_{1:t})` of every sample's prefix under the sampling mixture.
     pub log_q: Tensor<2>,
@@ -103,8 +108,9 @@ impl ImportanceBatch {
             steps: usize,
             device: &Device,
         ) -> Result<Tensor<2>> {
+            let dtype = ImportanceBatch::dtype_on(device);
             let n = rows.len();
-            let mut v = vec![0f32; steps * n];
+            let mut v = vec![0f64; steps * n];
             for (i, row) in rows.iter().enumerate() {
                 let row = row.as_ref();
                 ensure!(
@@ -116,16 +122,28 @@ impl ImportanceBatch {
                         row[t].is_finite(),
                         "sample {i} has a non-finite value at step {t}"
                     );
-                    v[t * n + i] = row[t] as f32;
+                    v[t * n + i] = row[t];
                 }
             }
-            Ok(Tensor::from_data(TensorData::new(v, [steps, n]), device))
+            Ok(Tensor::from_data(
+                TensorData::new(v, [steps, n]),
+                (device, dtype),
+            ))
         }
         Ok(Self {
             log_q: to_tensor(log_q, steps, device)?,
             rewards: to_tensor(rewards, steps, device)?,
             groups,
         })
+    }
+
+    /// The precision Φ is computed in on `device`: f64 where it has it.
+    pub fn dtype_on(device: &Device) -> DType {
+        if device.supports_dtype(DType::F64) {
+            DType::F64
+        } else {
+            DType::F32
+        }
     }
 
     /// Terrain `g`'s columns alone, as a batch of one terrain.
@@ -152,9 +170,10 @@ fn log_sum_exp(x: Tensor<2>, dim: usize) -> Tensor<2> {
     (x - m.clone()).exp().sum_dim(dim).log() + m
 }
 
-/// `log ρ_t^i`: `[T, N]`.
+/// `log ρ_t^i`: `[T, N]`, in `log q`'s precision (the cast is differentiable, so the
+/// gradient reaches `log π` in its own).
 fn log_ratios(log_pi: Tensor<2>, log_q: Tensor<2>) -> Tensor<2> {
-    log_pi.cumsum(0) - log_q
+    log_pi.cast(log_q.dtype()).cumsum(0) - log_q
 }
 
 /// One terrain's normalized weights `w_t^i = ρ_t^i / Z_t` and `log Z_t`, from its

@@ -101,6 +101,13 @@ pub struct IterationLog {
     /// The share of its importance weight on the guiding samples, averaged likewise.
     #[serde(default)]
     pub guiding_weight: f64,
+    /// The new policy's importance weights in full: on guiding, earlier and its own
+    /// samples, over time, per terrain (none in state files from before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weight_shares: Option<super::iteration::WeightShares>,
+    /// With a curriculum, the terrains this iteration trained on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curriculum_terrains: Option<usize>,
     pub train_success: f64,
     pub val_success: f64,
     pub test_success: f64,
@@ -127,6 +134,10 @@ pub struct SampledPolicy {
     /// The directory, in the run's, of the adapted distributions (`<terrain>.json`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub guiding: Option<String>,
+    /// With a curriculum, the first this many terrains of its order were active when
+    /// the policy drew (none: all of them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub terrains: Option<usize>,
 }
 
 /// What survives between steps (`state.json`).
@@ -153,6 +164,9 @@ pub struct RunState {
     /// CPU seconds spent on it so far; none for a run begun before they were recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cpu_seconds: Option<f64>,
+    /// The curriculum's order and stage (none without one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curriculum: Option<super::curriculum::CurriculumState>,
 }
 
 /// The name of the checkpoint of GPS iteration `k`'s policy (0: the initialization).

@@ -127,12 +127,16 @@ pub struct SampleSet {
     /// The sampled policies, in order.
     pub policies: Vec<Policy>,
     pub steps: usize,
+    /// The terrains GPS trains on now (all of them but in a curriculum's early stages,
+    /// [`super::curriculum`]): the working set, Φ, the estimates and new on-policy
+    /// samples cover these.
+    pub active: Vec<bool>,
 }
 
 impl SampleSet {
     /// The set after the guiding samples: one DDP source per terrain.
     pub fn new(guiding: Vec<Guiding>, steps: usize) -> Self {
-        let terrains = guiding
+        let terrains: Vec<TerrainSamples> = guiding
             .into_iter()
             .map(|(terrain, ddp, samples)| {
                 let mut ts = TerrainSamples {
@@ -153,12 +157,56 @@ impl SampleSet {
                 ts
             })
             .collect();
+        let active = vec![true; terrains.len()];
         Self {
             terrains,
             sources: vec![Source::Guiding(0)],
             policies: Vec::new(),
             steps,
+            active,
         }
+    }
+
+    /// Makes the terrains named in `names` the active ones (all others inactive).
+    pub fn activate(&mut self, names: &[String]) -> Result<()> {
+        for name in names {
+            ensure!(
+                self.terrains.iter().any(|t| &t.terrain.name == name),
+                "the curriculum names {name}, which is not a training terrain of this run"
+            );
+        }
+        self.active = self
+            .terrains
+            .iter()
+            .map(|t| names.contains(&t.terrain.name))
+            .collect();
+        Ok(())
+    }
+
+    /// The active terrains' samples, in terrain order.
+    pub fn active_terrains(&self) -> impl Iterator<Item = &TerrainSamples> {
+        self.terrains
+            .iter()
+            .zip(&self.active)
+            .filter(|(_, a)| **a)
+            .map(|(t, _)| t)
+    }
+
+    /// On-policy samples in the set, over all terrains.
+    pub fn on_policy_count(&self) -> usize {
+        self.terrains
+            .iter()
+            .map(|ts| {
+                (0..ts.samples.len())
+                    .filter(|&i| !self.is_guiding(ts, i))
+                    .count()
+            })
+            .sum()
+    }
+
+    /// How many terrains are active.
+    pub fn active_count(&self) -> usize {
+        self.active.iter().filter(|a| **a).count()
     }
 
     pub fn len(&self) -> usize {
@@ -334,11 +382,12 @@ impl SampleSet {
         Ok((batches, importance))
     }
 
-    /// Every sample of every terrain.
+    /// Every sample of every active terrain (none of the others).
     pub fn everything(&self) -> Vec<Vec<usize>> {
         self.terrains
             .iter()
-            .map(|t| (0..t.samples.len()).collect())
+            .zip(&self.active)
+            .map(|(t, &a)| if a { (0..t.samples.len()).collect() } else { Vec::new() })
             .collect()
     }
 }

@@ -52,17 +52,25 @@ pub fn guiding_set(setup: &Setup) -> Result<SampleSet> {
     Ok(SampleSet::new(out, setup.config.steps))
 }
 
-/// `on_policy_samples` trials of `policy` per training terrain, trial `j` of `stream`
-/// (a sample whose simulation blows up is left out, with a warning).
+/// How many on-policy samples a draw takes on each training terrain: `on_policy_samples`
+/// on every one, or, while a curriculum leaves some inactive, the same total spread
+/// over the active ones.
+fn sample_counts(setup: &Setup, active: &[bool]) -> Vec<usize> {
+    let per_terrain = setup.config.gps.on_policy_samples;
+    super::curriculum::spread(per_terrain * active.len(), active)
+}
+
+/// `counts[g]` trials of `policy` on training terrain `g`, trial `j` of `stream` (a
+/// sample whose simulation blows up is left out, with a warning).
 fn draw_policy_samples(
     setup: &Setup,
     policy: &Policy,
     stream: u64,
+    counts: &[usize],
 ) -> Result<Vec<Vec<Trajectory>>> {
     let inference = InferencePolicy::new(&snapshot(policy, &setup.eval_device));
-    let count = setup.config.gps.on_policy_samples;
-    let progress = Progress::new((setup.train.len() * count) as u64, "sampling");
-    let trials = |terrain: &Arc<Terrain>| -> Vec<Trajectory> {
+    let progress = Progress::new(counts.iter().sum::<usize>() as u64, "sampling");
+    let trials = |(terrain, &count): (&Arc<Terrain>, &usize)| -> Vec<Trajectory> {
         let runs: Vec<Result<Trajectory>> = (0..count)
             .into_par_iter()
             .map(|j| {
@@ -85,7 +93,7 @@ fn draw_policy_samples(
         }
         kept
     };
-    let out = setup.train.iter().map(trials).collect();
+    let out = setup.train.iter().zip(counts).map(trials).collect();
     progress.finish();
     Ok(out)
 }
@@ -101,7 +109,7 @@ pub fn add_policy_samples(
     checkpoint: &str,
     stream: u64,
 ) -> Result<Vec<Trajectory>> {
-    let fresh = draw_policy_samples(setup, policy, stream)?;
+    let fresh = draw_policy_samples(setup, policy, stream, &sample_counts(setup, &set.active))?;
     let outcomes: Vec<Trajectory> = fresh
         .iter()
         .flatten()
@@ -119,10 +127,12 @@ pub fn add_policy_samples(
         fresh,
         &setup.eval_device,
     )?;
+    let active = set.active_count();
     state.sampled.push(SampledPolicy {
         checkpoint: checkpoint.to_string(),
         seed: stream,
         guiding: None,
+        terrains: (active < set.terrains.len()).then_some(active),
     });
     Ok(outcomes)
 }
@@ -159,7 +169,7 @@ pub fn add_adaptive_guiding(
     checkpoint: &str,
     k: usize,
 ) -> Result<f64> {
-    let gps = setup.config.gps;
+    let gps = &setup.config.gps;
     let prior = PolicyPrior {
         policy: Arc::new(InferencePolicy::new(&snapshot(policy, &setup.eval_device))),
         weight: gps.adaptive_weight,
@@ -209,13 +219,28 @@ pub fn add_adaptive_guiding(
         checkpoint: checkpoint.to_string(),
         seed: stream,
         guiding: Some(name),
+        terrains: None,
     });
     Ok(success)
 }
 
-/// Rebuilds the sample set of an interrupted run from its checkpoints and seeds.
+/// Rebuilds the sample set of an interrupted run from its checkpoints and seeds, each
+/// policy's samples drawn on the terrains that were active when it drew them; then
+/// activates the terrains of the state's curriculum stage.
 pub fn replay(setup: &Setup, run: &RunDir, set: &mut SampleSet, state: &RunState) -> Result<()> {
+    let order = state.curriculum.as_ref().map(|c| c.order.as_slice());
+    let all: Vec<String> = set.terrains.iter().map(|t| t.terrain.name.clone()).collect();
+    let first = |n: Option<usize>| -> Result<Vec<String>> {
+        Ok(match (n, order) {
+            (None, _) => all.clone(),
+            (Some(n), Some(order)) if n <= order.len() => order[..n].to_vec(),
+            (Some(n), _) => anyhow::bail!(
+                "state.json: a sampled policy drew on {n} curriculum terrains, but the state has no curriculum order that long"
+            ),
+        })
+    };
     for source in &state.sampled {
+        set.activate(&first(source.terrains)?)?;
         if let Some(name) = &source.guiding {
             let dir = run.guiding_dir(name);
             let dists = setup
@@ -229,14 +254,18 @@ pub fn replay(setup: &Setup, run: &RunDir, set: &mut SampleSet, state: &RunState
             continue;
         }
         let policy = run.load_policy(&source.checkpoint, &setup.device)?;
-        let fresh = draw_policy_samples(setup, &policy, source.seed)?;
+        let counts = sample_counts(setup, &set.active);
+        let fresh = draw_policy_samples(setup, &policy, source.seed, &counts)?;
         set.add_policy(
             snapshot(&policy, &setup.eval_device),
             fresh,
             &setup.eval_device,
         )?;
     }
-    Ok(())
+    match (&state.curriculum, &setup.config.gps.curriculum) {
+        (Some(now), Some(curriculum)) => set.activate(now.active(curriculum)),
+        _ => set.activate(&all),
+    }
 }
 
 /// The fraction of samples that succeeded (0 for none).

@@ -58,11 +58,13 @@ fn weights_sum_to_one_at_every_step_and_terrain() {
     let device = Device::flex();
     let (n, steps) = (12, 40);
     let batch = importance(n, steps, 3, 0.0, &device);
-    let w = normalized_weights(log_pi(n, steps, &device), &batch).into_data();
-    let w = w.as_slice::<f32>().unwrap();
+    let w = normalized_weights(log_pi(n, steps, &device), &batch)
+        .into_data()
+        .convert::<f64>();
+    let w = w.as_slice::<f64>().unwrap();
     for t in 0..steps {
         for g in &batch.groups {
-            let s: f32 = g.clone().map(|i| w[t * n + i]).sum();
+            let s: f64 = g.clone().map(|i| w[t * n + i]).sum();
             assert!((s - 1.0).abs() < 1e-5, "step {t} group {g:?}: {s}");
         }
     }
@@ -118,6 +120,18 @@ fn check_gradient(
     device: &Device,
     label: &str,
 ) {
+    check_gradient_to(config, loss, device, label, 1e-3)
+}
+
+/// [`check_gradient`] with the gradient's size below which the error is judged in
+/// absolute terms (1e-5 of `floor`): finite differences of Φ round off by about 1e-8.
+fn check_gradient_to(
+    config: PolicyConfig,
+    loss: &dyn Fn(&PolicyNet) -> Tensor<1>,
+    device: &Device,
+    label: &str,
+    floor: f64,
+) {
     let base = config.init_net(device);
     let n = InferencePolicy::flat_parameters(&base).len();
     let values: Vec<f64> = (0..n).map(|k| 0.3 * noise(4242 + k)).collect();
@@ -138,7 +152,7 @@ fn check_gradient(
             loss(&perturbed).into_scalar::<f64>()
         };
         let fd = (eval(eps) - eval(-eps)) / (2.0 * eps);
-        let scale = fd.abs().max(analytic[k].abs()).max(1e-3);
+        let scale = fd.abs().max(analytic[k].abs()).max(floor);
         assert!(
             (fd - analytic[k]).abs() / scale < 1e-5,
             "{label} {config:?} coordinate {k}: autodiff {} vs finite differences {fd}",
@@ -192,6 +206,96 @@ fn autodiff_gradients_of_both_losses_match_finite_differences() {
                 &|m| gps_objective(log_pi(m), &imp, 0.1).phi,
                 &device,
                 "GPS Φ",
+            );
+        }
+    }
+}
+
+#[test]
+fn dropout_at_rate_zero_changes_neither_phi_nor_its_gradient_by_a_bit() {
+    use super::objective::loss_and_gradient_by_parts;
+    use crate::policy::Dropout;
+    // f32, as `train` runs it: the masked path with masks of exact ones against the
+    // unmasked path, for every architecture.
+    let device = Device::flex().autodiff();
+    let (n, steps) = (8, 30);
+    let trajs = trajectories(n, steps);
+    let refs: Vec<&Trajectory> = trajs.iter().collect();
+    let norm = Normalization::fit(&refs).unwrap();
+    let batch = TrajectoryBatch::new(&refs, steps, &norm, &device).unwrap();
+    let imp = importance(n, steps, 2, 0.0, &device);
+    let terrains: Vec<_> = (0..imp.groups.len()).map(|g| imp.terrain(g)).collect();
+    for config in presets() {
+        let net = config.init_net(&device);
+        let zero = Dropout::uniform(0.0, config.hidden_layers()).unwrap();
+        let run = |batch: TrajectoryBatch| {
+            let (value, grads) = loss_and_gradient_by_parts(
+                &net,
+                &batch.split_groups(&imp.groups, 2),
+                |m, c| {
+                    m.log_prob_masked(
+                        c.features.clone(),
+                        c.actions.clone(),
+                        None,
+                        c.dropout.as_deref(),
+                    )
+                },
+                |g, log_pi| gps_objective(log_pi, &terrains[g], 0.1).phi,
+            );
+            (value, flat_gradient(&net, &grads))
+        };
+        let masked = batch.clone().with_dropout(&zero, config.hidden, 3);
+        assert!(masked.dropout.is_some());
+        let (plain, with_zero) = (run(batch.clone()), run(masked));
+        assert_eq!(plain.0.to_bits(), with_zero.0.to_bits(), "{config:?}");
+        for (a, b) in plain.1.iter().zip(&with_zero.1) {
+            assert_eq!(a.to_bits(), b.to_bits(), "{config:?}");
+        }
+        // A real rate changes Φ: the masks reach the loss.
+        let half = Dropout::uniform(0.5, config.hidden_layers()).unwrap();
+        let dropped = run(batch.clone().with_dropout(&half, config.hidden, 3));
+        assert_ne!(plain.0, dropped.0, "{config:?}");
+    }
+}
+
+#[test]
+fn with_dropout_masks_fixed_the_gradient_of_phi_matches_finite_differences() {
+    use crate::policy::Dropout;
+    let device = Device::flex().autodiff();
+    let (n, steps) = (4, 30);
+    let trajs = trajectories(n, steps);
+    let (batch, norm) = f64_batch(&trajs, steps, &device);
+    let mut imp = importance(n, steps, 2, 0.0, &device);
+    imp.log_q = imp.log_q.cast(DType::F64);
+    imp.rewards = imp.rewards.cast(DType::F64);
+    let jac = norm.log_jacobian();
+    for config in presets() {
+        for activation in [Activation::Softplus, Activation::Relu] {
+            let config = PolicyConfig {
+                activation,
+                ..config
+            };
+            let dropout = Dropout::uniform(0.3, config.hidden_layers()).unwrap();
+            let batch = batch.clone().with_dropout(&dropout, config.hidden, 11);
+            let masks = batch.dropout.clone().unwrap();
+            assert_eq!(masks[0].dtype(), DType::F64);
+            // The units a mask drops leave some gradients near 0: judged to 1e-6 there.
+            check_gradient_to(
+                config,
+                &|m| {
+                    let log_pi = m
+                        .log_prob_masked(
+                            batch.features.clone(),
+                            batch.actions.clone(),
+                            None,
+                            Some(&masks),
+                        )
+                        .add_scalar(jac);
+                    gps_objective(log_pi, &imp, 0.1).phi
+                },
+                &device,
+                "GPS Φ with dropout",
+                0.1,
             );
         }
     }
@@ -599,6 +703,57 @@ fn the_objective_equals_importance_weights_computed_by_hand() {
 }
 
 #[test]
+fn log_ratios_over_700_steps_match_an_f64_reference() {
+    // A run's scale: 700 steps of log π ≈ −15 each, so Σ log π and log q reach −10⁴
+    // while their difference, log ρ, stays within a few nats. f32 sums of that size round
+    // by about 10⁻³ per step; the weights and the estimate must match f64 to far less.
+    let device = Device::flex();
+    let (n, steps) = (8, 700);
+    let pi: Vec<f32> = (0..n * steps)
+        .map(|k| (-15.0 + 3.0 * noise(k)) as f32)
+        .collect();
+    let mut log_q = vec![vec![0.0; steps]; n];
+    let mut rewards = vec![vec![0.0; steps]; n];
+    let mut cum = vec![vec![0.0; steps]; n];
+    for i in 0..n {
+        let mut acc = 0.0;
+        for t in 0..steps {
+            acc += f64::from(pi[t * n + i]);
+            cum[i][t] = acc;
+            log_q[i][t] = acc + 0.1 * (i as f64) + 0.02 * noise(5000 + i * steps + t) * t as f64;
+            rewards[i][t] = -10.0 + 4.0 * noise(9000 + i * steps + t);
+        }
+    }
+    let groups = vec![0..n / 2, n / 2..n];
+    let batch = ImportanceBatch::new(&log_q, &rewards, steps, groups.clone(), &device).unwrap();
+    let pi = Tensor::from_data(burn::tensor::TensorData::new(pi, [steps, n]), &device);
+    let w = normalized_weights(pi.clone(), &batch)
+        .into_data()
+        .convert::<f64>()
+        .try_to_vec::<f64>()
+        .unwrap();
+    let mut estimate = 0.0;
+    let mut worst = 0.0f64;
+    for g in &groups {
+        for t in 0..steps {
+            let log_rho: Vec<f64> = g.clone().map(|i| cum[i][t] - log_q[i][t]).collect();
+            let log_z = plain_log_sum_exp(&log_rho);
+            for (j, i) in g.clone().enumerate() {
+                let expected = (log_rho[j] - log_z).exp();
+                worst = worst.max((w[t * n + i] - expected).abs());
+                estimate += expected * rewards[i][t];
+            }
+        }
+    }
+    assert!(worst < 1e-9, "weights differ from f64 by up to {worst}");
+    let e = gps_objective(pi, &batch, 0.0).estimate.into_scalar::<f64>();
+    assert!(
+        (e - estimate).abs() < 1e-9 * estimate.abs(),
+        "{e} vs {estimate}"
+    );
+}
+
+#[test]
 fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
     use crate::ddp::LinearGaussian;
     use crate::policy::tests::random_policy;
@@ -656,6 +811,7 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
         hidden: 8,
         activation: Activation::Softplus,
         init_log_std: 0.0,
+        dropout: crate::policy::Dropout::OFF,
     };
     let policies = [
         random_policy(config, &device, 1),

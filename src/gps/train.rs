@@ -77,6 +77,7 @@ use super::run_state::{FORMAT, RunDir, RunState, checkpoint_name};
 use super::samples::SampleSet;
 use super::sampling::{add_policy_samples, guiding_set, replay, success_fraction};
 pub use super::setup::{EVAL_SEED, TrainOptions};
+use super::curriculum::CurriculumState;
 use super::setup::{Evaluations, Setup};
 use crate::evaluation::Report;
 use crate::policy::{Policy, TrainedOn};
@@ -100,6 +101,8 @@ pub struct Summary {
     pub initial_estimate: f64,
     pub final_estimate: f64,
     pub best_iteration: usize,
+    /// On-policy samples drawn in all (trajectories; the budget a curriculum must match).
+    pub on_policy_samples: usize,
     /// Wall-clock and CPU seconds over all the run's sittings (no CPU time for a run
     /// begun before it was recorded).
     pub seconds: f64,
@@ -114,6 +117,16 @@ impl Summary {
     /// The one-line JSON summary (without the per-terrain reports).
     pub fn json(&self) -> serde_json::Value {
         serde_json::to_value(self).expect("a summary serializes")
+    }
+
+    /// `result.json`: the summary and, under `evaluations`, the three reports in full
+    /// (per terrain and per failed trial), in the form `eval` prints them, so that `eval`
+    /// on the checkpoint can be checked against the run's own numbers.
+    pub fn record(&self) -> serde_json::Value {
+        let mut value = self.json();
+        value["evaluations"] =
+            serde_json::to_value(&self.reports).expect("the evaluations serialize");
+        value
     }
 }
 
@@ -151,12 +164,13 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     let (mut state, mut best) = match committed {
         Some(state) => resume(&setup, &run, &mut set, state)?,
         None => {
+            let curriculum = start_curriculum(&setup, &mut set)?;
             let init = initialize(&setup, &set)?;
             let timings = [
                 ("time/ddp_seconds", ddp_seconds),
                 ("eval/guiding_success", guiding_success),
             ];
-            commit_initialization(&setup, &run, &set, init, &timings, &clock)?
+            commit_initialization(&setup, &run, &set, init, &timings, &clock, curriculum)?
         }
     };
     state.config.gps.iterations = setup.config.gps.iterations;
@@ -177,7 +191,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     clock.continue_from(&state);
 
     // 4. θ*'s own samples, then the GPS iterations.
-    let gps = setup.config.gps;
+    let gps = &setup.config.gps;
     if gps.sample_initial && state.sampled.is_empty() && state.completed < gps.iterations {
         let stream = setup.stream(Purpose::OnPolicySamples, 0);
         add_policy_samples(&setup, &mut set, &mut state, &best, "init", stream)?;
@@ -193,6 +207,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         log.train_success = eval.train.success_rate;
         log.val_success = eval.val.success_rate;
         log.test_success = eval.test.success_rate;
+        next_stage(&setup, &mut set, &mut state, k, log.on_policy_success)?;
         crate::say!(
             "iteration {k:>3}: θ* from iteration {} walks train {:.2} val {:.2} test {:.2}",
             state.best_iteration,
@@ -214,7 +229,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     let summary = finish(&setup, &run, &set, &state, &best, &clock)?;
     crate::io::write_atomic(
         &run.result_path(),
-        serde_json::to_string_pretty(&summary.json())?.as_bytes(),
+        serde_json::to_string_pretty(&summary.record())?.as_bytes(),
     )?;
     let curves = setup.log_dir.join("curves.png");
     crate::plot::plot(&curves, &[crate::plot::RunMetrics::load(&setup.log_dir)?])?;
@@ -277,6 +292,7 @@ fn commit_initialization(
     init: Initialization,
     timings: &[(&str, f64)],
     clock: &RunClock,
+    curriculum: Option<CurriculumState>,
 ) -> Result<(RunState, Policy)> {
     let policy = init.policy;
     let trained = TrainedOn {
@@ -323,10 +339,55 @@ fn commit_initialization(
         metrics: vec![Metrics::new(0, &values)],
         seconds: 0.0,
         cpu_seconds: None,
+        curriculum,
     };
     clock.stamp(&mut state);
     run.commit(&state)?;
     Ok((state, policy))
+}
+
+/// A curriculum's first stage (none without one): its easy-first order from the guiding
+/// samples, and its terrains made the active ones.
+fn start_curriculum(setup: &Setup, set: &mut SampleSet) -> Result<Option<CurriculumState>> {
+    let Some(curriculum) = &setup.config.gps.curriculum else {
+        return Ok(None);
+    };
+    let stage = curriculum.start(set);
+    set.activate(stage.active(curriculum))?;
+    crate::say!(
+        "curriculum: terrains easiest first {}; stage 1 of {} trains on {}",
+        stage.order.join(" "),
+        curriculum.stages.len(),
+        stage.active(curriculum).join(" ")
+    );
+    Ok(Some(stage))
+}
+
+/// After GPS iteration `k`, the curriculum's next stage if this one ends: more terrains
+/// active from the next iteration on (committed with this iteration's state).
+fn next_stage(
+    setup: &Setup,
+    set: &mut SampleSet,
+    state: &mut RunState,
+    k: usize,
+    on_policy_success: f64,
+) -> Result<()> {
+    let (Some(curriculum), Some(stage)) = (&setup.config.gps.curriculum, &mut state.curriculum)
+    else {
+        return Ok(());
+    };
+    if k < setup.config.gps.iterations && curriculum.stage_ends(stage, k, on_policy_success) {
+        stage.advance(k);
+        set.activate(stage.active(curriculum))?;
+        crate::say!(
+            "curriculum: stage {} of {} from iteration {}, on {} terrains",
+            stage.stage + 1,
+            curriculum.stages.len(),
+            k + 1,
+            curriculum.stages[stage.stage]
+        );
+    }
+    Ok(())
 }
 
 /// The committed state of an interrupted run, its sample set rebuilt and θ* loaded from
@@ -366,7 +427,7 @@ fn log_pictures(setup: &Setup, logger: &mut Logger, theta: &Policy, step: usize)
 
 /// The numbers logged after GPS iteration `log.iteration`.
 fn iteration_metrics(log: &super::run_state::IterationLog, supervised_loss: f64) -> Metrics {
-    Metrics::new(
+    let mut metrics = Metrics::new(
         log.iteration,
         &[
             ("gps/phi", log.phi),
@@ -392,8 +453,16 @@ fn iteration_metrics(log: &super::run_state::IterationLog, supervised_loss: f64)
             log.adaptive_guiding_success
                 .map(|s| ("gps/adaptive_guiding_success", s)),
         )
+        .chain(
+            log.curriculum_terrains
+                .map(|n| ("curriculum/terrains", n as f64)),
+        )
         .collect::<Vec<_>>(),
-    )
+    );
+    if let Some(shares) = &log.weight_shares {
+        metrics.values.extend(shares.metrics());
+    }
+    metrics
 }
 
 /// θ* evaluated on the three terrain sets, and the estimates of θ⁰ and θ* on the final
@@ -423,6 +492,7 @@ fn finish(
         initial_estimate,
         final_estimate,
         best_iteration: state.best_iteration,
+        on_policy_samples: set.on_policy_count(),
         seconds: clock.wall_seconds(),
         cpu_seconds: clock.cpu_seconds(),
         checkpoint: run.best_export(),

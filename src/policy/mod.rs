@@ -30,6 +30,7 @@
 //! evaluate a copy of the weights in nalgebra ([`inference`]), tested against the
 //! Burn module to 1e-4.
 
+pub mod dropout;
 pub mod inference;
 pub mod matmul;
 pub mod network;
@@ -45,6 +46,7 @@ use burn::store::ModuleRecord;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+pub use dropout::Dropout;
 pub use inference::{InferencePolicy, PolicyController};
 pub use network::PolicyNet;
 
@@ -81,6 +83,10 @@ pub struct PolicyConfig {
     /// Initial log standard deviation of the output noise, in normalized torque units.
     #[serde(default)]
     pub init_log_std: f64,
+    /// Dropout rate of each hidden layer during training ([`dropout`]); off by default,
+    /// and then not written to `policy.json`.
+    #[serde(default, skip_serializing_if = "Dropout::is_off")]
+    pub dropout: Dropout,
 }
 
 impl PolicyConfig {
@@ -90,6 +96,7 @@ impl PolicyConfig {
             hidden,
             activation,
             init_log_std: 0.0,
+            dropout: Dropout::OFF,
         }
     }
 
@@ -130,7 +137,22 @@ impl PolicyConfig {
             self.init_log_std.is_finite() && self.init_log_std.abs() <= 10.0,
             "init_log_std must be finite and at most 10 in size"
         );
+        ensure!(
+            self.dropout.is_off() || self.dropout.rates().len() == self.hidden_layers(),
+            "policy.dropout has {} rates, but a {:?} net has {} hidden layer(s): give one rate per layer",
+            self.dropout.rates().len(),
+            self.architecture,
+            self.hidden_layers()
+        );
         Ok(())
+    }
+
+    /// Hidden layers: 2 for the deep nets, 1 for the others.
+    pub fn hidden_layers(&self) -> usize {
+        match self.architecture {
+            Architecture::Shallow | Architecture::Recurrent => 1,
+            Architecture::Deep => 2,
+        }
     }
 
     /// Weights and biases (with `h_0` for the recurrent nets), computed from the shapes.
@@ -286,6 +308,9 @@ pub struct TrajectoryBatch {
     /// `[T, N]`, 1 where a step is real and 0 past a shorter trajectory's end; `None`
     /// when every trajectory is whole.
     pub mask: Option<Tensor<2>>,
+    /// Training only: a dropout mask per hidden layer, `[N, H]`, one row per column
+    /// ([`Self::with_dropout`]); `None` runs the deterministic net.
+    pub dropout: Option<Vec<Tensor<2>>>,
 }
 
 impl TrajectoryBatch {
@@ -343,6 +368,7 @@ impl TrajectoryBatch {
             steps,
             count: n,
             mask: (!whole).then(|| Tensor::from_data(TensorData::new(m, [steps, n]), device)),
+            dropout: None,
         })
     }
 
@@ -368,8 +394,25 @@ impl TrajectoryBatch {
             actions: self.actions.clone().select(1, index.clone()),
             steps: self.steps,
             count,
-            mask: self.mask.clone().map(|m| m.select(1, index)),
+            mask: self.mask.clone().map(|m| m.select(1, index.clone())),
+            dropout: self.dropout.as_ref().map(|masks| {
+                masks
+                    .iter()
+                    .map(|m| m.clone().select(0, index.clone()))
+                    .collect()
+            }),
         }
+    }
+
+    /// The batch with fresh dropout masks for its columns drawn from `seed` (none when
+    /// `dropout` is off): what the training losses see.
+    pub fn with_dropout(mut self, dropout: &Dropout, hidden: usize, seed: u64) -> Self {
+        self.dropout = (!dropout.is_off())
+            .then(|| {
+                let target = (&self.features.device(), self.features.dtype());
+                dropout.masks(self.count, hidden, seed, target)
+            });
+        self
     }
 }
 
@@ -402,6 +445,7 @@ impl TrajectoryBatch {
             steps: 1,
             count: n,
             mask: None,
+            dropout: None,
         })
     }
 
@@ -413,6 +457,10 @@ impl TrajectoryBatch {
             steps: self.steps,
             count: self.count,
             mask: self.mask.clone().map(Tensor::without_autodiff),
+            dropout: self
+                .dropout
+                .as_ref()
+                .map(|masks| masks.iter().cloned().map(Tensor::without_autodiff).collect()),
         }
     }
 
@@ -458,6 +506,12 @@ impl TrajectoryBatch {
                 .mask
                 .as_ref()
                 .map(|m| contiguous(m.clone().narrow(1, range.start, len))),
+            dropout: self.dropout.as_ref().map(|masks| {
+                masks
+                    .iter()
+                    .map(|m| contiguous(m.clone().narrow(0, range.start, len)))
+                    .collect()
+            }),
         }
     }
 }

@@ -81,7 +81,18 @@ impl PolicyNet {
     /// `x` is `[T, N, FEATURE_DIM]`, the result `[T, N, ACTION_DIM]`. The recurrent net
     /// runs its T steps for every trajectory at once (see [`super::recurrent`]).
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        self.forward_masked(x, None)
+    }
+
+    /// [`Self::forward`] with a dropout mask (`[N, H]`, held over the T steps) on the
+    /// outputs of each hidden layer; for the recurrent net, on the states' connection to
+    /// the output (see [`super::dropout`]).
+    pub fn forward_masked(&self, x: Tensor<3>, dropout: Option<&[Tensor<2>]>) -> Tensor<3> {
         let [t_len, n, f] = x.dims();
+        let mask = |l: usize, h: Tensor<2>| match dropout {
+            Some(masks) => super::dropout::apply(h, &masks[l]),
+            None => h,
+        };
         let hidden = match (&self.recurrent, &self.initial_state) {
             (Some(u), Some(h0)) => {
                 let layer = &self.hidden[0];
@@ -99,13 +110,14 @@ impl PolicyNet {
                     self.activation,
                 );
                 let h = layer.out_features();
-                states.reshape([t_len * n, h])
+                mask(0, states.reshape([t_len * n, h]))
             }
             _ => self
                 .hidden
                 .iter()
-                .fold(x.reshape([t_len * n, f]), |z, layer| {
-                    self.hidden_layer(layer, z)
+                .enumerate()
+                .fold(x.reshape([t_len * n, f]), |z, (l, layer)| {
+                    mask(l, self.hidden_layer(layer, z))
                 }),
         };
         let bias = self
@@ -132,8 +144,20 @@ impl PolicyNet {
         u: Tensor<3>,
         fixed_log_std: Option<&[f64]>,
     ) -> Tensor<2> {
+        self.log_prob_masked(x, u, fixed_log_std, None)
+    }
+
+    /// [`Self::log_prob_with`] of the net with the dropout masks `dropout`
+    /// ([`Self::forward_masked`]).
+    pub fn log_prob_masked(
+        &self,
+        x: Tensor<3>,
+        u: Tensor<3>,
+        fixed_log_std: Option<&[f64]>,
+        dropout: Option<&[Tensor<2>]>,
+    ) -> Tensor<2> {
         let [t_len, n, _] = u.dims();
-        let mean = self.forward(x);
+        let mean = self.forward_masked(x, dropout);
         let log_std = match fixed_log_std {
             None => self.log_std.val(),
             Some(values) => {

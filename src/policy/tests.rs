@@ -89,8 +89,10 @@ fn the_nalgebra_copy_acts_like_the_burn_module() {
     let refs: Vec<&Trajectory> = trajs.iter().collect();
     for (c, config) in presets().into_iter().enumerate() {
         for activation in [Activation::Softplus, Activation::Relu] {
+            // Trained with dropout, it acts without: the deterministic net.
             let config = PolicyConfig {
                 activation,
+                dropout: Dropout::uniform(0.5, config.hidden_layers()).unwrap(),
                 ..config
             };
             let policy = random_policy(config, &device, c);
@@ -265,7 +267,11 @@ fn a_saved_policy_loads_back_identical_and_bad_files_are_refused() {
     let device = Device::flex();
     let dir = std::env::temp_dir().join(format!("gps-policy-{}", std::process::id()));
     let path = dir.join("best.bpk");
-    let policy = random_policy(PolicyConfig::preset("rnn20").unwrap(), &device, 5);
+    let config = PolicyConfig {
+        dropout: Dropout::new(&[0.2]).unwrap(),
+        ..PolicyConfig::preset("rnn20").unwrap()
+    };
+    let policy = random_policy(config, &device, 5);
     policy.save(&path).unwrap();
     let loaded = Policy::load(&path, &device).unwrap();
     assert_eq!(loaded.config, policy.config);

@@ -42,7 +42,7 @@ impl TerrainChoice {
 }
 
 /// The GPS loop's settings (Algorithm 1).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GpsSettings {
     /// GPS iterations K.
@@ -89,6 +89,10 @@ pub struct GpsSettings {
     /// Fit the supervised initialization to the guiding samples that walked only (a
     /// fallen body's torques teach nothing); all of them when none walked.
     pub init_successful_only: bool,
+    /// Incremental training over the terrains ([`crate::gps::curriculum`]); off by
+    /// default.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub curriculum: Option<super::curriculum::Curriculum>,
 }
 
 impl Default for GpsSettings {
@@ -112,6 +116,7 @@ impl Default for GpsSettings {
             resample_best: true,
             init_successful_only: true,
             policy_std: None,
+            curriculum: None,
         }
     }
 }

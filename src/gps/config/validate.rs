@@ -69,6 +69,14 @@ impl TrainConfig {
              which a recurrent net cannot use (use minibatch, whole trajectories)"
         );
         let g = &self.gps;
+        if let Some(c) = &g.curriculum {
+            let terrains = self.train_terrains.names()?.len();
+            c.validate(terrains, g.iterations, g.adaptive_guiding)?;
+            ensure!(
+                self.dagger.rounds == 0,
+                "gps.curriculum starts from the first stage's guiding samples, which DAgger's rounds on every training terrain would undo (use initialization = \"paper\")"
+            );
+        }
         ensure!(
             g.guiding_samples >= 2,
             "gps.guiding_samples must be at least 2"
