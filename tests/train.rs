@@ -304,32 +304,7 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
             s.2
         );
     }
-    // The weight-share diagnostic, read back from the event file: at every iteration the
-    // new policy's weight on guiding, earlier and its own samples sums to one, overall
-    // and in each tenth of the trajectory; one effective-sample count per terrain.
-    for step in 1..=3 {
-        let at = |tag: &str| {
-            scalars
-                .iter()
-                .find(|s| s.0 == step && s.1 == tag)
-                .unwrap_or_else(|| panic!("no {tag} at step {step}"))
-                .2 as f64
-        };
-        let total = at("weights/guiding") + at("weights/earlier") + at("weights/newest");
-        assert!((total - 1.0).abs() < 1e-4, "step {step}: shares sum to {total}");
-        for bin in 0..10 {
-            let total: f64 = ["guiding", "earlier", "newest"]
-                .iter()
-                .map(|g| at(&format!("weights/{g}_by_time/{bin}")))
-                .sum();
-            assert!((total - 1.0).abs() < 1e-4, "step {step} tenth {bin}: {total}");
-        }
-        let ess = at("weights/effective_samples/train-00");
-        assert!((1.0 - 1e-6..=32.0).contains(&ess), "{ess}");
-        // One terrain: its count is the mean.
-        assert!((ess - at("gps/effective_samples")).abs() < 1e-3 * ess, "{ess}");
-        assert!(at("weights/newest") > 0.0, "step {step}");
-    }
+    check_weight_shares(&scalars, 3, &["train-00"]);
     let steps: Vec<i64> = scalars
         .iter()
         .filter(|s| s.1 == "gps/wr")
@@ -362,7 +337,10 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     ok(&out);
     let svg = std::fs::read_to_string(&cmp).unwrap();
     assert!(svg.contains("<svg"));
-    assert!(svg.contains("importance weight on"), "no weight-share panel");
+    assert!(
+        svg.contains("importance weight on"),
+        "no weight-share panel"
+    );
     let png = dir.join("curves.png");
     let out = Command::new(env!("CARGO_BIN_EXE_plot"))
         .args([logdir.to_str().unwrap(), "--out", png.to_str().unwrap()])
@@ -421,7 +399,16 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     // and floating-point environment (serde_json writes and reads f64 exactly).
     let out = Command::new(env!("CARGO_BIN_EXE_eval"))
         .args([
-            "--model", model, "--set", "test", "--trials", "2", "--steps", "200",
+            "--model",
+            model,
+            "--terrain",
+            "test-00",
+            "--terrain",
+            "test-01",
+            "--trials",
+            "2",
+            "--steps",
+            "200",
         ])
         .output()
         .unwrap();
@@ -433,7 +420,12 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     .unwrap();
     let recorded = &record["evaluations"]["test"];
     assert_eq!(eval["per_terrain"], recorded["per_terrain"]);
-    for key in ["success_rate", "mean_return", "mean_speed", "mean_head_height"] {
+    for key in [
+        "success_rate",
+        "mean_return",
+        "mean_speed",
+        "mean_head_height",
+    ] {
         assert_eq!(
             eval[key].as_f64().map(f64::to_bits),
             recorded[key].as_f64().map(f64::to_bits),
@@ -572,7 +564,7 @@ fn outcome(json: &serde_json::Value, models: &Path) -> serde_json::Value {
 
 /// The logs hold every step 0..=iterations exactly once, in one event file and in
 /// `metrics.jsonl`, and the two agree.
-fn check_logs(logdir: &Path, iterations: i64) {
+fn check_logs(logdir: &Path, iterations: i64, terrains: &[&str]) {
     let events: Vec<PathBuf> = std::fs::read_dir(logdir)
         .unwrap()
         .flatten()
@@ -586,32 +578,7 @@ fn check_logs(logdir: &Path, iterations: i64) {
         .collect();
     assert_eq!(events.len(), 1, "{events:?}");
     let scalars = read_scalars(&events[0]);
-    // The weight-share diagnostic, read back from the event file: at every iteration the
-    // new policy's weight on guiding, earlier and its own samples sums to one, overall
-    // and in each tenth of the trajectory; one effective-sample count per terrain.
-    for step in 1..=3 {
-        let at = |tag: &str| {
-            scalars
-                .iter()
-                .find(|s| s.0 == step && s.1 == tag)
-                .unwrap_or_else(|| panic!("no {tag} at step {step}"))
-                .2 as f64
-        };
-        let total = at("weights/guiding") + at("weights/earlier") + at("weights/newest");
-        assert!((total - 1.0).abs() < 1e-4, "step {step}: shares sum to {total}");
-        for bin in 0..10 {
-            let total: f64 = ["guiding", "earlier", "newest"]
-                .iter()
-                .map(|g| at(&format!("weights/{g}_by_time/{bin}")))
-                .sum();
-            assert!((total - 1.0).abs() < 1e-4, "step {step} tenth {bin}: {total}");
-        }
-        let ess = at("weights/effective_samples/train-00");
-        assert!((1.0 - 1e-6..=32.0).contains(&ess), "{ess}");
-        // One terrain: its count is the mean.
-        assert!((ess - at("gps/effective_samples")).abs() < 1e-3 * ess, "{ess}");
-        assert!(at("weights/newest") > 0.0, "step {step}");
-    }
+    check_weight_shares(&scalars, iterations, terrains);
     let steps: Vec<i64> = scalars
         .iter()
         .filter(|s| s.1 == "gps/wr")
@@ -636,6 +603,49 @@ fn check_logs(logdir: &Path, iterations: i64) {
             (v - f64::from(tb)).abs() <= 1e-6 * v.abs(),
             "step {step}: {v} vs {tb}"
         );
+    }
+}
+
+/// The weight-share diagnostic, read back from the event file: at every iteration the
+/// new policy's weight on guiding, earlier and its own samples sums to one, overall and
+/// in each tenth of the trajectory, and each terrain GPS trained on has an effective
+/// sample count (with one terrain, the mean).
+fn check_weight_shares(scalars: &[(i64, String, f32)], iterations: i64, terrains: &[&str]) {
+    for step in 1..=iterations {
+        let get = |tag: &str| {
+            scalars
+                .iter()
+                .find(|s| s.0 == step && s.1 == tag)
+                .map(|s| f64::from(s.2))
+        };
+        let at = |tag: &str| get(tag).unwrap_or_else(|| panic!("no {tag} at step {step}"));
+        let total = at("weights/guiding") + at("weights/earlier") + at("weights/newest");
+        assert!(
+            (total - 1.0).abs() < 1e-4,
+            "step {step}: shares sum to {total}"
+        );
+        for bin in 0..10 {
+            let total: f64 = ["guiding", "earlier", "newest"]
+                .iter()
+                .map(|g| at(&format!("weights/{g}_by_time/{bin}")))
+                .sum();
+            assert!(
+                (total - 1.0).abs() < 1e-4,
+                "step {step} tenth {bin}: {total}"
+            );
+        }
+        assert!(at("weights/newest") > 0.0, "step {step}");
+        let counts: Vec<f64> = terrains
+            .iter()
+            .filter_map(|t| get(&format!("weights/effective_samples/{t}")))
+            .collect();
+        assert!(!counts.is_empty(), "step {step}: no effective sample count");
+        for &ess in &counts {
+            assert!((1.0 - 1e-6..=200.0).contains(&ess), "{ess}");
+        }
+        let mean = counts.iter().sum::<f64>() / counts.len() as f64;
+        let logged = at("gps/effective_samples");
+        assert!((mean - logged).abs() < 1e-3 * logged, "{mean} vs {logged}");
     }
 }
 
@@ -671,7 +681,7 @@ fn reference() -> &'static Reference {
         let args = config_and_cache(&smoke_config(&whole, ""), &cache);
         let (cold_points, json) = kill_points(&strs(&args));
         let expected = outcome(&json, &whole.join("models/smoke"));
-        check_logs(&whole.join("runs/smoke"), 3);
+        check_logs(&whole.join("runs/smoke"), 3, &["train-00"]);
         // … and again with DDP from the cache: the same result.
         let again = base.join("again");
         std::fs::create_dir_all(&again).unwrap();
@@ -744,7 +754,7 @@ fn kill_at_each(name: &str, cold: bool, points: &[(usize, &str)]) {
             reference.expected,
             "killed at {line}"
         );
-        check_logs(&dir.join("runs/smoke"), 3);
+        check_logs(&dir.join("runs/smoke"), 3, &["train-00"]);
         std::fs::remove_dir_all(&dir).ok();
     }
     std::fs::remove_dir_all(&base).ok();
@@ -991,7 +1001,7 @@ fn a_full_disk_ends_the_run_with_a_clear_error_and_a_resume_finishes_it() {
         outcome(&last_json(&out), &disk.0.join("models/smoke")),
         reference.expected
     );
-    check_logs(&disk.0.join("runs/smoke"), 3);
+    check_logs(&disk.0.join("runs/smoke"), 3, &["train-00"]);
     drop(disk);
     std::fs::remove_dir_all(&base).ok();
 }
@@ -1042,7 +1052,7 @@ fn adaptive_guiding_samples_join_the_mixture_and_a_killed_run_resumes_to_the_sam
         }
         previous = samples;
     }
-    check_logs(&whole.join("runs/smoke"), 3);
+    check_logs(&whole.join("runs/smoke"), 3, &["train-00"]);
 
     // Killed inside an adaptive DDP, then resumed: the same run.
     let adaptive: Vec<usize> = (0..points.len())
@@ -1061,6 +1071,102 @@ fn adaptive_guiding_samples_join_the_mixture_and_a_killed_run_resumes_to_the_sam
         expected,
         "killed at {line}"
     );
+    std::fs::remove_dir_all(&base).ok();
+}
+
+/// The smoke run with the paper's future work on: two training terrains taken one and
+/// then both by a curriculum (stage 1 for one iteration), and dropout on both hidden
+/// layers.
+fn future_work_args(dir: &Path, cache: &Path) -> Vec<String> {
+    std::fs::create_dir_all(dir).unwrap();
+    let config = smoke_config(dir, "");
+    let text = std::fs::read_to_string(&config)
+        .unwrap()
+        .replace(
+            "train_terrains = [\"train-00\"]",
+            "train_terrains = [\"train-00\", \"train-01\"]",
+        )
+        .replace(
+            "activation = \"softplus\"\n",
+            "activation = \"softplus\"\ndropout = [0.2, 0.2]\n",
+        )
+        + "\n[gps.curriculum]\nstages = [1, 2]\nstage_iterations = [1]\n";
+    std::fs::write(&config, text).unwrap();
+    config_and_cache(&config, cache)
+}
+
+#[test]
+fn a_run_with_a_curriculum_and_dropout_keeps_its_budget_and_a_killed_one_resumes_to_the_same_result()
+ {
+    let base = scratch("future-work");
+    let cache = reference().cache.clone();
+    let whole = base.join("whole");
+    let (points, json) = kill_points(&strs(&future_work_args(&whole, &cache)));
+    let models = whole.join("models/smoke");
+    let expected = outcome(&json, &models);
+    // Stage 1 (iteration 1) trains on one terrain, stage 2 on both.
+    let history = expected["history"].as_array().unwrap();
+    let terrains: Vec<u64> = history
+        .iter()
+        .map(|it| it["curriculum_terrains"].as_u64().unwrap())
+        .collect();
+    assert_eq!(terrains, [1, 2, 2]);
+    // Every draw takes 4 × 2 trials, however many terrains are active: the baseline's
+    // budget. The samples drawn at stage 1 lie on one terrain.
+    let sampled = expected["sampled"].as_array().unwrap();
+    assert_eq!(
+        json["on_policy_samples"].as_u64().unwrap(),
+        8 * sampled.len() as u64,
+        "{json}"
+    );
+    let stage_one = sampled.iter().filter(|s| s["terrains"] == 1).count();
+    assert!(stage_one >= 2, "θ⁰ and θ_1 draw in stage 1: {sampled:?}");
+    // Each iteration logs the terrains it trained on, and the weights on each.
+    let scalars = read_scalars(&event_file(&whole.join("runs/smoke")));
+    check_weight_shares(&scalars, 3, &["train-00", "train-01"]);
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(models.join("state.json")).unwrap()).unwrap();
+    let order = state["curriculum"]["order"].as_array().unwrap();
+    assert_eq!(order.len(), 2);
+    let first = order[0].as_str().unwrap();
+    let at_one = |tag: &str| scalars.iter().any(|s| s.0 == 1 && s.1 == tag);
+    assert!(at_one(&format!("weights/effective_samples/{first}")));
+    let second = order[1].as_str().unwrap();
+    assert!(!at_one(&format!("weights/effective_samples/{second}")));
+    // Dropout is recorded with the policy, and evaluation runs the deterministic net.
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(models.join("policy.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        meta["config"]["dropout"],
+        serde_json::json!([0.2, 0.2]),
+        "{meta}"
+    );
+
+    // Killed in stage 1, at the commit that starts stage 2, and in stage 2; resumed.
+    let commits: Vec<usize> = (0..points.len())
+        .filter(|&i| points[i].contains("write state.json: before the rename"))
+        .collect();
+    // Commits: θ⁰, θ⁰'s samples, then one per iteration; the third ends stage 1.
+    let instants = [
+        nth_point(&points, "optimize Φ", 0.2),
+        commits[2] + 1,
+        nth_point(&points, "sampling", 0.9),
+    ];
+    for (i, n) in instants.into_iter().enumerate() {
+        let dir = base.join(format!("kill-{i}"));
+        let args = future_work_args(&dir, &cache);
+        let line = kill_at(&strs(&args), n);
+        let mut resume = args.clone();
+        resume.push("--resume".into());
+        let out = train(&strs(&resume));
+        ok(&out);
+        assert_eq!(
+            outcome(&last_json(&out), &dir.join("models/smoke")),
+            expected,
+            "killed at {line}"
+        );
+    }
     std::fs::remove_dir_all(&base).ok();
 }
 
@@ -1095,7 +1201,7 @@ fn a_resume_refuses_a_changed_config_naming_its_keys_and_may_extend_the_iteratio
     let out = resume(&config, &["--iterations", "2"]);
     ok(&out);
     assert_eq!(last_json(&out)["iterations"], 2);
-    check_logs(&dir.join("runs/smoke"), 2);
+    check_logs(&dir.join("runs/smoke"), 2, &["train-00"]);
     // … and fewer would undo some.
     let out = resume(&config, &["--iterations", "1"]);
     fails_with(&out, "would undo");

@@ -60,7 +60,12 @@ pub struct CurriculumState {
 impl Curriculum {
     /// Checked before any work, against the run's `terrains` training terrains and
     /// `iterations` GPS iterations.
-    pub fn validate(&self, terrains: usize, iterations: usize, adaptive_guiding: bool) -> Result<()> {
+    pub fn validate(
+        &self,
+        terrains: usize,
+        iterations: usize,
+        adaptive_guiding: bool,
+    ) -> Result<()> {
         let s = &self.stages;
         ensure!(
             s.len() >= 2,
@@ -151,7 +156,11 @@ fn easy_first(set: &SampleSet) -> Vec<String> {
                 .collect();
             let n = guiding.len().max(1) as f64;
             let walked = guiding.iter().filter(|t| t.outcome.success).count() as f64 / n;
-            let ret = guiding.iter().map(|t| t.rewards.iter().sum::<f64>()).sum::<f64>() / n;
+            let ret = guiding
+                .iter()
+                .map(|t| t.rewards.iter().sum::<f64>())
+                .sum::<f64>()
+                / n;
             (walked, ret, ts.terrain.name.clone())
         })
         .collect();
@@ -195,7 +204,11 @@ mod tests {
 
     #[test]
     fn bad_schedules_are_refused_naming_the_key() {
-        assert!(curriculum(&[2, 5, 10], &[2, 3]).validate(10, 10, false).is_ok());
+        assert!(
+            curriculum(&[2, 5, 10], &[2, 3])
+                .validate(10, 10, false)
+                .is_ok()
+        );
         for (c, terrains, iterations, needle) in [
             (curriculum(&[10], &[]), 10, 10, "at least two"),
             (curriculum(&[5, 5, 10], &[1, 1]), 10, 10, "increase"),

@@ -7,8 +7,8 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::tensor::Tensor;
-use rand::{Rng, SeedableRng};
 use rand::rngs::Xoshiro256PlusPlus;
+use rand::{Rng, SeedableRng};
 
 use super::objective::{loss_and_gradient_by_chunks, masked_supervised_loss, supervised_loss};
 use super::optimizer::{OptimizeReport, OptimizerConfig, minimize_stochastic, minimize_with};
@@ -68,7 +68,10 @@ pub fn log_prob(net: &PolicyNet, norm: &Normalization, batch: &TrajectoryBatch) 
 /// to: the guiding samples of the active terrains (a curriculum's first stage, or all),
 /// those that walked only if the config says so.
 fn imitated_samples<'a>(setup: &Setup, set: &'a SampleSet) -> Vec<&'a Trajectory> {
-    let all: Vec<&Trajectory> = set.active_terrains().flat_map(|t| t.samples.iter()).collect();
+    let all: Vec<&Trajectory> = set
+        .active_terrains()
+        .flat_map(|t| t.samples.iter())
+        .collect();
     let walked: Vec<&Trajectory> = all.iter().copied().filter(|t| t.outcome.success).collect();
     if setup.config.gps.init_successful_only && !walked.is_empty() {
         walked

@@ -290,7 +290,10 @@ pub fn estimate_and_spread(
         .convert::<f64>()
         .try_to_vec::<f64>()
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    Ok((value, WeightShares::of(&w, steps, n, &importance.groups, set)))
+    Ok((
+        value,
+        WeightShares::of(&w, steps, n, &importance.groups, set),
+    ))
 }
 
 /// Where a policy's normalized importance weights `w_t^i` lie: on which samples, over
@@ -344,7 +347,13 @@ impl WeightShares {
 
     /// From the weights `w` (`[steps, n]`, row-major) of the samples in `groups` (one per
     /// active terrain of `set`, all its samples in order).
-    fn of(w: &[f64], steps: usize, n: usize, groups: &[std::ops::Range<usize>], set: &SampleSet) -> Self {
+    fn of(
+        w: &[f64],
+        steps: usize,
+        n: usize,
+        groups: &[std::ops::Range<usize>],
+        set: &SampleSet,
+    ) -> Self {
         use super::samples::Source;
         let newest = set.policies.len().checked_sub(1);
         let mut out = WeightShares {

@@ -387,7 +387,13 @@ impl SampleSet {
         self.terrains
             .iter()
             .zip(&self.active)
-            .map(|(t, &a)| if a { (0..t.samples.len()).collect() } else { Vec::new() })
+            .map(|(t, &a)| {
+                if a {
+                    (0..t.samples.len()).collect()
+                } else {
+                    Vec::new()
+                }
+            })
             .collect()
     }
 }

@@ -229,7 +229,11 @@ pub fn add_adaptive_guiding(
 /// activates the terrains of the state's curriculum stage.
 pub fn replay(setup: &Setup, run: &RunDir, set: &mut SampleSet, state: &RunState) -> Result<()> {
     let order = state.curriculum.as_ref().map(|c| c.order.as_slice());
-    let all: Vec<String> = set.terrains.iter().map(|t| t.terrain.name.clone()).collect();
+    let all: Vec<String> = set
+        .terrains
+        .iter()
+        .map(|t| t.terrain.name.clone())
+        .collect();
     let first = |n: Option<usize>| -> Result<Vec<String>> {
         Ok(match (n, order) {
             (None, _) => all.clone(),

@@ -69,6 +69,7 @@ use anyhow::Result;
 use serde::Serialize;
 
 use super::config::TrainConfig;
+use super::curriculum::CurriculumState;
 use super::init::{Initialization, initialize};
 use super::iteration::{estimate, gps_iteration};
 use super::logger::Logger;
@@ -77,7 +78,6 @@ use super::run_state::{FORMAT, RunDir, RunState, checkpoint_name};
 use super::samples::SampleSet;
 use super::sampling::{add_policy_samples, guiding_set, replay, success_fraction};
 pub use super::setup::{EVAL_SEED, TrainOptions};
-use super::curriculum::CurriculumState;
 use super::setup::{Evaluations, Setup};
 use crate::evaluation::Report;
 use crate::policy::{Policy, TrainedOn};

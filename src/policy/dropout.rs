@@ -142,10 +142,7 @@ mod tests {
         }
         let c: C = toml::from_str("dropout = [0.1, 0.5]").unwrap();
         assert_eq!(c.dropout.rates(), &[0.1, 0.5]);
-        assert_eq!(
-            toml::to_string(&c).unwrap().trim(),
-            "dropout = [0.1, 0.5]"
-        );
+        assert_eq!(toml::to_string(&c).unwrap().trim(), "dropout = [0.1, 0.5]");
         assert!(toml::from_str::<C>("dropout = [1.5]").is_err());
     }
 
@@ -166,13 +163,21 @@ mod tests {
             assert!((mean - 1.0).abs() < 0.03, "rate {p}: mean {mean}");
         }
         // The same seed, the same masks; another seed, others.
-        let a = d.masks(10, 5, 1, (&device, DType::F32))[0].clone().into_data();
-        let b = d.masks(10, 5, 1, (&device, DType::F32))[0].clone().into_data();
-        let c = d.masks(10, 5, 2, (&device, DType::F32))[0].clone().into_data();
+        let a = d.masks(10, 5, 1, (&device, DType::F32))[0]
+            .clone()
+            .into_data();
+        let b = d.masks(10, 5, 1, (&device, DType::F32))[0]
+            .clone()
+            .into_data();
+        let c = d.masks(10, 5, 2, (&device, DType::F32))[0]
+            .clone()
+            .into_data();
         assert_eq!(a, b);
         assert_ne!(a, c);
         // Rate 0: exactly ones.
-        let ones = Dropout::new(&[0.0]).unwrap().masks(10, 5, 3, (&device, DType::F32))[0]
+        let ones = Dropout::new(&[0.0])
+            .unwrap()
+            .masks(10, 5, 3, (&device, DType::F32))[0]
             .clone()
             .into_data()
             .try_to_vec::<f32>()

@@ -407,11 +407,10 @@ impl TrajectoryBatch {
     /// The batch with fresh dropout masks for its columns drawn from `seed` (none when
     /// `dropout` is off): what the training losses see.
     pub fn with_dropout(mut self, dropout: &Dropout, hidden: usize, seed: u64) -> Self {
-        self.dropout = (!dropout.is_off())
-            .then(|| {
-                let target = (&self.features.device(), self.features.dtype());
-                dropout.masks(self.count, hidden, seed, target)
-            });
+        self.dropout = (!dropout.is_off()).then(|| {
+            let target = (&self.features.device(), self.features.dtype());
+            dropout.masks(self.count, hidden, seed, target)
+        });
         self
     }
 }
@@ -457,10 +456,13 @@ impl TrajectoryBatch {
             steps: self.steps,
             count: self.count,
             mask: self.mask.clone().map(Tensor::without_autodiff),
-            dropout: self
-                .dropout
-                .as_ref()
-                .map(|masks| masks.iter().cloned().map(Tensor::without_autodiff).collect()),
+            dropout: self.dropout.as_ref().map(|masks| {
+                masks
+                    .iter()
+                    .cloned()
+                    .map(Tensor::without_autodiff)
+                    .collect()
+            }),
         }
     }
 
