@@ -58,6 +58,24 @@ impl RunLock {
     /// Takes the lock at `path` for `what` (as error messages name it), or fails at once,
     /// naming the holder's PID, when another process holds it.
     pub fn take(path: &Path, what: &str) -> Result<Self> {
+        match Self::try_take(path)? {
+            Some(lock) => Ok(lock),
+            None => {
+                let holder = std::fs::read_to_string(path).unwrap_or_default();
+                let holder = match holder.trim() {
+                    "" => String::new(),
+                    pid => format!(" (PID {pid})"),
+                };
+                bail!(
+                    "{what} is in use by another process{holder}: one process per run (lock {})",
+                    path.display()
+                )
+            }
+        }
+    }
+
+    /// The lock at `path`, or none while another process holds it.
+    pub fn try_take(path: &Path) -> Result<Option<Self>> {
         use std::io::Write;
         use std::os::fd::AsRawFd;
         use std::os::unix::fs::MetadataExt;
@@ -76,15 +94,7 @@ impl RunLock {
             // SAFETY: flock on a descriptor this process owns.
             let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
             if rc != 0 {
-                let holder = std::fs::read_to_string(path).unwrap_or_default();
-                let holder = match holder.trim() {
-                    "" => String::new(),
-                    pid => format!(" (PID {pid})"),
-                };
-                bail!(
-                    "{what} is in use by another process{holder}: one process per run (lock {})",
-                    path.display()
-                );
+                return Ok(None);
             }
             // A holder that just ended may have removed the file we opened: lock the
             // one at the path now.
@@ -98,10 +108,10 @@ impl RunLock {
             file.set_len(0)
                 .and_then(|()| (&file).write_all(format!("{}\n", std::process::id()).as_bytes()))
                 .with_context(|| format!("cannot write the lock file {}", path.display()))?;
-            return Ok(Self {
+            return Ok(Some(Self {
                 _file: file,
                 path: path.to_path_buf(),
-            });
+            }));
         }
     }
 }

@@ -31,24 +31,67 @@ pub fn path(dir: &Path, terrain: &str, key: u64) -> PathBuf {
 }
 
 /// Loads the distribution for `terrain` and `settings` if cached, else computes and
-/// stores it. Returns it and whether it came from the cache. An unreadable cache file
-/// is recomputed and replaced, never trusted.
+/// stores it (waiting first for another process computing it). Returns it and whether
+/// it came from the cache. An unreadable cache file is recomputed and replaced, never
+/// trusted.
 pub fn get_or_compute(
     dir: &Path,
     terrain: &str,
     settings: &impl Serialize,
     compute: impl FnOnce() -> Result<LinearGaussian>,
 ) -> Result<(LinearGaussian, bool)> {
-    let file = path(dir, terrain, key(settings)?);
-    if file.exists() {
-        match LinearGaussian::load(&file) {
-            Ok(dist) => return Ok((dist, true)),
-            Err(e) => eprintln!("ignoring the cached distribution: {e:#}"),
+    loop {
+        if let Some(found) = try_get(dir, terrain, settings)? {
+            return match found {
+                Found::Cached(dist) => Ok((*dist, true)),
+                Found::Free(lock) => {
+                    let dist = compute()?;
+                    dist.save(&path(dir, terrain, key(settings)?))?;
+                    drop(lock);
+                    Ok((dist, false))
+                }
+            };
         }
+        // Another process is computing this entry: wait for it, then read it.
+        std::thread::sleep(std::time::Duration::from_millis(500));
     }
-    let dist = compute()?;
-    dist.save(&file)?;
-    Ok((dist, false))
+}
+
+/// What [`try_get`] found.
+pub enum Found {
+    Cached(Box<LinearGaussian>),
+    /// Not cached, and this process now holds the entry's lock.
+    Free(crate::io::RunLock),
+}
+
+/// The cached entry, or this process's lock on computing it (`<entry>.lock`, so that
+/// two runs starting together compute each terrain once between them); none while
+/// another process holds that lock.
+pub fn try_get(dir: &Path, terrain: &str, settings: &impl Serialize) -> Result<Option<Found>> {
+    let file = path(dir, terrain, key(settings)?);
+    let read = |file: &Path| match LinearGaussian::load(file) {
+        Ok(dist) => Some(dist),
+        Err(e) => {
+            eprintln!("ignoring the cached distribution: {e:#}");
+            None
+        }
+    };
+    if file.exists()
+        && let Some(dist) = read(&file)
+    {
+        return Ok(Some(Found::Cached(Box::new(dist))));
+    }
+    let lock_path = file.with_extension("lock");
+    let Some(lock) = crate::io::RunLock::try_take(&lock_path)? else {
+        return Ok(None);
+    };
+    // Written by the holder that just let go?
+    if file.exists()
+        && let Some(dist) = read(&file)
+    {
+        return Ok(Some(Found::Cached(Box::new(dist))));
+    }
+    Ok(Some(Found::Free(lock)))
 }
 
 #[cfg(test)]
@@ -80,6 +123,31 @@ mod tests {
         std::fs::write(path(&dir, "t", key(&("a", 1)).unwrap()), "{").unwrap();
         let (d, hit) = get_or_compute(&dir, "t", &("a", 1), || Ok(dist(3.0))).unwrap();
         assert!(!hit && d == dist(3.0));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn an_entry_being_computed_elsewhere_is_waited_for_not_computed_again() {
+        let dir = std::env::temp_dir().join(format!("ddp-cache-lock-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = path(&dir, "t", key(&"s").unwrap());
+        // Another holder (a lock on the entry, as a computing process takes it).
+        let held = crate::io::RunLock::try_take(&file.with_extension("lock"))
+            .unwrap()
+            .unwrap();
+        assert!(try_get(&dir, "t", &"s").unwrap().is_none());
+        let waiter = {
+            let dir = dir.clone();
+            std::thread::spawn(move || {
+                get_or_compute(&dir, "t", &"s", || panic!("computed twice")).unwrap()
+            })
+        };
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        dist(4.0).save(&file).unwrap();
+        drop(held);
+        let (d, hit) = waiter.join().unwrap();
+        assert!(hit && d == dist(4.0));
+        assert!(matches!(try_get(&dir, "t", &"s").unwrap(), Some(Found::Cached(_))));
         std::fs::remove_dir_all(&dir).ok();
     }
 }

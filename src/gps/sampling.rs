@@ -19,10 +19,39 @@ use crate::seeds::{self, Purpose};
 use crate::terrain::Terrain;
 
 /// DDP (from the cache when present) and its guiding samples on every training terrain.
+/// A terrain another run is computing DDP on right now is left for last, so that runs
+/// started together share the work.
 pub fn guiding_set(setup: &Setup) -> Result<SampleSet> {
     let progress = Progress::new(setup.train.len() as u64, "DDP");
-    let mut out: Vec<Guiding> = Vec::new();
-    for terrain in &setup.train {
+    let mut out: Vec<Option<Guiding>> = setup.train.iter().map(|_| None).collect();
+    let mut busy = Vec::new();
+    for (g, terrain) in setup.train.iter().enumerate() {
+        let state = crate::ddp::biped::cache_state(
+            terrain,
+            setup.gait,
+            setup.sim,
+            &setup.rollout,
+            &setup.config.ddp,
+            &setup.cache_dir,
+        )?;
+        if state.is_none() {
+            busy.push(g);
+        } else {
+            out[g] = Some(guiding_on(setup, terrain, &progress)?);
+        }
+    }
+    for g in busy {
+        out[g] = Some(guiding_on(setup, &setup.train[g], &progress)?);
+    }
+    progress.finish();
+    let out = out.into_iter().map(|g| g.expect("every terrain")).collect();
+    Ok(SampleSet::new(out, setup.config.steps))
+}
+
+/// DDP's distribution on `terrain` (cached, computed, or waited for while another run
+/// computes it) and its guiding samples.
+fn guiding_on(setup: &Setup, terrain: &Arc<Terrain>, progress: &Progress) -> Result<Guiding> {
+    {
         progress.set_message(format!("DDP {}", terrain.name));
         let (dist, _, cached) = cached_distribution(
             terrain,
@@ -45,11 +74,9 @@ pub fn guiding_set(setup: &Setup) -> Result<SampleSet> {
             setup.stream(Purpose::GuidingSamples, 0),
         )
         .with_context(|| format!("guiding samples on {}", terrain.name))?;
-        out.push((terrain.clone(), dist, samples));
         progress.inc();
+        Ok((terrain.clone(), dist, samples))
     }
-    progress.finish();
-    Ok(SampleSet::new(out, setup.config.steps))
 }
 
 /// How many on-policy samples a draw takes on each training terrain: `on_policy_samples`

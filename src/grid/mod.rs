@@ -13,7 +13,12 @@
 //! train_terrains = [1, 5, 10]          # the first k fixed training terrains
 //! seeds = [0]
 //! overrides = {}                       # optional: keys for this block's cells
+//! label = "dropout"                    # optional: a variant's name, in its cells' ids
 //! ```
+//!
+//! A block with a `label` makes variants of its configs: cell `deep50-dropout-t10-s0`,
+//! reported as the config `deep50-dropout`, with `label` and `base` (`deep50`) in its
+//! result so a report can pair it with the unlabelled cell of the same network and seed.
 //!
 //! Each cell lives in `runs/grid/<grid>/<cell>/`: its config (`config.toml`), its run
 //! (`models/`, `runs/`), its log (`train.log`) and, once it finished, `result.json`.
@@ -53,6 +58,7 @@ struct BlockToml {
     seeds: Vec<u64>,
     #[serde(default)]
     overrides: toml::Table,
+    label: Option<String>,
 }
 
 /// One training of the grid.
@@ -60,8 +66,11 @@ struct BlockToml {
 pub struct Cell {
     /// `<config>-t<terrains>-s<seed>`: the cell's directory and run name.
     pub id: String,
-    /// The config's name (its file stem).
+    /// The config's name (its file stem), with the block's label if it has one
+    /// (`deep50-dropout`).
     pub config_name: String,
+    /// The block's label and the config it varies, for a labelled block.
+    pub variant: Option<Variant>,
     pub train_terrains: usize,
     pub seed: u64,
     /// The cell's full config, as written to its `config.toml`.
@@ -78,6 +87,14 @@ pub struct Grid {
     /// The committed record of finished cells, if the grid has one.
     pub record: Option<PathBuf>,
     pub cells: Vec<Cell>,
+}
+
+/// A labelled block's variant of a config (`[[cells]] label`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Variant {
+    pub label: String,
+    /// The config it varies (`deep50`).
+    pub base: String,
 }
 
 /// A finished cell's record (`result.json`).
@@ -115,6 +132,12 @@ pub struct CellResult {
     /// the run's state; cells finished before it was recorded get it from the report).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_success: Option<Success>,
+    /// For a labelled block's cell: its label and base config.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub variant: Option<Variant>,
+    /// On-policy samples drawn in all (cells finished before it was recorded: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub on_policy_samples: Option<usize>,
 }
 
 /// Success rates on the training, validation and test terrains.
@@ -195,11 +218,12 @@ impl Grid {
             for config in &block.configs {
                 for &k in &block.train_terrains {
                     for &seed in &block.seeds {
-                        let cell =
-                            Cell::build(config, k, seed, &file.overrides, &block.overrides, &root)
-                                .with_context(|| {
-                                    format!("cells block {} of {}", b + 1, path.display())
-                                })?;
+                        let overrides = [&file.overrides, &block.overrides];
+                        let label = block.label.as_deref();
+                        let cell = Cell::build(config, k, seed, overrides, label, &root)
+                            .with_context(|| {
+                                format!("cells block {} of {}", b + 1, path.display())
+                            })?;
                         if let Some(other) = cells.iter().find(|c| c.id == cell.id) {
                             bail!(
                                 "duplicate cell {} in {} (config {}, {} terrains, seed {})",
@@ -403,6 +427,8 @@ impl Grid {
             cpu_seconds: summary.cpu_seconds,
             threads: rayon::current_num_threads(),
             initial_success: initial_success(&cell.model_dir()),
+            variant: cell.variant.clone(),
+            on_policy_samples: Some(summary.on_policy_samples),
         };
         crate::io::write_atomic(
             &dir.join("result.json"),
@@ -417,16 +443,36 @@ impl Cell {
         config: &str,
         train_terrains: usize,
         seed: u64,
-        grid_overrides: &toml::Table,
-        block_overrides: &toml::Table,
+        [grid_overrides, block_overrides]: [&toml::Table; 2],
+        label: Option<&str>,
         root: &Path,
     ) -> Result<Self> {
         let path = TrainConfig::resolve(config)?;
-        let config_name = path
+        let base = path
             .file_stem()
             .and_then(|s| s.to_str())
             .context("a config file has no name")?
             .to_string();
+        let variant = match label {
+            None => None,
+            Some(label) => {
+                ensure!(
+                    !label.is_empty()
+                        && label
+                            .chars()
+                            .all(|c| c.is_ascii_alphanumeric() || "-_".contains(c)),
+                    "label '{label}' must be letters, digits, '-' or '_'"
+                );
+                Some(Variant {
+                    label: label.to_string(),
+                    base: base.clone(),
+                })
+            }
+        };
+        let config_name = match &variant {
+            Some(v) => format!("{base}-{}", v.label),
+            None => base,
+        };
         let mut table = TrainConfig::load_table(&path)?;
         for (key, value) in grid_overrides.iter().chain(block_overrides) {
             set_dotted(&mut table, key, value.clone())?;
@@ -450,6 +496,7 @@ impl Cell {
         Ok(Self {
             id,
             config_name,
+            variant,
             train_terrains,
             seed,
             config_text,

@@ -482,6 +482,8 @@ mod tests {
                 val: 0.4 + 0.1 * seed as f64,
                 test: test - 0.1,
             }),
+            variant: None,
+            on_policy_samples: None,
         }
     }
 

@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, ensure};
 use rayon::prelude::*;
+use serde::Serialize;
 
 use crate::biped::ACTION_DIM;
 use crate::ddp::{Feedback, Matrix, Problem, Vector};
@@ -190,15 +191,7 @@ pub fn cached_distribution(
     cache_dir: &std::path::Path,
     report: impl FnMut(&crate::ddp::Iteration),
 ) -> Result<(crate::ddp::LinearGaussian, Option<f64>, bool)> {
-    let key = (
-        ALGORITHM_VERSION,
-        terrain.as_ref(),
-        &gait,
-        &sim,
-        &rollout.reward,
-        rollout.steps,
-        settings,
-    );
+    let key = cache_key(terrain, gait, sim, rollout, settings);
     let mut demo_return = None;
     let (dist, cached) = crate::ddp::cache::get_or_compute(cache_dir, &terrain.name, &key, || {
         let result = optimize(
@@ -214,6 +207,41 @@ pub fn cached_distribution(
         Ok(result.dist)
     })?;
     Ok((dist, demo_return, cached))
+}
+
+/// What a cached distribution is keyed by: everything that determines it.
+fn cache_key<'a>(
+    terrain: &'a Terrain,
+    gait: crate::simbicon::Gait,
+    sim: SimConfig,
+    rollout: &'a RolloutConfig,
+    settings: &'a DdpSettings,
+) -> impl Serialize + 'a {
+    (
+        ALGORITHM_VERSION,
+        terrain,
+        gait,
+        sim,
+        rollout.reward,
+        rollout.steps,
+        settings,
+    )
+}
+
+/// The cached distribution of `terrain`, if another process is not computing it now:
+/// `Some(true)` cached, `Some(false)` free to compute here (call [`cached_distribution`]),
+/// none while another process holds it.
+pub fn cache_state(
+    terrain: &Terrain,
+    gait: crate::simbicon::Gait,
+    sim: SimConfig,
+    rollout: &RolloutConfig,
+    settings: &DdpSettings,
+    cache_dir: &std::path::Path,
+) -> Result<Option<bool>> {
+    let key = cache_key(terrain, gait, sim, rollout, settings);
+    Ok(crate::ddp::cache::try_get(cache_dir, &terrain.name, &key)?
+        .map(|found| matches!(found, crate::ddp::cache::Found::Cached(_))))
 }
 
 /// Draws guiding samples from a distribution under motor noise, in parallel; sample
