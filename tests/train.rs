@@ -528,7 +528,8 @@ fn kill_at(args: &[&str], n: usize) -> String {
 /// logged numbers without timings.
 fn outcome(json: &serde_json::Value, models: &Path) -> serde_json::Value {
     let mut json = json.clone();
-    for key in ["seconds", "cpu_seconds", "checkpoint", "logdir"] {
+    // (`result.json` adds the full evaluations, which the summary line leaves out.)
+    for key in ["seconds", "cpu_seconds", "checkpoint", "logdir", "evaluations"] {
         json.as_object_mut().unwrap().remove(key);
     }
     let mut state: serde_json::Value =
