@@ -529,7 +529,13 @@ fn kill_at(args: &[&str], n: usize) -> String {
 fn outcome(json: &serde_json::Value, models: &Path) -> serde_json::Value {
     let mut json = json.clone();
     // (`result.json` adds the full evaluations, which the summary line leaves out.)
-    for key in ["seconds", "cpu_seconds", "checkpoint", "logdir", "evaluations"] {
+    for key in [
+        "seconds",
+        "cpu_seconds",
+        "checkpoint",
+        "logdir",
+        "evaluations",
+    ] {
         json.as_object_mut().unwrap().remove(key);
     }
     let mut state: serde_json::Value =

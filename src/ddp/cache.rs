@@ -40,21 +40,36 @@ pub fn get_or_compute(
     settings: &impl Serialize,
     compute: impl FnOnce() -> Result<LinearGaussian>,
 ) -> Result<(LinearGaussian, bool)> {
+    let mut compute = Some(compute);
     loop {
-        if let Some(found) = try_get(dir, terrain, settings)? {
-            return match found {
-                Found::Cached(dist) => Ok((*dist, true)),
-                Found::Free(lock) => {
-                    let dist = compute()?;
-                    dist.save(&path(dir, terrain, key(settings)?))?;
-                    drop(lock);
-                    Ok((dist, false))
-                }
-            };
+        let once = || compute.take().expect("computed at most once")();
+        if let Some(got) = get_unless_busy(dir, terrain, settings, once)? {
+            return Ok(got);
         }
         // Another process is computing this entry: wait for it, then read it.
         std::thread::sleep(std::time::Duration::from_millis(500));
     }
+}
+
+/// [`get_or_compute`], or none at once while another process is computing the entry
+/// (`compute` is then not called).
+pub fn get_unless_busy(
+    dir: &Path,
+    terrain: &str,
+    settings: &impl Serialize,
+    compute: impl FnOnce() -> Result<LinearGaussian>,
+) -> Result<Option<(LinearGaussian, bool)>> {
+    Ok(match try_get(dir, terrain, settings)? {
+        None => None,
+        Some(Found::Cached(dist)) => Some((*dist, true)),
+        Some(Found::Free(lock)) => {
+            // Computed and saved while this process holds the entry's lock.
+            let dist = compute()?;
+            dist.save(&path(dir, terrain, key(settings)?))?;
+            drop(lock);
+            Some((dist, false))
+        }
+    })
 }
 
 /// What [`try_get`] found.
@@ -147,7 +162,10 @@ mod tests {
         drop(held);
         let (d, hit) = waiter.join().unwrap();
         assert!(hit && d == dist(4.0));
-        assert!(matches!(try_get(&dir, "t", &"s").unwrap(), Some(Found::Cached(_))));
+        assert!(matches!(
+            try_get(&dir, "t", &"s").unwrap(),
+            Some(Found::Cached(_))
+        ));
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -11,7 +11,10 @@ use rayon::prelude::*;
 use super::run_state::{RunDir, RunState, SampledPolicy};
 use super::samples::{Guiding, SampleSet};
 use super::setup::{Progress, Setup, snapshot};
-use crate::ddp::biped::{DdpSettings, PolicyPrior, adapt, cached_distribution, guiding_samples};
+use crate::ddp::biped::{
+    DdpSettings, PolicyPrior, adapt, cached_distribution, cached_distribution_unless_busy,
+    guiding_samples,
+};
 use crate::ddp::{DdpConfig, LinearGaussian};
 use crate::policy::{InferencePolicy, Policy, PolicyController};
 use crate::rollout::{Trajectory, run_trial};
@@ -24,59 +27,69 @@ use crate::terrain::Terrain;
 pub fn guiding_set(setup: &Setup) -> Result<SampleSet> {
     let progress = Progress::new(setup.train.len() as u64, "DDP");
     let mut out: Vec<Option<Guiding>> = setup.train.iter().map(|_| None).collect();
-    let mut busy = Vec::new();
-    for (g, terrain) in setup.train.iter().enumerate() {
-        let state = crate::ddp::biped::cache_state(
-            terrain,
-            setup.gait,
-            setup.sim,
-            &setup.rollout,
-            &setup.config.ddp,
-            &setup.cache_dir,
-        )?;
-        if state.is_none() {
-            busy.push(g);
-        } else {
-            out[g] = Some(guiding_on(setup, terrain, &progress)?);
+    for wait in [false, true] {
+        for (g, terrain) in setup.train.iter().enumerate() {
+            if out[g].is_none() {
+                out[g] = guiding_on(setup, terrain, wait, &progress)?;
+            }
         }
-    }
-    for g in busy {
-        out[g] = Some(guiding_on(setup, &setup.train[g], &progress)?);
     }
     progress.finish();
     let out = out.into_iter().map(|g| g.expect("every terrain")).collect();
     Ok(SampleSet::new(out, setup.config.steps))
 }
 
-/// DDP's distribution on `terrain` (cached, computed, or waited for while another run
-/// computes it) and its guiding samples.
-fn guiding_on(setup: &Setup, terrain: &Arc<Terrain>, progress: &Progress) -> Result<Guiding> {
-    {
-        progress.set_message(format!("DDP {}", terrain.name));
-        let (dist, _, cached) = cached_distribution(
-            terrain,
-            setup.gait,
-            setup.sim,
-            &setup.rollout,
-            &setup.config.ddp,
+/// DDP's distribution on `terrain` (cached, or computed here, or, with `wait`, waited
+/// for while another run computes it; without, none then) and its guiding samples.
+fn guiding_on(
+    setup: &Setup,
+    terrain: &Arc<Terrain>,
+    wait: bool,
+    progress: &Progress,
+) -> Result<Option<Guiding>> {
+    progress.set_message(format!("DDP {}", terrain.name));
+    let (config, kill) = (&setup.config, |_: &_| {
+        crate::io::kill_point("DDP iteration")
+    });
+    let args = (terrain, setup.gait, setup.sim, &setup.rollout, &config.ddp);
+    let found = if wait {
+        Some(cached_distribution(
+            args.0,
+            args.1,
+            args.2,
+            args.3,
+            args.4,
             &setup.cache_dir,
-            |_| crate::io::kill_point("DDP iteration"),
-        )?;
-        if !cached {
-            progress.println(format!("DDP on {} computed and cached", terrain.name));
-        }
-        let samples = guiding_samples(
-            &dist,
-            terrain,
-            &setup.sim,
-            &setup.rollout,
-            setup.config.gps.guiding_samples,
-            setup.stream(Purpose::GuidingSamples, 0),
-        )
-        .with_context(|| format!("guiding samples on {}", terrain.name))?;
-        progress.inc();
-        Ok((terrain.clone(), dist, samples))
+            kill,
+        )?)
+    } else {
+        cached_distribution_unless_busy(
+            args.0,
+            args.1,
+            args.2,
+            args.3,
+            args.4,
+            &setup.cache_dir,
+            kill,
+        )?
+    };
+    let Some((dist, _, cached)) = found else {
+        return Ok(None);
+    };
+    if !cached {
+        progress.println(format!("DDP on {} computed and cached", terrain.name));
     }
+    let samples = guiding_samples(
+        &dist,
+        terrain,
+        &setup.sim,
+        &setup.rollout,
+        config.gps.guiding_samples,
+        setup.stream(Purpose::GuidingSamples, 0),
+    )
+    .with_context(|| format!("guiding samples on {}", terrain.name))?;
+    progress.inc();
+    Ok(Some((terrain.clone(), dist, samples)))
 }
 
 /// How many on-policy samples a draw takes on each training terrain: `on_policy_samples`

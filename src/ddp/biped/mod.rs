@@ -51,8 +51,8 @@ mod problem;
 
 pub use base::{Base, BaseFeedback, BaseLaw};
 pub use pipeline::{
-    ALGORITHM_VERSION, DdpSettings, Optimized, adapt, cache_state, cached_distribution,
-    guiding_samples, mean_trajectory, optimize, policy_distance,
+    ALGORITHM_VERSION, DdpSettings, Optimized, adapt, cached_distribution,
+    cached_distribution_unless_busy, guiding_samples, mean_trajectory, optimize, policy_distance,
 };
 pub use prior::{ActionPrior, PolicyPrior};
 pub use problem::{BipedProblem, DynamicsModel, Steps};

@@ -180,8 +180,9 @@ pub fn adapt(
 }
 
 /// A terrain's distribution from the cache in `cache_dir` when it holds one for these
-/// exact inputs, else from [`optimize`] (then cached). Returns the distribution, the
-/// demonstration's return when DDP ran, and whether it came from the cache.
+/// exact inputs, else from [`optimize`] (then cached); while another process computes
+/// it, this one waits and reads it. Returns the distribution, the demonstration's return
+/// when DDP ran, and whether it came from the cache.
 pub fn cached_distribution(
     terrain: &Arc<Terrain>,
     gait: crate::simbicon::Gait,
@@ -189,11 +190,39 @@ pub fn cached_distribution(
     rollout: &RolloutConfig,
     settings: &DdpSettings,
     cache_dir: &std::path::Path,
-    report: impl FnMut(&crate::ddp::Iteration),
+    mut report: impl FnMut(&crate::ddp::Iteration),
 ) -> Result<(crate::ddp::LinearGaussian, Option<f64>, bool)> {
+    loop {
+        let attempt = cached_distribution_unless_busy(
+            terrain,
+            gait,
+            sim,
+            rollout,
+            settings,
+            cache_dir,
+            &mut report,
+        )?;
+        if let Some(got) = attempt {
+            return Ok(got);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(500));
+    }
+}
+
+/// [`cached_distribution`], or none at once while another process computes it (so a
+/// caller can do another terrain first).
+pub fn cached_distribution_unless_busy(
+    terrain: &Arc<Terrain>,
+    gait: crate::simbicon::Gait,
+    sim: SimConfig,
+    rollout: &RolloutConfig,
+    settings: &DdpSettings,
+    cache_dir: &std::path::Path,
+    report: impl FnMut(&crate::ddp::Iteration),
+) -> Result<Option<(crate::ddp::LinearGaussian, Option<f64>, bool)>> {
     let key = cache_key(terrain, gait, sim, rollout, settings);
     let mut demo_return = None;
-    let (dist, cached) = crate::ddp::cache::get_or_compute(cache_dir, &terrain.name, &key, || {
+    let got = crate::ddp::cache::get_unless_busy(cache_dir, &terrain.name, &key, || {
         let result = optimize(
             terrain,
             gait,
@@ -206,7 +235,7 @@ pub fn cached_distribution(
         demo_return = Some(result.demo_return);
         Ok(result.dist)
     })?;
-    Ok((dist, demo_return, cached))
+    Ok(got.map(|(dist, cached)| (dist, demo_return, cached)))
 }
 
 /// What a cached distribution is keyed by: everything that determines it.
@@ -226,22 +255,6 @@ fn cache_key<'a>(
         rollout.steps,
         settings,
     )
-}
-
-/// The cached distribution of `terrain`, if another process is not computing it now:
-/// `Some(true)` cached, `Some(false)` free to compute here (call [`cached_distribution`]),
-/// none while another process holds it.
-pub fn cache_state(
-    terrain: &Terrain,
-    gait: crate::simbicon::Gait,
-    sim: SimConfig,
-    rollout: &RolloutConfig,
-    settings: &DdpSettings,
-    cache_dir: &std::path::Path,
-) -> Result<Option<bool>> {
-    let key = cache_key(terrain, gait, sim, rollout, settings);
-    Ok(crate::ddp::cache::try_get(cache_dir, &terrain.name, &key)?
-        .map(|found| matches!(found, crate::ddp::cache::Found::Cached(_))))
 }
 
 /// Draws guiding samples from a distribution under motor noise, in parallel; sample
