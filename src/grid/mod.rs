@@ -16,6 +16,10 @@
 //! label = "dropout"                    # optional: a variant's name, in its cells' ids
 //! ```
 //!
+//! `baseline = "experiments/results/paper-grid"` (optional, at the top) names another
+//! grid's record: the report then pairs each labelled cell with that record's cell of the
+//! same config, terrains and seed ([`compare`]).
+//!
 //! A block with a `label` makes variants of its configs: cell `deep50-dropout-t10-s0`,
 //! reported as the config `deep50-dropout`, with `label` and `base` (`deep50`) in its
 //! result so a report can pair it with the unlabelled cell of the same network and seed.
@@ -38,6 +42,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::gps::TrainConfig;
 
+pub mod compare;
 pub mod report;
 
 #[derive(Deserialize)]
@@ -45,6 +50,7 @@ pub mod report;
 struct GridToml {
     name: Option<String>,
     record: Option<PathBuf>,
+    baseline: Option<PathBuf>,
     #[serde(default)]
     overrides: toml::Table,
     cells: Vec<BlockToml>,
@@ -86,6 +92,8 @@ pub struct Grid {
     pub root: PathBuf,
     /// The committed record of finished cells, if the grid has one.
     pub record: Option<PathBuf>,
+    /// Another grid's record its labelled cells are compared with ([`compare`]).
+    pub baseline: Option<PathBuf>,
     pub cells: Vec<Cell>,
 }
 
@@ -244,6 +252,7 @@ impl Grid {
             name,
             root,
             record: record.or(file.record),
+            baseline: file.baseline,
             cells,
         };
         grid.check_writable()?;

@@ -211,7 +211,14 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
         grid.name
     );
     let groups = groups(&results);
-    let json = serde_json::json!({
+    let comparison = match &grid.baseline {
+        Some(record) => {
+            let baseline = super::compare::baseline_cells(record)?;
+            Some(super::compare::compare(&results, &baseline))
+        }
+        None => None,
+    };
+    let mut json = serde_json::json!({
         "grid": grid.name,
         "cells_total": grid.cells.len(),
         "cells_finished": results.len(),
@@ -225,6 +232,19 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
         "cpu_hours": results.iter().filter_map(|r| r.cpu_seconds).fold(0.0, |a, b| a + b) / 3600.0,
         "cells_with_cpu_hours": results.iter().filter(|r| r.cpu_seconds.is_some()).count(),
     });
+    if let Some((pairs, comparisons)) = &comparison {
+        json["baseline"] = serde_json::json!(grid.baseline);
+        json["paired"] = serde_json::to_value(pairs)?;
+        json["comparison"] = serde_json::to_value(comparisons)?;
+        crate::io::write_atomic(
+            &out.join("comparison.md"),
+            super::compare::markdown(comparisons).as_bytes(),
+        )?;
+        if !pairs.is_empty() {
+            super::compare::chart(&out.join("comparison.png"), pairs)?;
+            super::compare::chart(&out.join("comparison.svg"), pairs)?;
+        }
+    }
     crate::io::write_atomic(
         &out.join("results.json"),
         serde_json::to_string_pretty(&json)?.as_bytes(),

@@ -1,0 +1,404 @@
+//! A grid's variants against a baseline grid (`baseline = "<record>"` in the grid file):
+//! each labelled cell (`deep50-dropout-t10-s0`) is paired with the baseline's cell of
+//! the same config, training terrains and seed (`deep50-t10-s0`), and the paired
+//! differences in training, validation and test success are summarized per method, per
+//! unit type and overall, with their mean and 95% interval (Student's t over the
+//! pairs). The baseline is read from its record, never trained again.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result, anyhow, ensure};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde::Serialize;
+
+use super::CellResult;
+use super::report::Interval;
+
+/// The finished cells of a baseline grid's record (`<record>/cells/*/result.json`).
+pub fn baseline_cells(record: &Path) -> Result<Vec<CellResult>> {
+    let dir = record.join("cells");
+    let mut out = Vec::new();
+    let entries = std::fs::read_dir(&dir)
+        .with_context(|| format!("cannot read the baseline record {}", dir.display()))?;
+    for entry in entries {
+        let path = entry?.path().join("result.json");
+        if !path.is_file() {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let result: CellResult = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a cell result", path.display()))?;
+        out.push(result);
+    }
+    out.sort_by(|a, b| a.id.cmp(&b.id));
+    Ok(out)
+}
+
+/// One labelled cell and its baseline.
+#[derive(Debug, Clone, Serialize)]
+pub struct Pair {
+    pub method: String,
+    pub config: String,
+    /// e.g. `deep50`.
+    pub network: String,
+    /// `softplus` or `relu`.
+    pub units: String,
+    pub train_terrains: usize,
+    pub seed: u64,
+    pub baseline: [f64; 3],
+    pub variant: [f64; 3],
+}
+
+/// The paired differences (variant − baseline) over a set of pairs.
+#[derive(Debug, Clone, Serialize)]
+pub struct Difference {
+    pub pairs: usize,
+    pub train: Interval,
+    pub val: Interval,
+    pub test: Interval,
+}
+
+impl Difference {
+    fn of(pairs: &[&Pair]) -> Option<Self> {
+        if pairs.is_empty() {
+            return None;
+        }
+        let diff = |k: usize| {
+            let v: Vec<f64> = pairs.iter().map(|p| p.variant[k] - p.baseline[k]).collect();
+            Interval::of(&v, false)
+        };
+        Some(Self {
+            pairs: pairs.len(),
+            train: diff(0),
+            val: diff(1),
+            test: diff(2),
+        })
+    }
+}
+
+/// One method (a label) against the baseline, at one number of training terrains.
+#[derive(Debug, Clone, Serialize)]
+pub struct MethodComparison {
+    pub method: String,
+    pub train_terrains: usize,
+    pub overall: Option<Difference>,
+    pub soft_units: Option<Difference>,
+    pub hard_units: Option<Difference>,
+    /// Labelled cells with no baseline cell of the same config, terrains and seed.
+    pub unpaired: Vec<String>,
+}
+
+/// The network and unit type of an architecture name (`deep50-softplus`).
+fn split_architecture(architecture: &str) -> (String, String) {
+    architecture
+        .rsplit_once('-')
+        .map(|(n, u)| (n.to_string(), u.to_string()))
+        .unwrap_or_else(|| (architecture.to_string(), String::new()))
+}
+
+/// Pairs every labelled result with its baseline, and compares each method.
+pub fn compare(
+    results: &[CellResult],
+    baseline: &[CellResult],
+) -> (Vec<Pair>, Vec<MethodComparison>) {
+    let by_key: BTreeMap<(&str, usize, u64), &CellResult> = baseline
+        .iter()
+        .filter(|b| b.variant.is_none())
+        .map(|b| ((b.config.as_str(), b.train_terrains, b.seed), b))
+        .collect();
+    let success = |r: &CellResult| [r.train_success, r.val_success, r.test_success];
+    let mut pairs = Vec::new();
+    let mut unpaired: BTreeMap<(String, usize), Vec<String>> = BTreeMap::new();
+    let mut methods: Vec<(String, usize)> = Vec::new();
+    for r in results {
+        let Some(variant) = &r.variant else { continue };
+        let key = (variant.label.clone(), r.train_terrains);
+        if !methods.contains(&key) {
+            methods.push(key.clone());
+        }
+        match by_key.get(&(variant.base.as_str(), r.train_terrains, r.seed)) {
+            Some(b) => {
+                let (network, units) = split_architecture(&r.architecture);
+                pairs.push(Pair {
+                    method: variant.label.clone(),
+                    config: variant.base.clone(),
+                    network,
+                    units,
+                    train_terrains: r.train_terrains,
+                    seed: r.seed,
+                    baseline: success(b),
+                    variant: success(r),
+                });
+            }
+            None => unpaired.entry(key).or_default().push(r.id.clone()),
+        }
+    }
+    let comparisons = methods
+        .into_iter()
+        .map(|(method, k)| {
+            let of = |units: Option<&str>| {
+                let chosen: Vec<&Pair> = pairs
+                    .iter()
+                    .filter(|p| p.method == method && p.train_terrains == k)
+                    .filter(|p| units.is_none_or(|u| p.units == u))
+                    .collect();
+                Difference::of(&chosen)
+            };
+            MethodComparison {
+                overall: of(None),
+                soft_units: of(Some("softplus")),
+                hard_units: of(Some("relu")),
+                unpaired: unpaired.remove(&(method.clone(), k)).unwrap_or_default(),
+                method,
+                train_terrains: k,
+            }
+        })
+        .collect();
+    (pairs, comparisons)
+}
+
+/// The comparison as a markdown table: one row per method, terrain count and unit
+/// type, each success's paired difference with its interval.
+pub fn markdown(comparisons: &[MethodComparison]) -> String {
+    let mut s = String::from(
+        "| method | training terrains | units | pairs | Δ train success | Δ validation success | Δ test success |\n|---|---|---|---|---|---|---|\n",
+    );
+    let fmt = |i: &Interval| format!("{:+.3} [{:+.3}, {:+.3}]", i.mean, i.low, i.high);
+    for c in comparisons {
+        for (units, d) in [
+            ("all", &c.overall),
+            ("soft", &c.soft_units),
+            ("hard", &c.hard_units),
+        ] {
+            if let Some(d) = d {
+                s += &format!(
+                    "| {} | {} | {units} | {} | {} | {} | {} |\n",
+                    c.method,
+                    c.train_terrains,
+                    d.pairs,
+                    fmt(&d.train),
+                    fmt(&d.val),
+                    fmt(&d.test)
+                );
+            }
+        }
+    }
+    s
+}
+
+const SIZE: (u32, u32) = (1200, 900);
+
+/// One row per network (and terrain count), the baseline and each method side by side
+/// with their mean success over the paired seeds and its 95% interval, for training
+/// and test success: `.png` or `.svg` by the file name.
+pub fn chart(path: &Path, pairs: &[Pair]) -> Result<()> {
+    ensure!(!pairs.is_empty(), "no paired cells to chart");
+    crate::render::register_fonts();
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    let tmp = path.with_file_name(format!(
+        ".{}.tmp-{}.{ext}",
+        path.file_name().unwrap_or_default().to_string_lossy(),
+        std::process::id()
+    ));
+    let drawn = match ext {
+        "png" => draw(BitMapBackend::new(&tmp, SIZE).into_drawing_area(), pairs),
+        "svg" => draw(SVGBackend::new(&tmp, SIZE).into_drawing_area(), pairs),
+        _ => return Err(anyhow!("chart {}: use .png or .svg", path.display())),
+    };
+    if let Err(e) = drawn {
+        std::fs::remove_file(&tmp).ok();
+        return Err(e);
+    }
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, pairs: &[Pair]) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    // Rows: (network, units, terrains) in the order they come; series: the baseline,
+    // then each method.
+    let mut rows: Vec<(String, String, usize)> = Vec::new();
+    let mut methods: Vec<String> = Vec::new();
+    for p in pairs {
+        let row = (p.network.clone(), p.units.clone(), p.train_terrains);
+        if !rows.contains(&row) {
+            rows.push(row);
+        }
+        if !methods.contains(&p.method) {
+            methods.push(p.method.clone());
+        }
+    }
+    let series: Vec<String> = std::iter::once("baseline".to_string())
+        .chain(methods.iter().cloned())
+        .collect();
+    let panels = root.split_evenly((1, 2));
+    for (panel, (k, title)) in panels
+        .iter()
+        .zip([(0, "training success"), (2, "test success")])
+    {
+        let mut chart = ChartBuilder::on(panel)
+            .caption(title, ("sans-serif", 20))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(170)
+            .build_cartesian_2d(0.0..1.0, -0.5..rows.len() as f64 - 0.5)
+            .map_err(err)?;
+        let labels: Vec<String> = rows
+            .iter()
+            .map(|(n, u, t)| format!("{n} {u} ({t})"))
+            .collect();
+        chart
+            .configure_mesh()
+            .y_labels(rows.len())
+            .y_label_formatter(&|y| {
+                let i = y.round();
+                if (y - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
+                    labels[i as usize].clone()
+                } else {
+                    String::new()
+                }
+            })
+            .x_desc("success (mean over paired seeds, 95% interval)")
+            .draw()
+            .map_err(err)?;
+        for (s, name) in series.iter().enumerate() {
+            let color = Palette99::pick(s).to_rgba();
+            let offset = (s as f64 - (series.len() - 1) as f64 / 2.0) * 0.22;
+            let mut points = Vec::new();
+            for (r, row) in rows.iter().enumerate() {
+                let chosen: Vec<&Pair> = pairs
+                    .iter()
+                    .filter(|p| {
+                        (&p.network, &p.units, &p.train_terrains) == (&row.0, &row.1, &row.2)
+                    })
+                    .filter(|p| s == 0 || p.method == *name)
+                    .collect();
+                let mut values: Vec<(u64, f64)> = chosen
+                    .iter()
+                    .map(|p| (p.seed, if s == 0 { p.baseline[k] } else { p.variant[k] }))
+                    .collect();
+                // The baseline once per seed, however many methods pair with it.
+                values.sort_by_key(|v| v.0);
+                values.dedup_by_key(|v| v.0);
+                if values.is_empty() {
+                    continue;
+                }
+                let v: Vec<f64> = values.iter().map(|v| v.1).collect();
+                let i = Interval::of(&v, true);
+                let y = r as f64 + offset;
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(i.low, y), (i.high, y)],
+                        color.stroke_width(2),
+                    )))
+                    .map_err(err)?;
+                points.push((i.mean, y));
+            }
+            chart
+                .draw_series(points.iter().map(|&p| Circle::new(p, 5, color.filled())))
+                .map_err(err)?
+                .label(name.clone())
+                .legend(move |(x, y)| Circle::new((x + 8, y), 5, color.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::LowerLeft)
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::Variant;
+    use super::*;
+
+    fn cell(config: &str, label: Option<&str>, seed: u64, success: [f64; 3]) -> CellResult {
+        let arch = if config.ends_with("-relu") {
+            format!("{}-relu", config.trim_end_matches("-relu"))
+        } else {
+            format!("{config}-softplus")
+        };
+        CellResult {
+            id: format!("{config}-t10-s{seed}"),
+            config: match label {
+                Some(l) => format!("{config}-{l}"),
+                None => config.to_string(),
+            },
+            architecture: arch,
+            recipe: "paper".into(),
+            train_terrains: 10,
+            seed,
+            train_success: success[0],
+            val_success: success[1],
+            test_success: success[2],
+            test_speed: 1.0,
+            best_iteration: 1,
+            initial_estimate: 0.0,
+            final_estimate: 0.0,
+            seconds: 1.0,
+            cpu_seconds: None,
+            peak_memory_bytes: 0,
+            threads: 1,
+            initial_success: None,
+            variant: label.map(|l| Variant {
+                label: l.into(),
+                base: config.into(),
+            }),
+            on_policy_samples: None,
+        }
+    }
+
+    #[test]
+    fn differences_pair_the_same_network_and_seed_and_split_by_units() {
+        let baseline = vec![
+            cell("deep50", None, 0, [0.9, 0.9, 0.8]),
+            cell("deep50", None, 1, [0.7, 0.6, 0.5]),
+            cell("deep50-relu", None, 0, [0.5, 0.5, 0.5]),
+        ];
+        let results = vec![
+            cell("deep50", Some("dropout"), 0, [1.0, 0.95, 0.9]),
+            cell("deep50", Some("dropout"), 1, [0.7, 0.8, 0.7]),
+            cell("deep50-relu", Some("dropout"), 0, [0.4, 0.6, 0.5]),
+            cell("deep50-relu", Some("dropout"), 2, [0.4, 0.6, 0.5]),
+        ];
+        let (pairs, comparisons) = compare(&results, &baseline);
+        assert_eq!(pairs.len(), 3);
+        let c = &comparisons[0];
+        assert_eq!(c.unpaired, ["deep50-relu-t10-s2"]);
+        let all = c.overall.as_ref().unwrap();
+        // Test differences 0.1, 0.2, 0.0: mean 0.1, sd 0.1, t(2) = 4.303.
+        assert!((all.test.mean - 0.1).abs() < 1e-12);
+        let half = 4.303 * 0.1 / 3f64.sqrt();
+        assert!(
+            (all.test.high - (0.1 + half)).abs() < 1e-9,
+            "{:?}",
+            all.test
+        );
+        let soft = c.soft_units.as_ref().unwrap();
+        assert_eq!(soft.pairs, 2);
+        assert!((soft.train.mean - 0.05).abs() < 1e-12);
+        let hard = c.hard_units.as_ref().unwrap();
+        assert_eq!(hard.pairs, 1);
+        assert!((hard.val.mean - 0.1).abs() < 1e-12);
+        let table = markdown(&comparisons);
+        assert!(table.contains("| dropout | 10 | all | 3 |"), "{table}");
+        let dir = std::env::temp_dir().join(format!("compare-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        chart(&dir.join("c.svg"), &pairs).unwrap();
+        let svg = std::fs::read_to_string(dir.join("c.svg")).unwrap();
+        assert!(svg.contains("deep50 relu (10)") && svg.contains("dropout"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
