@@ -71,10 +71,10 @@ use burn::tensor::{DType, Device, Tensor, TensorData};
 /// The importance-sampling inputs of a set of samples, all `[T, N]` (time-major), with
 /// the columns of each terrain.
 ///
-/// They are held in f64 where the device computes in f64 (flex, ndarray), and Φ is then
-/// computed in f64 from the network's f32 `log π`: `log ρ` is a cumulative sum over 700
-/// steps of terms whose sum reaches about 10⁴, where f32's rounding alone is about 10⁻²
-/// nat. On a device without f64 (wgpu) they fall back to f32.
+/// They are held in f64 on the CPU backends (flex, ndarray), and Φ is then computed in
+/// f64 from the network's f32 `log π`: `log ρ` is a cumulative sum over 700 steps of
+/// terms whose sum reaches about 10⁴, where f32's rounding alone is about 10⁻² nat. On
+/// wgpu they stay f32.
 pub struct ImportanceBatch {
     /// `log q(ζ_{1:t})` of every sample's prefix under the sampling mixture.
     pub log_q: Tensor<2>,
@@ -137,8 +137,16 @@ impl ImportanceBatch {
         })
     }
 
-    /// The precision Φ is computed in on `device`: f64 where it has it.
+    /// The precision Φ is computed in on `device`: f64 on the CPU backends, f32 on wgpu
+    /// (whose f64, where a driver has it at all, is not relied on).
     pub fn dtype_on(device: &Device) -> DType {
+        #[cfg(feature = "wgpu")]
+        if matches!(
+            device.inner().as_dispatch(),
+            burn::backend::DispatchDevice::Cube(_)
+        ) {
+            return DType::F32;
+        }
         if device.supports_dtype(DType::F64) {
             DType::F64
         } else {
