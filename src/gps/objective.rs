@@ -142,7 +142,7 @@ impl ImportanceBatch {
     pub fn dtype_on(device: &Device) -> DType {
         #[cfg(feature = "wgpu")]
         if matches!(
-            device.inner().as_dispatch(),
+            device.clone().inner().as_dispatch(),
             burn::backend::DispatchDevice::Cube(_)
         ) {
             return DType::F32;

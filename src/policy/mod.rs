@@ -31,6 +31,8 @@
 //! Burn module to 1e-4.
 
 pub mod dropout;
+#[cfg(feature = "export")]
+pub mod export;
 pub mod inference;
 pub mod matmul;
 pub mod network;

@@ -1,0 +1,2 @@
+"""gps-biped from Python: trained policies exported from the Rust project
+(``gps_biped.policy``)."""
