@@ -27,6 +27,7 @@
 //! | the GPS objective and loop | [`gps`] | Φ as a Burn loss, the optimizers, the sample set, and Algorithm 1 ([`gps::train()`]) in its parts |
 //! | the protocol | [`evaluation`] | noisy trials per terrain, success rate, the per-terrain report |
 //! | many trainings | [`grid`] | grids of configs × terrains × seeds, resumable, and the Figure-2 report |
+//! | the paper's future work | [`gps::curriculum`], [`policy::dropout`] | incremental training over terrains, and dropout on the hidden units; [`grid::compare`] pairs them with the paper's grid |
 //!
 //! Around them: [`seeds`] derives every random stream from (run seed, purpose, index);
 //! [`data`] finds the committed data at run time; [`backend`] picks Burn's device;

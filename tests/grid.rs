@@ -303,6 +303,62 @@ fn a_fresh_clone_picks_up_the_grid_where_its_committed_record_stopped() {
     ok(&list);
     let text = String::from_utf8_lossy(&list.stdout);
     assert!(text.contains("has no config.toml"), "{text}");
+
+    // A labelled block's variants, paired in the report with the record's cells of the
+    // same config and seed (which are not trained again).
+    let variants = dir.join("variants.toml");
+    std::fs::write(
+        &variants,
+        format!(
+            "baseline = {record_s:?}\n[[cells]]\nlabel = \"wr2\"\nconfigs = [\"smoke\"]\ntrain_terrains = [1]\nseeds = [0, 1]\noverrides = {{ \"gps.wr_initial\" = 2.0 }}\n"
+        ),
+    )
+    .unwrap();
+    let (vroot, vout) = (dir.join("variants"), dir.join("variants-report"));
+    let list = output(grid(&[
+        "list",
+        variants.to_str().unwrap(),
+        "--root",
+        vroot.to_str().unwrap(),
+    ]));
+    ok(&list);
+    let text = String::from_utf8_lossy(&list.stdout);
+    assert!(
+        text.contains("smoke-wr2-t1-s0") && text.contains("smoke-wr2-t1-s1"),
+        "{text}"
+    );
+    let v = variants.to_str().unwrap();
+    ok(&output(grid(&[
+        "run",
+        v,
+        "--root",
+        vroot.to_str().unwrap(),
+        "--jobs",
+        "2",
+    ])));
+    ok(&output(grid(&[
+        "report",
+        v,
+        "--root",
+        vroot.to_str().unwrap(),
+        "--out",
+        vout.to_str().unwrap(),
+    ])));
+    let report: serde_json::Value = json_file(&vout.join("results.json"));
+    let paired = report["paired"].as_array().unwrap();
+    assert_eq!(paired.len(), 2, "{report}");
+    for p in paired {
+        let seed = p["seed"].as_u64().unwrap();
+        let base: serde_json::Value =
+            json_file(&record.join(format!("cells/smoke-t1-s{seed}/result.json")));
+        assert_eq!(p["baseline"][2], base["test_success"], "{p}");
+        assert_eq!(p["method"], "wr2");
+    }
+    assert_eq!(report["comparison"][0]["overall"]["pairs"], 2, "{report}");
+    assert_eq!(report["cells"][0]["variant"]["base"], "smoke");
+    let table = std::fs::read_to_string(vout.join("comparison.md")).unwrap();
+    assert!(table.contains("| wr2 | 1 | all | 2 |"), "{table}");
+    assert!(vout.join("comparison.svg").is_file());
 }
 
 #[test]
