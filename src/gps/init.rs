@@ -93,7 +93,7 @@ fn supervised_fit(
     let draw = |size| Minibatches {
         size,
         seed: setup.stream(Purpose::Minibatches, 0),
-        dropout: policy.config.dropout,
+        dropout: policy.config.fit_dropout(),
         hidden: policy.config.hidden,
     };
     let (net, report) = if config.minibatch_steps > 0 {
@@ -110,7 +110,7 @@ fn supervised_fit(
         } else {
             // One function for LBFGS: dropout's masks fixed for the whole fit.
             let seed = setup.stream(Purpose::Dropout, 0);
-            let batch = batch.with_dropout(&policy.config.dropout, policy.config.hidden, seed);
+            let batch = batch.with_dropout(&policy.config.fit_dropout(), policy.config.hidden, seed);
             let chunks = batch.split(super::objective::CHUNKS);
             minimize_with(config, policy.net, |m| {
                 progress.inc();
@@ -223,7 +223,7 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
         let draw = Minibatches {
             size,
             seed: seeds::stream(setup.config.seed, Purpose::Minibatches, round as u64),
-            dropout: policy.config.dropout,
+            dropout: policy.config.fit_dropout(),
             hidden: policy.config.hidden,
         };
         let fitted = fit_minibatches(policy.net, norm, &batch, draw, optimizer, &progress);

@@ -812,6 +812,7 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
         activation: Activation::Softplus,
         init_log_std: 0.0,
         dropout: crate::policy::Dropout::OFF,
+        dropout_in_fit: true,
     };
     let policies = [
         random_policy(config, &device, 1),

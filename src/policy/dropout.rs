@@ -14,8 +14,8 @@
 //!   instead of `[700·N, H]` (140 MB per layer at deep 50's scale). A feed-forward
 //!   supervised fit on single time steps ([`super::TrajectoryBatch::steps_of`]) draws one
 //!   per time step, the usual dropout.
-//! - **When**: in the supervised fit (fresh masks for every minibatch) and in the
-//!   optimization of Φ, where LBFGS and its line search need one deterministic function:
+//! - **When**: in the supervised fit (fresh masks for every minibatch; off there with
+//!   `dropout_in_fit = false`) and in the optimization of Φ, where LBFGS and its line search need one deterministic function:
 //!   the masks are drawn once per GPS iteration from the run's seed
 //!   ([`crate::seeds::Purpose::Dropout`]) and held for that whole optimization.
 //! - **Never** in sampling, in the importance weights of the policies that drew samples,

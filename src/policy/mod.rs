@@ -89,6 +89,18 @@ pub struct PolicyConfig {
     /// and then not written to `policy.json`.
     #[serde(default, skip_serializing_if = "Dropout::is_off")]
     pub dropout: Dropout,
+    /// Whether dropout applies in the supervised fit too (the default), or only in Φ's
+    /// optimization.
+    #[serde(default = "yes", skip_serializing_if = "is_yes")]
+    pub dropout_in_fit: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn is_yes(v: &bool) -> bool {
+    *v
 }
 
 impl PolicyConfig {
@@ -99,6 +111,7 @@ impl PolicyConfig {
             activation,
             init_log_std: 0.0,
             dropout: Dropout::OFF,
+            dropout_in_fit: true,
         }
     }
 
@@ -147,6 +160,15 @@ impl PolicyConfig {
             self.hidden_layers()
         );
         Ok(())
+    }
+
+    /// The dropout of the supervised fit: off unless `dropout_in_fit`.
+    pub fn fit_dropout(&self) -> Dropout {
+        if self.dropout_in_fit {
+            self.dropout
+        } else {
+            Dropout::OFF
+        }
     }
 
     /// Hidden layers: 2 for the deep nets, 1 for the others.

@@ -359,3 +359,22 @@ fn padding_a_cut_trajectory_changes_no_real_step_of_a_recurrent_net() {
         -real
     );
 }
+
+#[test]
+fn dropout_in_fit_false_keeps_the_supervised_fit_deterministic() {
+    let parse = |extra: &str| -> PolicyConfig {
+        toml::from_str(&format!(
+            "architecture = \"deep\"\nhidden = 20\nactivation = \"relu\"\ndropout = [0.2, 0.3]\n{extra}"
+        ))
+        .unwrap()
+    };
+    let both = parse("");
+    assert!(both.dropout_in_fit);
+    assert_eq!(both.fit_dropout().rates(), &[0.2, 0.3]);
+    let phi_only = parse("dropout_in_fit = false");
+    assert!(phi_only.fit_dropout().is_off());
+    assert_eq!(phi_only.dropout.rates(), &[0.2, 0.3]);
+    // The default is not written to policy.json; the other value is.
+    assert!(!toml::to_string(&both).unwrap().contains("dropout_in_fit"));
+    assert!(toml::to_string(&phi_only).unwrap().contains("dropout_in_fit = false"));
+}
