@@ -110,7 +110,8 @@ fn supervised_fit(
         } else {
             // One function for LBFGS: dropout's masks fixed for the whole fit.
             let seed = setup.stream(Purpose::Dropout, 0);
-            let batch = batch.with_dropout(&policy.config.fit_dropout(), policy.config.hidden, seed);
+            let batch =
+                batch.with_dropout(&policy.config.fit_dropout(), policy.config.hidden, seed);
             let chunks = batch.split(super::objective::CHUNKS);
             minimize_with(config, policy.net, |m| {
                 progress.inc();

@@ -376,5 +376,9 @@ fn dropout_in_fit_false_keeps_the_supervised_fit_deterministic() {
     assert_eq!(phi_only.dropout.rates(), &[0.2, 0.3]);
     // The default is not written to policy.json; the other value is.
     assert!(!toml::to_string(&both).unwrap().contains("dropout_in_fit"));
-    assert!(toml::to_string(&phi_only).unwrap().contains("dropout_in_fit = false"));
+    assert!(
+        toml::to_string(&phi_only)
+            .unwrap()
+            .contains("dropout_in_fit = false")
+    );
 }
