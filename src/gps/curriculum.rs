@@ -146,7 +146,7 @@ impl CurriculumState {
 /// The terrains of `set` by the share of guiding samples that walk (most first), then
 /// their mean return (highest first), then name.
 fn easy_first(set: &SampleSet) -> Vec<String> {
-    let mut scored: Vec<(f64, f64, String)> = set
+    let scored: Vec<(f64, f64, String)> = set
         .terrains
         .iter()
         .map(|ts| {
@@ -164,6 +164,11 @@ fn easy_first(set: &SampleSet) -> Vec<String> {
             (walked, ret, ts.terrain.name.clone())
         })
         .collect();
+    order(scored)
+}
+
+/// Names by (share walked, mean return), both highest first, then name.
+fn order(mut scored: Vec<(f64, f64, String)>) -> Vec<String> {
     scored.sort_by(|a, b| {
         b.0.total_cmp(&a.0)
             .then(b.1.total_cmp(&a.1))
@@ -249,6 +254,17 @@ mod tests {
         state.advance(4);
         // The last stage never ends.
         assert!(!c.stage_ends(&state, 100, 1.0));
+    }
+
+    #[test]
+    fn the_easiest_terrains_are_those_whose_guiding_samples_walk_most_then_score_best() {
+        let scored = vec![
+            (0.9, -100.0, "c".to_string()),
+            (1.0, -300.0, "b".to_string()),
+            (1.0, -200.0, "d".to_string()),
+            (0.9, -100.0, "a".to_string()),
+        ];
+        assert_eq!(order(scored), ["d", "b", "a", "c"]);
     }
 
     #[test]
