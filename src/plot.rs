@@ -1,9 +1,10 @@
 //! Learning curves as pictures, without TensorBoard: one or more runs' `metrics.jsonl`
-//! drawn in six panels — success on the training, validation and test terrains; the
+//! drawn in eight panels — success on the training, validation and test terrains; the
 //! estimated return of each candidate and of θ*; w_r, with each iteration's acceptance
 //! marked; seconds per phase; the share of the new policy's importance weight on the
 //! guiding samples, the earlier policies' samples and its own; the effective number of
-//! samples. Runs are overlaid, one colour each.
+//! samples; and those shares along the trajectory at the first and the last iteration.
+//! Runs are overlaid, one colour each.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -131,7 +132,7 @@ const PANELS: [Panel; 6] = [
 ];
 
 /// The picture's size in pixels.
-pub const SIZE: (u32, u32) = (1200, 1200);
+pub const SIZE: (u32, u32) = (1200, 1600);
 
 /// Draws the runs' curves to `path` (`.png` or `.svg`), written to a temporary file
 /// and renamed.
@@ -177,7 +178,11 @@ where
         .unwrap_or(1)
         .max(1) as f64;
     let ticks = (last_step as usize + 1).min(12);
-    for (area, panel) in root.split_evenly((3, 2)).iter().zip(PANELS) {
+    let areas = root.split_evenly((4, 2));
+    for (area, first) in areas[PANELS.len()..].iter().zip([true, false]) {
+        weight_profile(area, runs, first)?;
+    }
+    for (area, panel) in areas.iter().zip(PANELS) {
         let Panel {
             title,
             series,
@@ -308,6 +313,74 @@ where
     }
     root.present().map_err(err)?;
     Ok(())
+}
+
+/// Where the new policy's importance weight lies along the trajectory (its tenths), at
+/// the first GPS iteration or the last one each run logged: the guiding samples', the
+/// earlier policies' and its own share.
+fn weight_profile<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    runs: &[RunMetrics],
+    first: bool,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing failed: {e:?}");
+    let title = if first {
+        "weight along the trajectory, first iteration"
+    } else {
+        "weight along the trajectory, last iteration"
+    };
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..1.0, 0.0..1.05)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("fraction of the trajectory")
+        .draw()
+        .map_err(err)?;
+    const BINS: usize = 10;
+    for (r, run) in runs.iter().enumerate() {
+        let logged: Vec<&BTreeMap<String, f64>> = run
+            .steps
+            .iter()
+            .filter(|(_, v)| v.contains_key("weights/newest_by_time/0"))
+            .map(|(_, v)| v)
+            .collect();
+        let Some(values) = (if first { logged.first() } else { logged.last() }) else {
+            continue;
+        };
+        for (j, (group, label)) in [
+            ("guiding", "guiding"),
+            ("earlier", "earlier policies'"),
+            ("newest", "its own"),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let points: Vec<(f64, f64)> = (0..BINS)
+                .filter_map(|b| {
+                    let v = values.get(&format!("weights/{group}_by_time/{b}"))?;
+                    Some(((b as f64 + 0.5) / BINS as f64, *v))
+                })
+                .collect();
+            let color = Palette99::pick(if runs.len() == 1 { j } else { r }).to_rgba();
+            let width = 3 - j as u32;
+            chart
+                .draw_series(LineSeries::new(points, color.stroke_width(width)))
+                .map_err(err)?
+                .label(format!("{}: {label}", run.name))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(width))
+                });
+        }
+    }
+    legend(&mut chart)
 }
 
 /// The series' labels, in a box.

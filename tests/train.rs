@@ -322,7 +322,7 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     // The curves: written by train at the end, and by plot for any runs.
     assert_eq!(
         png_size(&std::fs::read(logdir.join("curves.png")).unwrap()),
-        (1200, 1200)
+        (1200, 1600)
     );
     let cmp = dir.join("cmp.svg");
     let out = Command::new(env!("CARGO_BIN_EXE_plot"))
@@ -347,7 +347,7 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
         .output()
         .unwrap();
     ok(&out);
-    assert_eq!(png_size(&std::fs::read(&png).unwrap()), (1200, 1200));
+    assert_eq!(png_size(&std::fs::read(&png).unwrap()), (1200, 1600));
     let corrupt = dir.join("corrupt.jsonl");
     std::fs::write(&corrupt, "{\"step\": 0}\n{\"step\": 1\n").unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_plot"))
