@@ -668,10 +668,13 @@ fn slurm_scripts_hold_one_task_per_cell_and_a_dependent_report() {
 
 #[test]
 fn three_committed_cells_of_the_paper_grid_walk_exactly_their_recorded_test_trials() {
-    // The committed grid's checkpoints, re-evaluated by the paper's protocol on the test
-    // terrains: the cells with the lowest, the median and the highest recorded test
-    // success (ties by id), so a checkpoint that does not match its row cannot hide.
-    let dir = repo().join("experiments/results/paper-grid");
+    three_recorded_cells_reproduce(&repo().join("experiments/results/paper-grid"));
+}
+
+/// A committed grid's checkpoints, re-evaluated by the paper's protocol on the test
+/// terrains: the cells with the lowest, the median and the highest recorded test
+/// success (ties by id), so a checkpoint that does not match its row cannot hide.
+fn three_recorded_cells_reproduce(dir: &Path) {
     let results: serde_json::Value = json_file(&dir.join("results.json"));
     let mut cells: Vec<&serde_json::Value> = results["cells"].as_array().unwrap().iter().collect();
     assert!(
