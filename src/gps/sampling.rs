@@ -12,8 +12,7 @@ use super::run_state::{RunDir, RunState, SampledPolicy};
 use super::samples::{Guiding, SampleSet};
 use super::setup::{Progress, Setup, snapshot};
 use crate::ddp::biped::{
-    DdpSettings, PolicyPrior, adapt, cached_distribution, cached_distribution_unless_busy,
-    guiding_samples,
+    DdpSettings, PolicyPrior, adapt, cached_distribution_unless_busy, guiding_samples,
 };
 use crate::ddp::{DdpConfig, LinearGaussian};
 use crate::policy::{InferencePolicy, Policy, PolicyController};
@@ -48,30 +47,23 @@ fn guiding_on(
     progress: &Progress,
 ) -> Result<Option<Guiding>> {
     progress.set_message(format!("DDP {}", terrain.name));
-    let (config, kill) = (&setup.config, |_: &_| {
-        crate::io::kill_point("DDP iteration")
-    });
-    let args = (terrain, setup.gait, setup.sim, &setup.rollout, &config.ddp);
-    let found = if wait {
-        Some(cached_distribution(
-            args.0,
-            args.1,
-            args.2,
-            args.3,
-            args.4,
+    let config = &setup.config;
+    let found = loop {
+        let got = cached_distribution_unless_busy(
+            terrain,
+            setup.gait,
+            setup.sim,
+            &setup.rollout,
+            &config.ddp,
             &setup.cache_dir,
-            kill,
-        )?)
-    } else {
-        cached_distribution_unless_busy(
-            args.0,
-            args.1,
-            args.2,
-            args.3,
-            args.4,
-            &setup.cache_dir,
-            kill,
-        )?
+            |_| crate::io::kill_point("DDP iteration"),
+        )?;
+        match got {
+            Some(got) => break Some(got),
+            None if !wait => break None,
+            // Another run is computing this terrain: wait for it.
+            None => std::thread::sleep(std::time::Duration::from_millis(500)),
+        }
     };
     let Some((dist, _, cached)) = found else {
         return Ok(None);
