@@ -152,6 +152,19 @@ proptest! {
     }
 
     #[test]
+    fn future_work_configs(text in mutated(&repo().join("tests/fixtures/future-work.toml"))) {
+        let _ = TrainConfig::parse(&String::from_utf8_lossy(&text), "a mutated config");
+    }
+
+    #[test]
+    fn future_work_grids(bytes in mutated(&repo().join("experiments/grids/future-work-tuning.toml"))) {
+        let dir = scratch("future-grid");
+        let path = dir.join("grid.toml");
+        std::fs::write(&path, &bytes).unwrap();
+        let _ = Grid::load(&path, Some(dir.join("root")), Some(dir.join("record")));
+    }
+
+    #[test]
     fn grid_files(bytes in mutated(&repo().join("experiments/grids/paper.toml"))) {
         let dir = scratch("grid");
         let path = dir.join("grid.toml");
@@ -203,4 +216,24 @@ proptest! {
         std::fs::write(dir.join("metrics.jsonl"), &bytes).unwrap();
         let _ = RunMetrics::load(&dir);
     }
+}
+
+/// The future-work files are mutated from valid ones: the config parses with its
+/// curriculum and Φ-only dropout, and the tuning grid loads with its labels and baseline.
+#[test]
+fn the_future_work_originals_are_valid() {
+    let text = std::fs::read_to_string(repo().join("tests/fixtures/future-work.toml")).unwrap();
+    let config = TrainConfig::parse(&text, "the fixture").unwrap();
+    assert_eq!(config.policy.dropout.rates(), &[0.2, 0.2]);
+    assert!(!config.policy.dropout_in_fit);
+    assert_eq!(config.gps.curriculum.unwrap().stages, [2, 5, 10]);
+    let dir = scratch("future-grid-original");
+    let grid = Grid::load(
+        &repo().join("experiments/grids/future-work-tuning.toml"),
+        Some(dir.join("root")),
+        Some(dir.join("record")),
+    )
+    .unwrap();
+    assert!(grid.baseline.is_some());
+    assert!(grid.cells.iter().all(|c| c.variant.is_some()));
 }
