@@ -62,6 +62,9 @@ fn t_975(df: usize) -> f64 {
 #[derive(Debug, Clone, Serialize)]
 pub struct Group {
     pub config: String,
+    /// A labelled block's variant (`dropout20`), if the cells are one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub label: Option<String>,
     /// The network, e.g. `deep50`.
     pub network: String,
     /// `softplus` or `relu`.
@@ -119,6 +122,7 @@ pub fn groups(results: &[CellResult]) -> Vec<Group> {
             };
             Group {
                 config: key.0.clone(),
+                label: cells[0].variant.as_ref().map(|v| v.label.clone()),
                 network,
                 units,
                 recipe: cells[0].recipe.clone(),
@@ -147,14 +151,23 @@ pub fn markdown(groups: &[Group]) -> String {
             format!("{:.2}", i.mean)
         }
     };
-    let mut s = String::from(
-        "| network | units | recipe | training terrains | seeds | train success | validation success | test success | θ⁰ validation / test | test speed (m/s) | median wall time (s) | median CPU time (s) | peak memory (GB) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-    );
+    // A column for the variant where a grid has labelled blocks.
+    let labelled = groups.iter().any(|g| g.label.is_some());
+    let mut s = String::from(if labelled {
+        "| network | variant | units | recipe | training terrains | seeds | train success | validation success | test success | θ⁰ validation / test | test speed (m/s) | median wall time (s) | median CPU time (s) | peak memory (GB) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    } else {
+        "| network | units | recipe | training terrains | seeds | train success | validation success | test success | θ⁰ validation / test | test speed (m/s) | median wall time (s) | median CPU time (s) | peak memory (GB) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    });
     for g in groups {
         let n = g.seeds.len();
+        let network = match (&g.label, labelled) {
+            (Some(label), _) => format!("{} | {label}", g.network),
+            (None, true) => format!("{} | –", g.network),
+            (None, false) => g.network.clone(),
+        };
         s += &format!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.0} | {} | {:.2} |\n",
-            g.network,
+            network,
             g.units,
             g.recipe,
             g.train_terrains,
