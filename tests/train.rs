@@ -1178,6 +1178,50 @@ fn a_run_with_a_curriculum_and_dropout_keeps_its_budget_and_a_killed_one_resumes
 }
 
 #[test]
+fn a_curriculum_fitting_all_terrains_starts_from_the_baselines_initialization() {
+    // θ⁰ of a curriculum with `fit_all_terrains` is the run's without a curriculum, to
+    // the bit; by default it imitates the first stage's terrain only, and differs.
+    let base = scratch("fit-all");
+    let cache = reference().cache.clone();
+    let init_of = |name: &str, edit: &dyn Fn(String) -> String| -> Vec<f64> {
+        let dir = base.join(name);
+        let mut args = future_work_args(&dir, &cache);
+        let config = PathBuf::from(&args[1]);
+        let text = edit(std::fs::read_to_string(&config).unwrap());
+        std::fs::write(&config, text).unwrap();
+        args.extend(["--iterations".into(), "2".into()]);
+        ok(&train(&strs(&args)));
+        // The weights and the normalization (the checkpoint's bytes hold parameter ids).
+        let device = burn::tensor::Device::flex();
+        let policy =
+            gps_biped::policy::Policy::load(&dir.join("models/smoke/init.bpk"), &device).unwrap();
+        let mut values = gps_biped::policy::InferencePolicy::flat_parameters(&policy.net);
+        values.extend(&policy.normalization.feature_mean);
+        values
+    };
+    let fit_all = init_of("fit-all", &|t| {
+        t.replace(
+            "stage_iterations = [1]\n",
+            "stage_iterations = [1]\nfit_all_terrains = true\n",
+        )
+    });
+    let none = init_of("none", &|t| {
+        let cut = t.find("\n[gps.curriculum]").unwrap();
+        t[..cut].to_string()
+    });
+    let first_stage = init_of("first-stage", &|t| t);
+    assert!(
+        fit_all == none,
+        "θ⁰ with fit_all_terrains is not the baseline's"
+    );
+    assert!(
+        first_stage != none,
+        "θ⁰ of the first stage alone equals the baseline's"
+    );
+    std::fs::remove_dir_all(&base).ok();
+}
+
+#[test]
 fn a_resume_refuses_a_changed_config_naming_its_keys_and_may_extend_the_iterations() {
     let dir = scratch("changed");
     let config = smoke_config(&dir, "");

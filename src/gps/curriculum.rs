@@ -10,7 +10,7 @@
 //!   state, so a resume uses the same order.
 //! - **Stages**: stage `s` trains on the first `stages[s]` terrains of that order; the
 //!   last stage on all of them. The supervised initialization θ⁰ imitates the first
-//!   stage's guiding samples; each GPS iteration's working set, Φ, candidate estimates
+//!   stage's guiding samples (all terrains' with `fit_all_terrains`); each GPS iteration's working set, Φ, candidate estimates
 //!   and on-policy samples cover the active terrains only. θ*, w_r and every sample
 //!   drawn so far carry into the next stage (a terrain added later starts with its
 //!   guiding samples; the policies sampled before it joined have none there).
@@ -43,6 +43,10 @@ pub struct Curriculum {
     /// End a stage early once the candidate's on-policy samples walk this share.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub advance_at_success: Option<f64>,
+    /// θ⁰ imitates every training terrain's guiding samples, and only GPS is staged
+    /// (default: θ⁰ imitates the first stage's terrains).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub fit_all_terrains: bool,
 }
 
 /// Where a run with a curriculum stands (in `state.json`).
@@ -204,6 +208,7 @@ mod tests {
             stages: stages.to_vec(),
             stage_iterations: iterations.to_vec(),
             advance_at_success: None,
+            fit_all_terrains: false,
         }
     }
 

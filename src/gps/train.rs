@@ -164,8 +164,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     let (mut state, mut best) = match committed {
         Some(state) => resume(&setup, &run, &mut set, state)?,
         None => {
-            let curriculum = start_curriculum(&setup, &mut set)?;
-            let init = initialize(&setup, &set)?;
+            let (init, curriculum) = initialize_for_curriculum(&setup, &mut set)?;
             let timings = [
                 ("time/ddp_seconds", ddp_seconds),
                 ("eval/guiding_success", guiding_success),
@@ -361,6 +360,28 @@ fn start_curriculum(setup: &Setup, set: &mut SampleSet) -> Result<Option<Curricu
         stage.active(curriculum).join(" ")
     );
     Ok(Some(stage))
+}
+
+/// Step 3's supervised initialization with a curriculum's first stage: θ⁰ imitates the
+/// first stage's terrains, or all of them with `fit_all_terrains`, and GPS starts on the
+/// first stage's.
+fn initialize_for_curriculum(
+    setup: &Setup,
+    set: &mut SampleSet,
+) -> Result<(super::init::Initialization, Option<CurriculumState>)> {
+    let fit_all = setup
+        .config
+        .gps
+        .curriculum
+        .as_ref()
+        .is_some_and(|c| c.fit_all_terrains);
+    if fit_all {
+        let init = initialize(setup, set)?;
+        Ok((init, start_curriculum(setup, set)?))
+    } else {
+        let stage = start_curriculum(setup, set)?;
+        Ok((initialize(setup, set)?, stage))
+    }
 }
 
 /// After GPS iteration `k`, the curriculum's next stage if this one ends: more terrains
