@@ -190,23 +190,22 @@ pub fn cached_distribution(
     rollout: &RolloutConfig,
     settings: &DdpSettings,
     cache_dir: &std::path::Path,
-    mut report: impl FnMut(&crate::ddp::Iteration),
+    report: impl FnMut(&crate::ddp::Iteration),
 ) -> Result<(crate::ddp::LinearGaussian, Option<f64>, bool)> {
-    loop {
-        let attempt = cached_distribution_unless_busy(
+    let key = cache_key(terrain, gait, sim, rollout, settings);
+    let mut demo_return = None;
+    let (dist, cached) = crate::ddp::cache::get_or_compute(cache_dir, &terrain.name, &key, || {
+        demonstration_ddp(
             terrain,
             gait,
             sim,
             rollout,
             settings,
-            cache_dir,
-            &mut report,
-        )?;
-        if let Some(got) = attempt {
-            return Ok(got);
-        }
-        std::thread::sleep(std::time::Duration::from_millis(500));
-    }
+            report,
+            &mut demo_return,
+        )
+    })?;
+    Ok((dist, demo_return, cached))
 }
 
 /// [`cached_distribution`], or none at once while another process computes it (so a
@@ -223,19 +222,41 @@ pub fn cached_distribution_unless_busy(
     let key = cache_key(terrain, gait, sim, rollout, settings);
     let mut demo_return = None;
     let got = crate::ddp::cache::get_unless_busy(cache_dir, &terrain.name, &key, || {
-        let result = optimize(
+        demonstration_ddp(
             terrain,
             gait,
             sim,
-            rollout.reward,
-            rollout.steps,
+            rollout,
             settings,
             report,
-        )?;
-        demo_return = Some(result.demo_return);
-        Ok(result.dist)
+            &mut demo_return,
+        )
     })?;
     Ok(got.map(|(dist, cached)| (dist, demo_return, cached)))
+}
+
+/// [`optimize`] on the demonstration, for the cache: its distribution, with the
+/// demonstration's return noted in `demo_return`.
+fn demonstration_ddp(
+    terrain: &Arc<Terrain>,
+    gait: crate::simbicon::Gait,
+    sim: SimConfig,
+    rollout: &RolloutConfig,
+    settings: &DdpSettings,
+    report: impl FnMut(&crate::ddp::Iteration),
+    demo_return: &mut Option<f64>,
+) -> Result<crate::ddp::LinearGaussian> {
+    let result = optimize(
+        terrain,
+        gait,
+        sim,
+        rollout.reward,
+        rollout.steps,
+        settings,
+        report,
+    )?;
+    *demo_return = Some(result.demo_return);
+    Ok(result.dist)
 }
 
 /// What a cached distribution is keyed by: everything that determines it.
