@@ -795,6 +795,36 @@ fn a_run_killed_during_its_initialization_resumes_to_the_uninterrupted_result() 
 }
 
 #[test]
+fn theta_star_is_evaluated_once_per_checkpoint() {
+    // A rejected iteration keeps θ*, whose evaluation the fixed seeds would repeat to
+    // the bit: it is evaluated once for θ⁰ and once per accepted iteration, and the
+    // final report is the last one's.
+    let reference = reference();
+    let history = reference.expected["history"].as_array().unwrap();
+    let accepted = history.iter().filter(|h| h["accepted"] == true).count();
+    assert!(
+        accepted < history.len(),
+        "the smoke run rejects no step: {history:?}"
+    );
+    let evaluations = |points: &[String]| {
+        points
+            .iter()
+            .filter(|p| p.contains("evaluate on the test terrains"))
+            .count()
+    };
+    assert_eq!(evaluations(&reference.warm_points), 1 + accepted);
+    assert_eq!(evaluations(&reference.cold_points), 1 + accepted);
+    // The numbers logged at every iteration are θ*'s: a rejection repeats the last.
+    for pair in history.windows(2) {
+        if pair[1]["accepted"] == false {
+            for key in ["train_success", "val_success", "test_success"] {
+                assert_eq!(pair[0][key], pair[1][key], "{key}: {pair:?}");
+            }
+        }
+    }
+}
+
+#[test]
 fn a_run_killed_during_its_iterations_resumes_to_the_uninterrupted_result() {
     kill_and_resume(
         "kill-iterations",

@@ -197,11 +197,12 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         clock.stamp(&mut state);
         run.commit(&state)?;
     }
+    let mut last_evaluation = LastEvaluation::default();
     for k in state.completed + 1..=gps.iterations {
         let (new_best, mut log) = gps_iteration(&setup, &run, &mut set, &mut state, best, k)?;
         best = new_best;
         let t0 = Instant::now();
-        let eval = setup.evaluate(&best)?;
+        let eval = last_evaluation.of(&setup, &log.best_checkpoint, &best)?;
         log.eval_seconds = t0.elapsed().as_secs_f64();
         log.train_success = eval.train.success_rate;
         log.val_success = eval.val.success_rate;
@@ -225,7 +226,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     }
 
     // 5. θ*, evaluated as the paper does.
-    let summary = finish(&setup, &run, &set, &state, &best, &clock)?;
+    let summary = finish(&setup, &run, &set, &state, &best, &clock, last_evaluation)?;
     crate::io::write_atomic(
         &run.result_path(),
         serde_json::to_string_pretty(&summary.record())?.as_bytes(),
@@ -233,6 +234,25 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     let curves = setup.log_dir.join("curves.png");
     crate::plot::plot(&curves, &[crate::plot::RunMetrics::load(&setup.log_dir)?])?;
     Ok(summary)
+}
+
+/// θ*'s evaluations while θ* stays the same checkpoint: after a rejected iteration θ*
+/// is the last one, and the protocol's fixed seeds would give the same numbers again
+/// (the evaluation is deterministic: `eval` reproduces a run's own to the bit).
+#[derive(Default)]
+struct LastEvaluation(Option<(String, Evaluations)>);
+
+impl LastEvaluation {
+    fn of(&mut self, setup: &Setup, checkpoint: &str, policy: &Policy) -> Result<Evaluations> {
+        match &self.0 {
+            Some((name, eval)) if name == checkpoint => Ok(eval.clone()),
+            _ => {
+                let eval = setup.evaluate(policy)?;
+                self.0 = Some((checkpoint.to_string(), eval.clone()));
+                Ok(eval)
+            }
+        }
+    }
 }
 
 /// The run's time over all its sittings: wall clock and this process's CPU time, each
@@ -495,8 +515,13 @@ fn finish(
     state: &RunState,
     best: &Policy,
     clock: &RunClock,
+    mut last_evaluation: LastEvaluation,
 ) -> Result<Summary> {
-    let reports = setup.evaluate(best)?;
+    let best_checkpoint = state
+        .history
+        .last()
+        .map_or_else(|| checkpoint_name(0), |h| h.best_checkpoint.clone());
+    let reports = last_evaluation.of(setup, &best_checkpoint, best)?;
     let final_estimate = estimate(best, set, setup)?;
     let init = run.load_policy("init", &setup.eval_device)?;
     let initial_estimate = estimate(&init, set, setup)?;
