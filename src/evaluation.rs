@@ -121,6 +121,34 @@ impl Report {
         }
     }
 
+    /// The protocol's JSON report as `eval` prints it, less the model's own fields: the
+    /// success rate, every terrain's results, the means, and the settings the trials ran
+    /// with.
+    pub fn json(
+        &self,
+        seed: u64,
+        motor_noise: f64,
+        steps: usize,
+        flush_denormals: bool,
+    ) -> serde_json::Map<String, serde_json::Value> {
+        let serde_json::Value::Object(map) = serde_json::json!({
+            "success_rate": self.success_rate,
+            "trials": self.trials,
+            "per_terrain": self.per_terrain,
+            "mean_return": self.mean_return,
+            "mean_speed": self.mean_speed,
+            "mean_head_height": self.mean_head_height,
+            "terrains": self.per_terrain.len(),
+            "seed": seed,
+            "motor_noise": motor_noise,
+            "steps": steps,
+            "flush_denormals": flush_denormals,
+        }) else {
+            unreachable!("a JSON object")
+        };
+        map
+    }
+
     /// A fixed-width table, one line per terrain.
     pub fn table(&self) -> String {
         let mut out = format!(

@@ -335,6 +335,28 @@ pub fn animate(
     Ok(frames.len())
 }
 
+/// One frame of [`animate`] as RGB pixels (480 × 300): the walker at state `t` of a
+/// trial, recorded so far or whole (the Python environment's `rgb_array`).
+pub fn frame_rgb(terrain: &Terrain, trial: &Trajectory, t: usize) -> Result<Rgb> {
+    if t >= trial.states.len() {
+        bail!("no state {t} in a trial of {} states", trial.states.len());
+    }
+    register_fonts();
+    let (width, height) = FRAME;
+    let mut buffer = vec![0u8; (width * height * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, FRAME).into_drawing_area();
+        draw_frame(&root, terrain, trial, t, false)?;
+        root.present()
+            .map_err(|e| anyhow!("drawing failed: {e:?}"))?;
+    }
+    Ok(Rgb {
+        pixels: buffer,
+        width,
+        height,
+    })
+}
+
 /// One frame of [`animate`]: the walker at state `t` of the trial.
 fn draw_frame<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,

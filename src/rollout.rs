@@ -142,68 +142,141 @@ pub fn rollout_observed(
     config: &RolloutConfig,
     mut before_step: impl FnMut(&Simulator),
 ) -> Result<Trajectory> {
-    let terrain = sim.terrain().clone();
-    let dt = sim.config().control_dt;
-    let mut traj = Trajectory {
-        terrain: terrain.name.clone(),
-        noise_seed: 0,
-        control_dt: dt,
-        states: Vec::with_capacity(config.steps + 1),
-        features: Vec::with_capacity(config.steps),
-        actions: Vec::with_capacity(config.steps),
-        rewards: Vec::with_capacity(config.steps),
-        foot_contacts: Vec::with_capacity(config.steps),
-        outcome: Outcome {
-            success: false,
-            failure: None,
-            distance: 0.0,
-            mean_speed: 0.0,
-        },
-    };
+    let mut episode = Episode::start(sim, config);
     controller.reset();
-    let mut state = sim.state();
-    let mut contact = sim.foot_contact();
-    traj.states.push(state);
-    for step in 0..config.steps {
-        let features = task::features(&state, contact, &terrain);
-        let obs = Observation {
-            step,
-            time: step as f64 * dt,
-            state: &state,
-            features: &features,
-            foot_contact: contact,
-        };
-        let action = controller.act(&obs);
+    while !episode.is_over() {
+        let action = controller.act(&episode.observation());
         before_step(sim);
-        let reward = task::reward(&config.reward, &state, &action, &terrain);
-        let info = sim
-            .step(&action)
-            .with_context(|| format!("rollout on terrain '{}'", terrain.name))?;
-        traj.features.push(features);
-        traj.actions.push(action);
-        traj.rewards.push(reward);
-        traj.foot_contacts.push(contact);
-        state = sim.state();
-        contact = info.foot_contact;
+        episode.step(sim, action)?;
+    }
+    Ok(episode.finish())
+}
+
+/// A trial in progress, one control step at a time: [`rollout`] runs one to its end,
+/// and the Python environment steps one from outside. The trajectory so far, and the
+/// observation of the step to come.
+pub struct Episode {
+    terrain: Arc<Terrain>,
+    config: RolloutConfig,
+    traj: Trajectory,
+    state: State,
+    features: Features,
+    contact: [bool; 2],
+}
+
+impl Episode {
+    /// From the simulator's current state.
+    pub fn start(sim: &Simulator, config: &RolloutConfig) -> Self {
+        let terrain = sim.terrain().clone();
+        let state = sim.state();
+        let contact = sim.foot_contact();
+        let mut traj = Trajectory {
+            terrain: terrain.name.clone(),
+            noise_seed: 0,
+            control_dt: sim.config().control_dt,
+            states: Vec::with_capacity(config.steps + 1),
+            features: Vec::with_capacity(config.steps),
+            actions: Vec::with_capacity(config.steps),
+            rewards: Vec::with_capacity(config.steps),
+            foot_contacts: Vec::with_capacity(config.steps),
+            outcome: Outcome {
+                success: false,
+                failure: None,
+                distance: 0.0,
+                mean_speed: 0.0,
+            },
+        };
         traj.states.push(state);
-        if traj.outcome.failure.is_none() {
-            let failure = config
-                .success
-                .failure(&traj.states, info.body_contact, &terrain, dt);
-            if let Some(f) = failure {
-                traj.outcome.failure = Some((f, step + 1));
-                if config.stop_at_failure {
-                    break;
-                }
-            }
+        Self {
+            features: task::features(&state, contact, &terrain),
+            terrain,
+            config: *config,
+            traj,
+            state,
+            contact,
         }
     }
-    let x0 = traj.states[0][crate::biped::X];
-    let x1 = traj.states[traj.states.len() - 1][crate::biped::X];
-    traj.outcome.distance = x1 - x0;
-    traj.outcome.mean_speed = traj.outcome.distance / (traj.len().max(1) as f64 * dt);
-    traj.outcome.success = traj.outcome.failure.is_none() && traj.len() == config.steps;
-    Ok(traj)
+
+    /// What the controller sees before the next step.
+    pub fn observation(&self) -> Observation<'_> {
+        let step = self.traj.len();
+        Observation {
+            step,
+            time: step as f64 * self.traj.control_dt,
+            state: &self.state,
+            features: &self.features,
+            foot_contact: self.contact,
+        }
+    }
+
+    /// Applies `action` for one control step and returns its reward (computed from the
+    /// state it acted in, as the paper's reward is).
+    pub fn step(&mut self, sim: &mut Simulator, action: Action) -> Result<f64> {
+        let reward = task::reward(&self.config.reward, &self.state, &action, &self.terrain);
+        let info = sim
+            .step(&action)
+            .with_context(|| format!("rollout on terrain '{}'", self.terrain.name))?;
+        let traj = &mut self.traj;
+        traj.features.push(self.features);
+        traj.actions.push(action);
+        traj.rewards.push(reward);
+        traj.foot_contacts.push(self.contact);
+        self.state = sim.state();
+        self.contact = info.foot_contact;
+        traj.states.push(self.state);
+        if traj.outcome.failure.is_none() {
+            let failure = self.config.success.failure(
+                &traj.states,
+                info.body_contact,
+                &self.terrain,
+                traj.control_dt,
+            );
+            if let Some(f) = failure {
+                traj.outcome.failure = Some((f, traj.actions.len()));
+            }
+        }
+        self.features = task::features(&self.state, self.contact, &self.terrain);
+        Ok(reward)
+    }
+
+    /// The first failure so far and the step it happened at.
+    pub fn failure(&self) -> Option<(Failure, usize)> {
+        self.traj.outcome.failure
+    }
+
+    /// Control steps taken.
+    pub fn steps(&self) -> usize {
+        self.traj.len()
+    }
+
+    /// Horizontal distance the hip has travelled, m.
+    pub fn distance(&self) -> f64 {
+        self.state[crate::biped::X] - self.traj.states[0][crate::biped::X]
+    }
+
+    /// Whether [`rollout`] would stop here: all steps taken, or a failure when the
+    /// config stops at the first.
+    pub fn is_over(&self) -> bool {
+        self.traj.len() >= self.config.steps
+            || (self.config.stop_at_failure && self.traj.outcome.failure.is_some())
+    }
+
+    /// The trajectory so far, without its outcome's summary ([`Episode::finish`] adds it).
+    pub fn trajectory(&self) -> &Trajectory {
+        &self.traj
+    }
+
+    /// The recorded trajectory, with its outcome.
+    pub fn finish(mut self) -> Trajectory {
+        let traj = &mut self.traj;
+        let dt = traj.control_dt;
+        let x0 = traj.states[0][crate::biped::X];
+        let x1 = traj.states[traj.states.len() - 1][crate::biped::X];
+        traj.outcome.distance = x1 - x0;
+        traj.outcome.mean_speed = traj.outcome.distance / (traj.len().max(1) as f64 * dt);
+        traj.outcome.success = traj.outcome.failure.is_none() && traj.len() == self.config.steps;
+        self.traj
+    }
 }
 
 /// One trial of the paper's protocol: a fresh simulator on `terrain` at the start

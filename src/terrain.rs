@@ -169,10 +169,15 @@ impl Terrain {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read terrain file {}", path.display()))?;
-        let raw: Terrain = serde_json::from_str(&text)
-            .with_context(|| format!("terrain file {} is not a valid terrain", path.display()))?;
+        Self::from_json(&text).with_context(|| format!("terrain file {}", path.display()))
+    }
+
+    /// A terrain from its JSON text (what [`Terrain::save`] writes), checked against the
+    /// terrain rules.
+    pub fn from_json(text: &str) -> Result<Self> {
+        let raw: Terrain = serde_json::from_str(text).context("not a valid terrain")?;
         Self::from_parts(raw.name, raw.seed, raw.run_up, raw.segments)
-            .with_context(|| format!("terrain file {} breaks the terrain rules", path.display()))
+            .context("breaks the terrain rules")
     }
 
     /// Writes the terrain as pretty JSON (write to a temporary file, then rename).

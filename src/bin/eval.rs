@@ -100,27 +100,20 @@ fn run(args: Args) -> Result<()> {
     )?;
     print!("{}", report.table());
     args.render.write(&terrains, &trajectories, args.trials)?;
-    println!(
-        "{}",
-        serde_json::json!({
-            "model": args.model,
-            "architecture": policy.config.architecture,
-            "hidden": policy.config.hidden,
-            "activation": policy.config.activation,
-            "success_rate": report.success_rate,
-            "trials": report.trials,
-            "per_terrain": report.per_terrain,
-            "mean_return": report.mean_return,
-            "mean_speed": report.mean_speed,
-            "mean_head_height": report.mean_head_height,
-            "terrains": terrains.len(),
-            "seed": args.seed,
-            "motor_noise": sim.motor_noise,
-            "steps": args.steps,
-            "flush_denormals": flushed,
-            "trained_on": trained,
-        })
-    );
+    let mut json = report.json(args.seed, sim.motor_noise, args.steps, flushed);
+    for (key, value) in [
+        ("model", serde_json::json!(args.model)),
+        (
+            "architecture",
+            serde_json::json!(policy.config.architecture),
+        ),
+        ("hidden", serde_json::json!(policy.config.hidden)),
+        ("activation", serde_json::json!(policy.config.activation)),
+        ("trained_on", serde_json::json!(trained)),
+    ] {
+        json.insert(key.to_string(), value);
+    }
+    println!("{}", serde_json::Value::Object(json));
     Ok(())
 }
 
