@@ -1,0 +1,308 @@
+"""Stable-Baselines3 PPO and sb3-contrib TQC on the biped's 10 training terrains, scored
+by the paper's protocol (issue 29's baselines).
+
+    python -m gps_biped.baselines train --algo ppo --seed 0 --budget 1260000 --out runs/rl/ppo-s0
+    python -m gps_biped.baselines train --algo tqc --seed 0 --budget 1260000 --out runs/rl/tqc-s0
+
+A run is resumable: it checkpoints the model (and TQC's replay buffer, and PPO's
+observation normalization) every ``--checkpoint-every`` steps under ``--out``, and the
+same command continues it; ``--budget`` may grow between sittings. Every
+``--eval-every`` steps the deterministic policy is scored on the validation terrains
+(``curve.jsonl``: environment steps, validation success, wall and CPU seconds); at the
+end, on the test terrains too (``result.json``). Settings are chosen on validation only.
+
+The starting settings are the RL zoo's for BipedalWalkerHardcore-v3 (``rl-baselines3-zoo``
+``hyperparams/ppo.yml`` and ``tqc.yml``); ``--set key=value`` overrides one.
+Needs torch, stable-baselines3 and sb3-contrib: ``experiments/rl-baselines/setup.sh``.
+"""
+
+import argparse
+import json
+import os
+import pathlib
+import resource
+import sys
+import time
+
+import numpy as np
+
+import gps_biped
+
+# The RL zoo's BipedalWalkerHardcore-v3 entries. "lin_X" is a rate decaying linearly
+# from X to 0 over the run's budget.
+SETTINGS = {
+    "ppo": dict(
+        n_envs=16,
+        normalize=True,
+        n_steps=2048,
+        batch_size=64,
+        gae_lambda=0.95,
+        gamma=0.99,
+        n_epochs=10,
+        ent_coef=0.001,
+        learning_rate="lin_2.5e-4",
+        clip_range="lin_0.2",
+    ),
+    "tqc": dict(
+        n_envs=1,
+        normalize=False,
+        learning_rate="lin_7.3e-4",
+        buffer_size=1_000_000,
+        batch_size=256,
+        ent_coef="auto",
+        gamma=0.99,
+        tau=0.01,
+        train_freq=1,
+        gradient_steps=1,
+        learning_starts=10_000,
+        policy_kwargs="dict(net_arch=[400, 300])",
+    ),
+}
+
+
+def _parse_value(text):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def settings_for(algo, overrides):
+    settings = dict(SETTINGS[algo])
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep or key not in settings:
+            raise SystemExit(f"--set {item}: not key=value with a key of {sorted(settings)}")
+        settings[key] = _parse_value(value)
+    return settings
+
+
+def _schedule(value):
+    """"lin_X": X times SB3's remaining progress, which runs from 1 to 0 over the budget
+    (a resumed run learns up to the same total, so the decay continues where it was)."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress: start * progress
+    return value
+
+
+def make_env(settings, seed):
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from gps_biped.env import GpsBipedEnv
+
+    venv = make_vec_env(
+        GpsBipedEnv,
+        n_envs=settings["n_envs"],
+        seed=seed,
+        env_kwargs=dict(terrains="train", terrain_order="sample"),
+    )
+    if settings["normalize"]:
+        venv = VecNormalize(venv, gamma=settings.get("gamma", 0.99))
+    return venv
+
+
+def build(algo, settings, venv, seed):
+    kwargs = {k: v for k, v in settings.items() if k not in ("n_envs", "normalize")}
+    for key in ("learning_rate", "clip_range"):
+        if key in kwargs:
+            kwargs[key] = _schedule(kwargs[key])
+    if isinstance(kwargs.get("policy_kwargs"), str):
+        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"], {"dict": dict})  # noqa: S307
+    if algo == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kwargs)
+    from sb3_contrib import TQC
+
+    return TQC("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kwargs)
+
+
+def load(algo, path, venv):
+    if algo == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO.load(path, env=venv, device="cpu")
+    from sb3_contrib import TQC
+
+    return TQC.load(path, env=venv, device="cpu")
+
+
+def deterministic_policy(model, venv):
+    """Observation → torques, through the run's observation normalization."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    norm = venv if isinstance(venv, VecNormalize) else None
+
+    def act(obs):
+        if norm is not None:
+            obs = norm.normalize_obs(np.asarray(obs, dtype=np.float64))
+        action, _ = model.predict(obs, deterministic=True)
+        return np.asarray(action, dtype=np.float64)
+
+    return act
+
+
+def _cpu_seconds():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _peak_memory_bytes():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+class Run:
+    """The run directory: checkpoint, progress, curve, result."""
+
+    def __init__(self, out):
+        self.out = pathlib.Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.progress_path = self.out / "progress.json"
+
+    def progress(self):
+        if self.progress_path.exists():
+            return json.loads(self.progress_path.read_text())
+        return None
+
+    def write_json(self, name, value):
+        tmp = self.out / f".{name}.tmp"
+        tmp.write_text(json.dumps(value, indent=2) + "\n")
+        os.replace(tmp, self.out / name)
+
+    def append_curve(self, row):
+        with open(self.out / "curve.jsonl", "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+
+def train(args):
+    import torch
+
+    torch.set_num_threads(args.threads)
+    settings = settings_for(args.algo, args.set)
+    run = Run(args.out)
+    progress = run.progress()
+    venv = make_env(settings, args.seed)
+    if progress is not None:
+        if progress["algo"] != args.algo or progress["seed"] != args.seed or progress["settings"] != settings:
+            raise SystemExit(
+                f"{run.out} holds a {progress['algo']} run with seed {progress['seed']} and other "
+                "settings: give another --out"
+            )
+        if settings["normalize"]:
+            from stable_baselines3.common.vec_env import VecNormalize
+
+            venv = VecNormalize.load(str(run.out / "vecnormalize.pkl"), venv.venv)
+        model = load(args.algo, str(run.out / "model.zip"), venv)
+        if args.algo == "tqc" and (run.out / "replay_buffer.pkl").exists():
+            model.load_replay_buffer(str(run.out / "replay_buffer.pkl"))
+        done, wall, cpu = progress["steps"], progress["wall_seconds"], progress["cpu_seconds"]
+        print(f"resuming {run.out} at {done} steps", flush=True)
+    else:
+        model = build(args.algo, settings, venv, args.seed)
+        done, wall, cpu = 0, 0.0, 0.0
+        run.write_json(
+            "progress.json",
+            dict(algo=args.algo, seed=args.seed, settings=settings, steps=0, wall_seconds=0.0, cpu_seconds=0.0),
+        )
+    start_wall, start_cpu = time.perf_counter(), _cpu_seconds()
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    def elapsed():
+        return wall + time.perf_counter() - start_wall, cpu + _cpu_seconds() - start_cpu
+
+    def checkpoint(steps):
+        model.save(str(run.out / "model.zip"))
+        if args.algo == "tqc":
+            model.save_replay_buffer(str(run.out / "replay_buffer.pkl"))
+        if settings["normalize"]:
+            venv.save(str(run.out / "vecnormalize.pkl"))
+        w, c = elapsed()
+        run.write_json(
+            "progress.json",
+            dict(algo=args.algo, seed=args.seed, settings=settings, steps=steps, wall_seconds=w, cpu_seconds=c),
+        )
+
+    def score(set_name):
+        training = getattr(venv, "training", None)
+        if training is not None:
+            venv.training = False
+        report = gps_biped.evaluate(deterministic_policy(model, venv), set=set_name)
+        if training is not None:
+            venv.training = training
+        return report
+
+    def validate(steps):
+        val = score("val")
+        w, c = elapsed()
+        row = dict(steps=steps, val_success=val["success_rate"], val_mean_return=val["mean_return"],
+                   wall_seconds=w, cpu_seconds=c)
+        run.append_curve(row)
+        print(json.dumps(row), flush=True)
+
+    class Sittings(BaseCallback):
+        """Checkpoints every --checkpoint-every steps and scores the validation terrains
+        every --eval-every, inside one learn() up to the budget (a kill loses at most
+        the steps since the last checkpoint)."""
+
+        def __init__(self):
+            super().__init__()
+            self.next_checkpoint = (done // args.checkpoint_every + 1) * args.checkpoint_every
+            self.next_eval = (done // args.eval_every + 1) * args.eval_every
+
+        def _on_step(self):
+            steps = self.model.num_timesteps
+            if steps >= self.next_eval:
+                validate(steps)
+                self.next_eval += args.eval_every
+            if steps >= self.next_checkpoint:
+                checkpoint(steps)
+                self.next_checkpoint += args.checkpoint_every
+            return True
+
+    if done < args.budget:
+        model.learn(total_timesteps=args.budget - done, reset_num_timesteps=False,
+                    callback=Sittings(), progress_bar=False)
+        done = model.num_timesteps
+        checkpoint(done)
+        validate(done)
+    test = score("test")
+    val = score("val")
+    result = dict(
+        algo=args.algo,
+        seed=args.seed,
+        settings=settings,
+        steps=int(model.num_timesteps),
+        val_success=val["success_rate"],
+        test_success=test["success_rate"],
+        test_report=test,
+        wall_seconds=elapsed()[0],
+        cpu_seconds=elapsed()[1],
+        peak_memory_bytes=_peak_memory_bytes(),
+    )
+    run.write_json("result.json", result)
+    print(json.dumps({k: v for k, v in result.items() if k != "test_report"}), flush=True)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m gps_biped.baselines", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train (or resume) one PPO or TQC run")
+    t.add_argument("--algo", choices=sorted(SETTINGS), required=True)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--budget", type=int, required=True, help="environment steps in all")
+    t.add_argument("--out", required=True, help="the run directory")
+    t.add_argument("--eval-every", type=int, default=100_000)
+    t.add_argument("--checkpoint-every", type=int, default=50_000)
+    t.add_argument("--threads", type=int, default=1, help="torch threads")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    args = parser.parse_args(argv)
+    if args.budget <= 0 or args.eval_every <= 0 or args.checkpoint_every <= 0:
+        parser.error("--budget, --eval-every and --checkpoint-every must be positive")
+    train(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

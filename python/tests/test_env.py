@@ -1,0 +1,146 @@
+"""The Gymnasium environment and the evaluation protocol against the Rust side."""
+
+import json
+import pathlib
+import subprocess
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import gps_biped
+from gps_biped import _core
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+MODEL = ROOT / "models" / "reference" / "deep50" / "best.bpk"
+
+
+def test_the_environment_passes_gymnasiums_checker():
+    env = gymnasium.make("GpsBiped-v0", terrain="train-01", render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+
+
+def drive(env, policy, seed):
+    obs, info = env.reset(seed=seed)
+    observations, actions, rewards = [obs], [], []
+    while True:
+        action = policy(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        observations.append(obs)
+        actions.append(action)
+        rewards.append(reward)
+        if terminated or truncated:
+            return np.array(observations), np.array(actions), np.array(rewards), info
+
+
+def test_a_trajectory_driven_from_python_is_the_rust_rollout_step_for_step():
+    # The committed deep 50 walks its 700 steps; its torques, replayed by the Rust
+    # rollout with the episode's motor-noise seed, give the same features, rewards and
+    # outcome to the last bit.
+    env = gymnasium.make("GpsBiped-v0", terrain="test-03")
+    policy = gps_biped.Policy(str(MODEL))
+    obs, info = env.reset(seed=11)
+    noise_seed = info["noise_seed"]
+    observations, actions, rewards, last = drive(env, policy, seed=11)
+    assert len(actions) == 700 and last["success"], last
+    features, rust_rewards, states, failure = _core.rollout(
+        actions, "test-03", noise_seed=noise_seed
+    )
+    assert failure is None
+    np.testing.assert_array_equal(observations[:-1], features)
+    np.testing.assert_array_equal(rewards, rust_rewards)
+    assert states.shape == (701, 18)
+    assert last["distance"] == pytest.approx(states[-1, 0] - states[0, 0], abs=0.0)
+
+
+def test_failure_terminates_and_the_rust_rollout_fails_at_the_same_step():
+    env = gymnasium.make("GpsBiped-v0", terrain="train-00")
+    limp = lambda obs: np.zeros(6)
+    obs, info = env.reset(seed=3)
+    observations, actions, rewards, last = drive(env, limp, seed=3)
+    assert last["failure"] is not None and not last["success"]
+    assert len(actions) == last["failure_step"] < 700
+    features, rust_rewards, _, failure = _core.rollout(
+        np.zeros((700, 6)), "train-00", noise_seed=info["noise_seed"]
+    )
+    assert failure == (last["failure"], last["failure_step"])
+    np.testing.assert_array_equal(rewards, rust_rewards[: len(rewards)])
+    # Without termination the episode runs its 700 steps and stays failed.
+    env = gymnasium.make("GpsBiped-v0", terrain="train-00", terminate_on_failure=False)
+    _, actions, _, last = drive(env, limp, seed=3)
+    assert len(actions) == 700 and last["failure"] == failure[0] and not last["success"]
+
+
+def test_reset_with_a_seed_repeats_the_terrains_and_the_noise():
+    env = gymnasium.make("GpsBiped-v0", terrains="train", terrain_order="sample")
+    runs = []
+    for _ in range(2):
+        obs, info = env.reset(seed=7)
+        names = [info["terrain"]] + [env.reset()[1]["terrain"] for _ in range(4)]
+        seeds = info["noise_seed"]
+        runs.append((names, seeds))
+    assert runs[0] == runs[1]
+    cycle = gymnasium.make("GpsBiped-v0", terrains=["val-00", "val-01"])
+    cycle.reset(seed=1)
+    assert [cycle.reset()[1]["terrain"] for _ in range(3)] == ["val-01", "val-00", "val-01"]
+    generated = gymnasium.make("GpsBiped-v0", terrain_seed=42)
+    assert generated.reset(seed=0)[1]["terrain"] == "seed-42"
+
+
+def test_bad_input_is_refused_with_a_clear_error():
+    with pytest.raises(ValueError, match="unknown terrain"):
+        gymnasium.make("GpsBiped-v0", terrain="nowhere-00")
+    with pytest.raises(ValueError, match="one of terrain"):
+        gymnasium.make("GpsBiped-v0", terrain="train-00", terrain_seed=3)
+    with pytest.raises(ValueError, match="between 1 and"):
+        gymnasium.make("GpsBiped-v0", max_steps=0)
+    env = gymnasium.make("GpsBiped-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="6 joint torques"):
+        env.step(np.zeros(5))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.full(6, np.nan))
+
+
+def test_rgb_array_draws_the_walker():
+    env = gymnasium.make("GpsBiped-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (300, 480, 3) and frame.dtype == np.uint8
+    assert frame.min() < 100 < frame.max()
+
+
+def eval_binary_report(set_name):
+    binary = ROOT / "target" / "release" / "eval"
+    assert binary.exists(), f"{binary} is missing: run `cargo build --release --bin eval`"
+    out = subprocess.run(
+        [str(binary), "--model", str(MODEL), "--set", set_name],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_evaluate_scores_exactly_the_trials_eval_scores():
+    # The committed deep 50 through Python, called for every torque, both as a
+    # stateless callable (trials on both cores) and as a policy with reset() (one
+    # trial at a time): eval's report, number for number.
+    expected = eval_binary_report("val")
+    policy = gps_biped.Policy(str(MODEL))
+    stateless = lambda obs, p=policy.fresh(): p(obs)
+    for candidate in (stateless, policy):
+        report = gps_biped.evaluate(candidate, set="val")
+        for key in ("success_rate", "trials", "per_terrain", "mean_return", "mean_speed",
+                    "mean_head_height", "seed", "motor_noise", "steps"):
+            assert report[key] == expected[key], key
+
+
+def test_a_policy_that_raises_fails_the_evaluation():
+    def broken(obs):
+        raise RuntimeError("no torques today")
+
+    with pytest.raises(RuntimeError, match="no torques today"):
+        gps_biped.evaluate(broken, terrains=["train-00"], trials=1, steps=5)
