@@ -238,6 +238,14 @@ fn a_fresh_clone_picks_up_the_grid_where_its_committed_record_stopped() {
                 "{id}/{file}"
             );
         }
+        // The run's metrics come along, byte for byte (the weight shares are read from
+        // them once the run directories are gone).
+        let logged = first.join(id).join("runs").join(id).join("metrics.jsonl");
+        assert_eq!(
+            std::fs::read(record.join("cells").join(id).join("metrics.jsonl")).unwrap(),
+            std::fs::read(&logged).unwrap(),
+            "{id}"
+        );
     }
 
     // A fresh clone has the record and no run directories: the recorded cells are

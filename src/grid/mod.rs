@@ -517,6 +517,11 @@ impl Cell {
     pub fn model_dir(&self) -> PathBuf {
         self.config.models_dir.join(&self.config.name)
     }
+
+    /// The run's log directory (TensorBoard events, `metrics.jsonl`).
+    pub fn log_dir(&self) -> PathBuf {
+        self.config.runs_dir.join(&self.config.name)
+    }
 }
 
 /// The config keys in which the `config.toml` at `path` (written when the cell began)

@@ -283,6 +283,14 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
             &dir.join("result.json"),
             serde_json::to_string_pretty(result)?.as_bytes(),
         )?;
+        // Every iteration's numbers, the importance weights' shares among them (tens of
+        // KB; the event files and pictures stay out). A cell recorded before it has none.
+        let metrics = cell.log_dir().join("metrics.jsonl");
+        if grid.result_dir(cell) == grid.cell_dir(cell) && metrics.is_file() {
+            let bytes = std::fs::read(&metrics)
+                .with_context(|| format!("cannot read {}", metrics.display()))?;
+            crate::io::write_atomic(&dir.join("metrics.jsonl"), &bytes)?;
+        }
     }
     Ok((results.len(), grid.cells.len()))
 }
