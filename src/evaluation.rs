@@ -255,3 +255,77 @@ where
         trajectories,
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simbicon::{Gait, Simbicon};
+    use crate::terrain::TerrainSpec;
+
+    /// The protocol's trials on `threads` threads: SIMBICON on two generated terrains,
+    /// three noisy trials each, 150 steps.
+    fn trials_on(threads: usize) -> Vec<Trajectory> {
+        let terrains: Vec<Arc<Terrain>> = [11, 12]
+            .map(|s| {
+                Arc::new(Terrain::generate(
+                    format!("t{s}"),
+                    s,
+                    TerrainSpec::default(),
+                ))
+            })
+            .to_vec();
+        let gait = Gait::committed().unwrap();
+        let rollout = RolloutConfig {
+            steps: 150,
+            ..RolloutConfig::default()
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            evaluate(
+                &terrains,
+                |t| Simbicon::new(gait.clone(), t.clone()),
+                3,
+                &SimConfig::default(),
+                &rollout,
+                7,
+            )
+            .unwrap()
+            .1
+        })
+    }
+
+    #[test]
+    fn parallel_trials_are_the_serial_trials_bit_for_bit_on_any_number_of_threads() {
+        // The trials run in parallel; each is one trial of its own terrain and seed, so
+        // one thread, two threads and plain serial calls give the same trajectories.
+        let (one, two) = (trials_on(1), trials_on(2));
+        assert_eq!(one, two);
+        let gait = Gait::committed().unwrap();
+        let rollout = RolloutConfig {
+            steps: 150,
+            ..RolloutConfig::default()
+        };
+        for (k, traj) in one.iter().enumerate() {
+            let seed = [11, 12][k / 3];
+            let terrain = Arc::new(Terrain::generate(
+                format!("t{seed}"),
+                seed,
+                TerrainSpec::default(),
+            ));
+            let serial = run_trial(
+                &terrain,
+                &SimConfig::default(),
+                &mut Simbicon::new(gait.clone(), terrain.clone()),
+                &rollout,
+                crate::seeds::evaluation_trial(7, &terrain.name, k % 3),
+            )
+            .unwrap();
+            assert_eq!(&serial, traj, "trial {k}");
+        }
+        // The trials differ from one another (the noise seeds do their work).
+        assert_ne!(one[0].states, one[1].states);
+    }
+}
