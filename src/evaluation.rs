@@ -286,7 +286,7 @@ mod tests {
         pool.install(|| {
             evaluate(
                 &terrains,
-                |t| Simbicon::new(gait.clone(), t.clone()),
+                |t| Simbicon::new(gait, t.clone()),
                 3,
                 &SimConfig::default(),
                 &rollout,
@@ -318,7 +318,7 @@ mod tests {
             let serial = run_trial(
                 &terrain,
                 &SimConfig::default(),
-                &mut Simbicon::new(gait.clone(), terrain.clone()),
+                &mut Simbicon::new(gait, terrain.clone()),
                 &rollout,
                 crate::seeds::evaluation_trial(7, &terrain.name, k % 3),
             )
