@@ -20,7 +20,7 @@
 //! | the body | [`biped`] | SIMBICON's 7-link, 9-degree-of-freedom model: masses, lengths, limits, state layout, kinematics |
 //! | the physics | [`simulator`] | the biped as one rapier2d multibody on a terrain: exact state get/set, snapshots, motor noise |
 //! | the task | [`task`] | the paper's 30 policy features, its reward, the start state and the success criterion |
-//! | the rollout | [`rollout`] | the [`rollout::Controller`] trait and the one function every controller rolls out through |
+//! | the rollout | [`rollout`] | the [`rollout::Controller`] trait, the one function every controller rolls out through, and its step ([`rollout::Episode`]), which the Python environment (`python/`) steps |
 //! | the demonstrator | [`simbicon`] | SIMBICON: a state machine of PD targets with balance feedback, adapted to slopes |
 //! | trajectory optimization | [`ddp`] | differential dynamic programming (iterative LQG), its linear-Gaussian distribution, and the biped as a DDP problem |
 //! | the policies | [`policy`] | shallow, deep and recurrent Burn networks, their fast operations, checkpoints, and the copy rollouts use |
