@@ -58,6 +58,27 @@ fn json_file(path: &Path) -> serde_json::Value {
 }
 
 #[test]
+fn a_cell_process_whose_index_names_another_cell_is_refused() {
+    // `grid run` passes each cell process the id its index named when it started; a grid
+    // file edited since then is refused, not trained under another cell's name.
+    let dir = scratch("cell-id");
+    let root = dir.join("root");
+    let out = output(grid(&[
+        "run",
+        SMOKE,
+        "--root",
+        root.to_str().unwrap(),
+        "--task-index",
+        "1",
+        "--cell-id",
+        "smoke-t1-s0",
+    ]));
+    fails_with(&out, "cell 1 is now smoke-t1-s1, not smoke-t1-s0");
+    assert!(!root.join("smoke-t1-s1").exists(), "nothing is started");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn bad_grids_fail_before_any_training() {
     let dir = scratch("bad");
     let write = |name: &str, text: &str| -> String {

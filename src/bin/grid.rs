@@ -60,6 +60,11 @@ enum What {
         /// this process: what each task of a Slurm job array runs.
         #[arg(long)]
         task_index: Option<usize>,
+        /// With `--task-index`: the cell that index must name (what `grid run` passes
+        /// its cell processes, so that a grid file edited while it runs is refused, not
+        /// trained under another cell's name).
+        #[arg(long, requires = "task_index")]
+        cell_id: Option<String>,
     },
     /// List the cells in order with their status.
     List {
@@ -127,10 +132,19 @@ fn run(args: Args) -> Result<()> {
             grid,
             jobs,
             task_index,
+            cell_id,
         } => {
             let g = grid.load()?;
             match task_index {
                 Some(i) => {
+                    if let (Some(expected), Some(cell)) = (&cell_id, g.cells.get(i)) {
+                        ensure!(
+                            &cell.id == expected,
+                            "{} changed since `grid run` started: cell {i} is now {}, not {expected}; run `grid run` again",
+                            grid.file.display(),
+                            cell.id
+                        );
+                    }
                     let r = g.run_cell(i)?;
                     gps_biped::say!("{}", serde_json::to_string(&r)?);
                     Ok(())
@@ -196,8 +210,8 @@ fn run(args: Args) -> Result<()> {
     }
 }
 
-/// The command line that trains cell `index` in a process of its own.
-fn cell_command(grid: &GridArgs, root: &Path, index: usize) -> Result<Command> {
+/// The command line that trains cell `index` (`id`) in a process of its own.
+fn cell_command(grid: &GridArgs, root: &Path, index: usize, id: &str) -> Result<Command> {
     let mut cmd = Command::new(exe()?);
     if let Ok(data) = gps_biped::data::dir() {
         cmd.arg("--data-dir").arg(data);
@@ -207,6 +221,7 @@ fn cell_command(grid: &GridArgs, root: &Path, index: usize) -> Result<Command> {
         cmd.arg("--record").arg(record);
     }
     cmd.arg("--task-index").arg(index.to_string());
+    cmd.arg("--cell-id").arg(id);
     Ok(cmd)
 }
 
@@ -268,7 +283,7 @@ fn run_all(g: &Grid, args: &GridArgs, jobs: Option<usize>) -> Result<()> {
                 .create(true)
                 .append(true)
                 .open(dir.join("train.log"))?;
-            let mut cmd = cell_command(args, &g.root, i)?;
+            let mut cmd = cell_command(args, &g.root, i, &cell.id)?;
             cmd.env("RAYON_NUM_THREADS", threads.to_string())
                 .stdin(Stdio::null())
                 .stdout(log.try_clone()?)
