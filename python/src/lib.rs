@@ -388,15 +388,8 @@ fn evaluate(
         let names: Vec<String> = match terrains {
             Some(names) if !names.is_empty() => names,
             Some(_) => bail!("no terrain to evaluate on"),
-            None => {
-                let set = match set {
-                    "train" => gps_biped::terrain::TerrainSet::Train,
-                    "val" => gps_biped::terrain::TerrainSet::Val,
-                    "test" => gps_biped::terrain::TerrainSet::Test,
-                    other => bail!("unknown terrain set '{other}' (train, val or test)"),
-                };
-                gps_biped::terrain::set_names(set)
-            }
+            None if set == "all" => bail!("evaluate on one set: train, val or test"),
+            None => gps_biped::terrain::set_names(terrain_set(set)?),
         };
         let terrains: Vec<Arc<Terrain>> = names
             .iter()
@@ -440,21 +433,24 @@ fn evaluate(
     result.map_err(value_error)
 }
 
+/// A set of fixed terrains by name.
+fn terrain_set(name: &str) -> Result<gps_biped::terrain::TerrainSet> {
+    use gps_biped::terrain::TerrainSet;
+    Ok(match name {
+        "train" => TerrainSet::Train,
+        "val" => TerrainSet::Val,
+        "test" => TerrainSet::Test,
+        "all" => TerrainSet::All,
+        other => bail!("unknown terrain set '{other}' (train, val, test or all)"),
+    })
+}
+
 /// The fixed terrains' names, by set.
 #[pyfunction]
 fn terrain_names(set: &str) -> PyResult<Vec<String>> {
-    let set = match set {
-        "train" => gps_biped::terrain::TerrainSet::Train,
-        "val" => gps_biped::terrain::TerrainSet::Val,
-        "test" => gps_biped::terrain::TerrainSet::Test,
-        "all" => gps_biped::terrain::TerrainSet::All,
-        other => {
-            return Err(pyo3::exceptions::PyValueError::new_err(format!(
-                "unknown terrain set '{other}' (train, val, test or all)"
-            )));
-        }
-    };
-    Ok(gps_biped::terrain::set_names(set))
+    Ok(gps_biped::terrain::set_names(
+        terrain_set(set).map_err(value_error)?,
+    ))
 }
 
 /// The 6 joints' torque limits, N·m, in the action's order.
