@@ -25,6 +25,7 @@
 //! DDP take finite differences through restored snapshots.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Result, bail, ensure};
 use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
@@ -36,6 +37,16 @@ use crate::biped::{
     self, ACTION_DIM, Action, JOINT_LIMITS, Leg, Link, NQ, NUM_LINKS, STATE_DIM, State, link_poses,
 };
 use crate::terrain::Terrain;
+
+/// Control steps taken by every simulator of this process, restored snapshots or not.
+static CONTROL_STEPS: AtomicU64 = AtomicU64::new(0);
+
+/// The control steps every simulator in this process has taken so far: what an algorithm
+/// spent in simulation (DDP's finite differences and line searches, say) is the change
+/// across it, with nothing else simulating meanwhile.
+pub fn control_steps_taken() -> u64 {
+    CONTROL_STEPS.load(Ordering::Relaxed)
+}
 
 /// Physics settings. Every field has a default; a config file may override any of them.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -440,6 +451,7 @@ impl Simulator {
             "non-finite torque command {command:?} at step {}",
             self.world.steps
         );
+        CONTROL_STEPS.fetch_add(1, Ordering::Relaxed);
         let applied = self.noisy(command);
         let mut torque = [0.0; NUM_LINKS];
         for leg in Leg::BOTH {

@@ -212,9 +212,20 @@ fn ddp_samples_beat_the_demonstrator_under_noise_it_never_scored_with() {
             >= json["demo_sample_success_rate"].as_f64().unwrap()
     );
     assert_eq!(json["cached"], false);
+    // Its cost in simulation: at least the demonstration and one linearization by central
+    // differences (two steps per state and action dimension at each of the 80 steps).
+    let steps = json["simulator_steps"]
+        .as_u64()
+        .expect("simulator_steps counted");
+    let one_linearization = 80 * 2 * (18 + 6);
+    assert!(steps >= 80 + one_linearization, "{steps} simulator steps");
     // The second run finds the distribution in the cache and reproduces the result.
     let json2 = last_json(&run_ddp());
     assert_eq!(json2["cached"], true);
+    assert!(
+        json2["simulator_steps"].is_null(),
+        "a cached DDP simulates nothing"
+    );
     assert_eq!(json2["ddp_return"], json["ddp_return"]);
     assert_eq!(json2["sample_mean_return"], json["sample_mean_return"]);
     std::fs::remove_dir_all(&dir).ok();

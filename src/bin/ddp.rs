@@ -151,6 +151,7 @@ fn run(args: Args) -> Result<()> {
     settings.validate()?;
 
     let start = Instant::now();
+    let steps_before = gps_biped::simulator::control_steps_taken();
     let mut history = Vec::new();
     let mut report = |it: &gps_biped::ddp::Iteration| {
         history.push(*it);
@@ -185,6 +186,16 @@ fn run(args: Args) -> Result<()> {
         println!("demonstration: return {r:.1}");
     }
     let seconds = start.elapsed().as_secs_f64();
+    // The demonstration, the finite differences, the line searches and their noisy
+    // scoring trials: DDP's whole cost in simulation (none when cached).
+    let ddp_steps = (!cached).then(|| gps_biped::simulator::control_steps_taken() - steps_before);
+    if let Some(n) = ddp_steps {
+        println!(
+            "DDP simulated {n} control steps ({:.1} trials of {} steps)",
+            n as f64 / args.steps as f64,
+            args.steps
+        );
+    }
     if cached {
         println!("distribution for {} from the cache", terrain.name);
     }
@@ -284,6 +295,7 @@ fn run(args: Args) -> Result<()> {
         "ddp_return": mean.total_reward(),
         "iterations": history.len(),
         "cached": cached,
+        "simulator_steps": ddp_steps,
         "samples": samples.len(),
         "sample_success_rate": successes as f64 / samples.len().max(1) as f64,
         "sample_mean_return": mean_return,
