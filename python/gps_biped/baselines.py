@@ -273,6 +273,7 @@ def train(args):
         algo=args.algo,
         seed=args.seed,
         settings=settings,
+        budget=args.budget,
         steps=int(model.num_timesteps),
         val_success=val["success_rate"],
         test_success=test["success_rate"],
