@@ -30,8 +30,15 @@ import gps_biped
 
 # The RL zoo's BipedalWalkerHardcore-v3 entries. "lin_X" is a rate decaying linearly
 # from X to 0 over the run's budget.
+#
+# One setting is the environment's: episodes run their 700 steps after a fall
+# (terminate_on_failure=False), the return GPS maximizes too (its samples run on after a
+# fall). The paper's reward is negative at every step, so an episode that ends at its
+# first fall scores higher the sooner it falls: PPO trained so for 1.26 M steps walked
+# none of the validation trials (experiments/rl-baselines/README.md).
 SETTINGS = {
     "ppo": dict(
+        terminate_on_failure=False,
         n_envs=16,
         normalize=True,
         n_steps=2048,
@@ -44,6 +51,7 @@ SETTINGS = {
         clip_range="lin_0.2",
     ),
     "tqc": dict(
+        terminate_on_failure=False,
         n_envs=1,
         normalize=False,
         learning_rate="lin_7.3e-4",
@@ -96,7 +104,8 @@ def make_env(settings, seed):
         GpsBipedEnv,
         n_envs=settings["n_envs"],
         seed=seed,
-        env_kwargs=dict(terrains="train", terrain_order="sample"),
+        env_kwargs=dict(terrains="train", terrain_order="sample",
+                        terminate_on_failure=settings["terminate_on_failure"]),
     )
     if settings["normalize"]:
         venv = VecNormalize(venv, gamma=settings.get("gamma", 0.99))
@@ -104,7 +113,7 @@ def make_env(settings, seed):
 
 
 def build(algo, settings, venv, seed):
-    kwargs = {k: v for k, v in settings.items() if k not in ("n_envs", "normalize")}
+    kwargs = {k: v for k, v in settings.items() if k not in ("n_envs", "normalize", "terminate_on_failure")}
     for key in ("learning_rate", "clip_range"):
         if key in kwargs:
             kwargs[key] = _schedule(kwargs[key])
