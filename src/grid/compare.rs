@@ -216,6 +216,13 @@ pub fn chart(path: &Path, pairs: &[Pair]) -> Result<()> {
         .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
 }
 
+/// Where series `s` of `n` sits within its row: evenly over the middle 80%, so that the
+/// rows' series never mix however many methods there are.
+fn series_offset(s: usize, n: usize) -> f64 {
+    let step = 0.8 / n.max(1) as f64;
+    (s as f64 - (n as f64 - 1.0) / 2.0) * step
+}
+
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, pairs: &[Pair]) -> Result<()>
 where
     DB::ErrorType: 'static,
@@ -270,7 +277,7 @@ where
             .map_err(err)?;
         for (s, name) in series.iter().enumerate() {
             let color = Palette99::pick(s).to_rgba();
-            let offset = (s as f64 - (series.len() - 1) as f64 / 2.0) * 0.22;
+            let offset = series_offset(s, series.len());
             let mut points = Vec::new();
             for (r, row) in rows.iter().enumerate() {
                 let chosen: Vec<&Pair> = pairs
@@ -357,6 +364,17 @@ mod tests {
                 base: config.into(),
             }),
             on_policy_samples: None,
+        }
+    }
+
+    #[test]
+    fn every_series_stays_inside_its_own_row_in_order() {
+        for n in 1..=20 {
+            let offsets: Vec<f64> = (0..n).map(|s| series_offset(s, n)).collect();
+            assert!(offsets.iter().all(|o| o.abs() < 0.45), "{n}: {offsets:?}");
+            assert!(offsets.windows(2).all(|w| w[0] < w[1]), "{n}: {offsets:?}");
+            let mean = offsets.iter().sum::<f64>() / n as f64;
+            assert!(mean.abs() < 1e-12, "{n}: centred on the row, {mean}");
         }
     }
 
