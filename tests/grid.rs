@@ -700,6 +700,11 @@ fn three_committed_cells_of_the_paper_grid_walk_exactly_their_recorded_test_tria
     three_recorded_cells_reproduce(&repo().join("experiments/results/paper-grid"));
 }
 
+#[test]
+fn three_committed_cells_of_the_future_works_tuning_walk_exactly_their_recorded_test_trials() {
+    three_recorded_cells_reproduce(&repo().join("experiments/results/future-work/tuning"));
+}
+
 /// A committed grid's checkpoints, re-evaluated by the paper's protocol on the test
 /// terrains: the cells with the lowest, the median and the highest recorded test
 /// success (ties by id), so a checkpoint that does not match its row cannot hide.
