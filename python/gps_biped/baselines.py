@@ -31,13 +31,20 @@ import gps_biped
 # The RL zoo's BipedalWalkerHardcore-v3 entries. "lin_X" is a rate decaying linearly
 # from X to 0 over the run's budget.
 #
-# One setting is the environment's: episodes run their 700 steps after a fall
-# (terminate_on_failure=False), the return GPS maximizes too (its samples run on after a
-# fall). The paper's reward is negative at every step, so an episode that ends at its
-# first fall scores higher the sooner it falls: PPO trained so for 1.26 M steps walked
-# none of the validation trials (experiments/rl-baselines/README.md).
+# Two settings are the environment's:
+# - unit_actions: the agent acts in [−1, 1] on every joint, scaled to the motors' torque
+#   limits (±400 and ±200 N·m), as in BipedalWalker, which the zoo's settings are for.
+#   In N·m, PPO's Gaussian starts with a standard deviation of 1, against 10 N·m of
+#   motor noise and the hundreds a step needs: two PPO runs of 1.28 M steps so set
+#   walked none of the validation trials, their validation return stuck at a fallen
+#   walker's (experiments/rl-baselines/README.md).
+# - terminate_on_failure=False: episodes run their 700 steps after a fall, the return
+#   GPS maximizes too (its samples run on after a fall). The paper's reward is negative
+#   at every step, so an episode that ends at its first fall scores higher the sooner
+#   it falls.
 SETTINGS = {
     "ppo": dict(
+        unit_actions=True,
         terminate_on_failure=False,
         n_envs=16,
         normalize=True,
@@ -51,6 +58,7 @@ SETTINGS = {
         clip_range="lin_0.2",
     ),
     "tqc": dict(
+        unit_actions=True,
         terminate_on_failure=False,
         n_envs=1,
         normalize=False,
@@ -100,12 +108,20 @@ def make_env(settings, seed):
 
     from gps_biped.env import GpsBipedEnv
 
+    wrapper = None
+    if settings["unit_actions"]:
+        from gymnasium.wrappers import RescaleAction
+
+        def wrapper(env):
+            return RescaleAction(env, min_action=-1.0, max_action=1.0)
+
     venv = make_vec_env(
         GpsBipedEnv,
         n_envs=settings["n_envs"],
         seed=seed,
         env_kwargs=dict(terrains="train", terrain_order="sample",
                         terminate_on_failure=settings["terminate_on_failure"]),
+        wrapper_class=wrapper,
     )
     if settings["normalize"]:
         venv = VecNormalize(venv, gamma=settings.get("gamma", 0.99))
@@ -113,7 +129,8 @@ def make_env(settings, seed):
 
 
 def build(algo, settings, venv, seed):
-    kwargs = {k: v for k, v in settings.items() if k not in ("n_envs", "normalize", "terminate_on_failure")}
+    env_keys = ("n_envs", "normalize", "terminate_on_failure", "unit_actions")
+    kwargs = {k: v for k, v in settings.items() if k not in env_keys}
     for key in ("learning_rate", "clip_range"):
         if key in kwargs:
             kwargs[key] = _schedule(kwargs[key])
@@ -138,17 +155,23 @@ def load(algo, path, venv):
     return TQC.load(path, env=venv, device="cpu")
 
 
-def deterministic_policy(model, venv):
-    """Observation → torques, through the run's observation normalization."""
+def deterministic_policy(model, venv, unit_actions):
+    """Observation → torques, through the run's observation normalization and, with
+    unit actions, their scaling to the torque limits."""
     from stable_baselines3.common.vec_env import VecNormalize
 
     norm = venv if isinstance(venv, VecNormalize) else None
+    torques = venv.unwrapped.envs[0].unwrapped.action_space
 
     def act(obs):
         if norm is not None:
             obs = norm.normalize_obs(np.asarray(obs, dtype=np.float64))
         action, _ = model.predict(obs, deterministic=True)
-        return np.asarray(action, dtype=np.float64)
+        action = np.asarray(action, dtype=np.float64)
+        if unit_actions:
+            a = np.clip(action, -1.0, 1.0)
+            action = torques.low + (a + 1.0) * 0.5 * (torques.high - torques.low)
+        return action
 
     return act
 
@@ -237,7 +260,7 @@ def train(args):
         training = getattr(venv, "training", None)
         if training is not None:
             venv.training = False
-        report = gps_biped.evaluate(deterministic_policy(model, venv), set=set_name)
+        report = gps_biped.evaluate(deterministic_policy(model, venv, settings["unit_actions"]), set=set_name)
         if training is not None:
             venv.training = training
         return report
