@@ -128,14 +128,20 @@ def make_env(settings, seed):
     return venv
 
 
+def policy_kwargs(settings):
+    """The run's `policy_kwargs` as SB3 takes them (a setting holds them as text)."""
+    value = settings.get("policy_kwargs", {})
+    return eval(value, {"dict": dict}) if isinstance(value, str) else value  # noqa: S307
+
+
 def build(algo, settings, venv, seed):
     env_keys = ("n_envs", "normalize", "terminate_on_failure", "unit_actions")
     kwargs = {k: v for k, v in settings.items() if k not in env_keys}
     for key in ("learning_rate", "clip_range"):
         if key in kwargs:
             kwargs[key] = _schedule(kwargs[key])
-    if isinstance(kwargs.get("policy_kwargs"), str):
-        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"], {"dict": dict})  # noqa: S307
+    if "policy_kwargs" in kwargs:
+        kwargs["policy_kwargs"] = policy_kwargs(settings)
     if algo == "ppo":
         from stable_baselines3 import PPO
 

@@ -148,12 +148,9 @@ def baseline_rows(runs):
 
 def network_of(algo, settings):
     """The baseline's policy network, as SB3 builds it from the run's settings."""
-    kwargs = settings.get("policy_kwargs")
-    if isinstance(kwargs, str) and "net_arch" in kwargs:
-        arch = kwargs.split("net_arch=")[1].split("]")[0].strip("[ ")
-        layers = "-".join(x.strip() for x in arch.split(","))
-    else:
-        layers = "64-64"
+    from gps_biped.baselines import policy_kwargs
+
+    layers = "-".join(str(n) for n in policy_kwargs(settings).get("net_arch", [64, 64]))
     units = "tanh" if algo == "ppo" else "ReLU"
     return f"MLP {layers} ({units})"
 
