@@ -459,10 +459,13 @@ pub fn solve_from<P: Problem>(
                     gains: &gains.gains,
                     alpha,
                 };
-                if let Ok(candidate) = problem.rollout(&feedback) {
+                // The noiseless return decides first: a step that lowers it is
+                // rejected whatever its noisy trials would say, so they are not run.
+                if let Ok(candidate) = problem.rollout(&feedback)
+                    && candidate.total_reward() > nominal.total_reward()
+                {
                     let candidate_score = problem.score(&feedback, &candidate, iteration)?;
-                    let better = candidate.total_reward() > nominal.total_reward();
-                    if candidate_score.improves_on(&score) && better {
+                    if candidate_score.improves_on(&score) {
                         accepted = Some((candidate, alpha, candidate_score, gains.clone()));
                         break;
                     }

@@ -313,3 +313,79 @@ fn a_positive_definite_q_uu_raises_the_regularization_or_fails_cleanly() {
     }];
     assert!(backward_pass(&lin, &quad_nan, 3.0).is_err());
 }
+
+/// The linear-quadratic problem with its reward's gradient reversed, so that every
+/// step DDP proposes lowers the true return; its score counts the laws it scores.
+struct Misled {
+    inner: LinearQuadratic,
+    reversed: bool,
+    scored: std::sync::atomic::AtomicUsize,
+}
+
+impl Problem for Misled {
+    type Aux = ();
+
+    fn horizon(&self) -> usize {
+        self.inner.horizon()
+    }
+
+    fn rollout(&self, policy: &Feedback) -> Result<Rollout<()>> {
+        self.inner.rollout(policy)
+    }
+
+    fn linearize(&self, r: &Rollout<()>) -> Result<Vec<Linearization>> {
+        self.inner.linearize(r)
+    }
+
+    fn quadratize(&self, r: &Rollout<()>) -> Vec<QuadraticReward> {
+        let mut quad = self.inner.quadratize(r);
+        if self.reversed {
+            for q in &mut quad {
+                q.rx = -&q.rx;
+                q.ru = -&q.ru;
+            }
+        }
+        quad
+    }
+
+    fn score(&self, _policy: &Feedback, rollout: &Rollout<()>, _round: usize) -> Result<Score> {
+        self.scored
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        Ok(Score {
+            value: rollout.total_reward(),
+            successes: 0,
+        })
+    }
+}
+
+#[test]
+fn the_line_search_scores_only_steps_that_raise_the_noiseless_return() {
+    // The noisy score costs 32 rollouts on the biped; a candidate whose own return
+    // falls is rejected whatever it says, so it must not be asked.
+    let solve_counting = |reversed| {
+        let p = Misled {
+            inner: LinearQuadratic::new(),
+            reversed,
+            scored: Default::default(),
+        };
+        let config = DdpConfig {
+            iterations: 1,
+            ..DdpConfig::default()
+        };
+        let start = zero_rollout(&p, 3, 2);
+        let start_return = start.total_reward();
+        let sol = solve(&p, start, &config, |_| {}).unwrap();
+        (sol, start_return, p.scored.into_inner())
+    };
+    // Every step misled: all 12 regularizations × 7 step sizes are rolled out and
+    // rejected, and only the nominal is scored.
+    let (sol, start_return, scored) = solve_counting(true);
+    assert_eq!(sol.history[0].alpha, 0.0, "no step accepted");
+    assert_eq!(sol.rollout.total_reward(), start_return);
+    assert_eq!(scored, 1);
+    // The true gradient: the first step raises the return and is scored and accepted.
+    let (sol, start_return, scored) = solve_counting(false);
+    assert_eq!(sol.history[0].alpha, 1.0);
+    assert!(sol.rollout.total_reward() > start_return);
+    assert_eq!(scored, 2);
+}
