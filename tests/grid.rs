@@ -705,6 +705,11 @@ fn three_committed_cells_of_the_future_works_tuning_walk_exactly_their_recorded_
     three_recorded_cells_reproduce(&repo().join("experiments/results/future-work/tuning"));
 }
 
+#[test]
+fn three_committed_cells_of_the_future_works_grid_walk_exactly_their_recorded_test_trials() {
+    three_recorded_cells_reproduce(&repo().join("experiments/results/future-work/grid"));
+}
+
 /// A committed grid's checkpoints, re-evaluated by the paper's protocol on the test
 /// terrains: the cells with the lowest, the median and the highest recorded test
 /// success (ties by id), so a checkpoint that does not match its row cannot hide.
