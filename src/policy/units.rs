@@ -365,7 +365,8 @@ pub(crate) mod simd {
     pub fn exp_nonpositive(x: f32) -> f32 {
         const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³: adding it rounds to an integer.
         let x = x.max(-87.0);
-        let n = (x * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
+        let rounded = x * std::f32::consts::LOG2_E + MAGIC;
+        let n = rounded - MAGIC;
         let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
         let mut p = 1.987_569_1e-4_f32;
         p = p.mul_add(r, 1.398_199_9e-3);
@@ -374,7 +375,11 @@ pub(crate) mod simd {
         p = p.mul_add(r, 1.666_666_5e-1);
         p = p.mul_add(r, 0.5);
         let e = p * r * r + r + 1.0;
-        e * f32::from_bits(((n as i32 + 127) << 23) as u32)
+        // 2ⁿ: `rounded` is MAGIC + n with n in [−126, 0], one unit per ulp, so its bits
+        // hold n. `n as i32` gives the same integer, but a cast saturates, which LLVM
+        // does lane by lane: about 15% of deep 50's Φ went to those scalar lanes.
+        let n = rounded.to_bits() as i32 - MAGIC.to_bits() as i32;
+        e * f32::from_bits(((n + 127) << 23) as u32)
     }
 
     /// `log(u)` for `u` in [1, 2].
@@ -509,6 +514,48 @@ mod tests {
 
     const ROWS: usize = 700;
     const H: usize = 23;
+
+    /// `exp_nonpositive` as first written, its 2ⁿ from a (saturating) cast of `n`.
+    fn exp_nonpositive_by_cast(x: f32) -> f32 {
+        const MAGIC: f32 = 12_582_912.0;
+        let x = x.max(-87.0);
+        let n = (x * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
+        let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
+        let mut p = 1.987_569_1e-4_f32;
+        p = p.mul_add(r, 1.398_199_9e-3);
+        p = p.mul_add(r, 8.333_452e-3);
+        p = p.mul_add(r, 4.166_579_6e-2);
+        p = p.mul_add(r, 1.666_666_5e-1);
+        p = p.mul_add(r, 0.5);
+        let e = p * r * r + r + 1.0;
+        e * f32::from_bits(((n as i32 + 127) << 23) as u32)
+    }
+
+    #[test]
+    fn exp_takes_its_power_of_two_from_the_rounding_constants_bits_exactly_as_a_cast() {
+        // Every 97th float from −0 to −10⁴ (11 M of them), the clamp and the odd ones.
+        let swept = (0x8000_0000u32..=(-1e4f32).to_bits())
+            .step_by(97)
+            .map(f32::from_bits);
+        let odd = [
+            0.0,
+            -0.0,
+            -87.0,
+            -87.000_01,
+            -86.999_99,
+            -1e-45,
+            -1e-38,
+            f32::NAN,
+        ];
+        for x in swept.chain(odd) {
+            let (got, want) = (simd::exp_nonpositive(x), exp_nonpositive_by_cast(x));
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "exp({x:e}): {got:e} against {want:e}"
+            );
+        }
+    }
 
     /// Inputs spread over the range where both branches and both limits of the units
     /// matter, and a gradient to pull back.
