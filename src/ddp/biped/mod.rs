@@ -36,8 +36,11 @@
 //! - **The line search keeps the law robust**: a step is accepted only if the noise-free
 //!   return rises *and*, over 32 trials under motor noise (fresh noise every iteration,
 //!   the current law rescored with it), the mean return rises without losing a
-//!   successful trial. The distribution is exactly the last accepted feedback law, and
-//!   with no step accepted it is SIMBICON plus DDP's maximum-entropy noise Σ_t.
+//!   successful trial. The noise-free return is checked first, so the 32 trials run
+//!   only for steps that pass it: on the training terrains, where DDP accepts no step,
+//!   that is most of DDP's cost saved. The distribution is exactly the last accepted
+//!   feedback law, and with no step accepted it is SIMBICON plus DDP's maximum-entropy
+//!   noise Σ_t.
 //!
 //! What DDP's samples walk on each training terrain, and the alternatives measured
 //! (least-squares dynamics, the linearized base, the noisy score turned off), are in
