@@ -360,13 +360,26 @@ fn backward_kernel(
 /// `mul_add`) and the baseline (where `mul_add` is a libm call: slow, same values), chosen
 /// at run time. Cephes' polynomials (about 1 ulp); no denormal is ever produced.
 pub(crate) mod simd {
+    /// 1.5 · 2²³: adding it to a float in [−2²², 2²²] rounds it to an integer.
+    pub(super) const ROUND: f32 = 12_582_912.0;
+
     /// `exp(x)` for `x ≤ 0`, clamped below at −87 so the result stays a normal float.
     #[inline(always)]
     pub fn exp_nonpositive(x: f32) -> f32 {
-        const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³: adding it rounds to an integer.
+        let (rounded, e) = exp_reduced(x);
+        // 2ⁿ: `rounded` is ROUND + n with n in [−126, 0], one unit per ulp, so its bits
+        // hold n. `n as i32` gives the same integer, but a cast saturates, which LLVM
+        // does lane by lane: about 15% of deep 50's Φ went to those scalar lanes.
+        let n = rounded.to_bits() as i32 - ROUND.to_bits() as i32;
+        e * f32::from_bits(((n + 127) << 23) as u32)
+    }
+
+    /// `exp(x) = 2ⁿ e^r` for `x ≤ 0` (clamped at −87): `(ROUND + n, e^r)`.
+    #[inline(always)]
+    pub(super) fn exp_reduced(x: f32) -> (f32, f32) {
         let x = x.max(-87.0);
-        let rounded = x * std::f32::consts::LOG2_E + MAGIC;
-        let n = rounded - MAGIC;
+        let rounded = x * std::f32::consts::LOG2_E + ROUND;
+        let n = rounded - ROUND;
         let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
         let mut p = 1.987_569_1e-4_f32;
         p = p.mul_add(r, 1.398_199_9e-3);
@@ -374,12 +387,7 @@ pub(crate) mod simd {
         p = p.mul_add(r, 4.166_579_6e-2);
         p = p.mul_add(r, 1.666_666_5e-1);
         p = p.mul_add(r, 0.5);
-        let e = p * r * r + r + 1.0;
-        // 2ⁿ: `rounded` is MAGIC + n with n in [−126, 0], one unit per ulp, so its bits
-        // hold n. `n as i32` gives the same integer, but a cast saturates, which LLVM
-        // does lane by lane: about 15% of deep 50's Φ went to those scalar lanes.
-        let n = rounded.to_bits() as i32 - MAGIC.to_bits() as i32;
-        e * f32::from_bits(((n + 127) << 23) as u32)
+        (rounded, p * r * r + r + 1.0)
     }
 
     /// `log(u)` for `u` in [1, 2].
@@ -517,17 +525,8 @@ mod tests {
 
     /// `exp_nonpositive` as first written, its 2ⁿ from a (saturating) cast of `n`.
     fn exp_nonpositive_by_cast(x: f32) -> f32 {
-        const MAGIC: f32 = 12_582_912.0;
-        let x = x.max(-87.0);
-        let n = (x * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
-        let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
-        let mut p = 1.987_569_1e-4_f32;
-        p = p.mul_add(r, 1.398_199_9e-3);
-        p = p.mul_add(r, 8.333_452e-3);
-        p = p.mul_add(r, 4.166_579_6e-2);
-        p = p.mul_add(r, 1.666_666_5e-1);
-        p = p.mul_add(r, 0.5);
-        let e = p * r * r + r + 1.0;
+        let (rounded, e) = simd::exp_reduced(x);
+        let n = rounded - simd::ROUND;
         e * f32::from_bits(((n as i32 + 127) << 23) as u32)
     }
 
