@@ -377,8 +377,8 @@ fn the_line_search_scores_only_steps_that_raise_the_noiseless_return() {
         let sol = solve(&p, start, &config, |_| {}).unwrap();
         (sol, start_return, p.scored.into_inner())
     };
-    // Every step misled: all 12 regularizations × 7 step sizes are rolled out and
-    // rejected, and only the nominal is scored.
+    // Every step misled: each regularization and step size is rolled out and rejected
+    // on its noiseless return, and only the nominal is scored.
     let (sol, start_return, scored) = solve_counting(true);
     assert_eq!(sol.history[0].alpha, 0.0, "no step accepted");
     assert_eq!(sol.rollout.total_reward(), start_return);

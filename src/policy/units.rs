@@ -532,7 +532,7 @@ mod tests {
 
     #[test]
     fn exp_takes_its_power_of_two_from_the_rounding_constants_bits_exactly_as_a_cast() {
-        // Every 97th float from −0 to −10⁴ (11 M of them), the clamp and the odd ones.
+        // Every 97th float from −0 to −10⁴ (12 M of them), the clamp and the odd ones.
         let swept = (0x8000_0000u32..=(-1e4f32).to_bits())
             .step_by(97)
             .map(f32::from_bits);
