@@ -7,6 +7,7 @@ pub mod dynamics;
 pub mod fit;
 pub mod gps;
 pub mod policy;
+pub mod products;
 pub mod sim;
 
 use std::sync::Arc;

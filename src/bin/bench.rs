@@ -82,6 +82,19 @@ enum What {
         #[arg(long)]
         by_terrain: bool,
     },
+    /// The layer products of one chunk of Φ (feed-forward nets), each alone on one
+    /// thread, in GFLOP/s: how near gemm is to the core's arithmetic limit.
+    Products {
+        #[arg(long, default_value = "deep50")]
+        arch: String,
+        /// Rows of the chunk (`train`'s at the paper's scale: a terrain's 126 000
+        /// time steps on two chunks).
+        #[arg(long, default_value_t = 63_000)]
+        rows: usize,
+        /// Timed repetitions after one warm-up; the minimum sets the figure.
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
     /// Steps per second of the supervised initialization's optimizer: Adam on random
     /// minibatches of time steps (the deep 50 config's 4096) out of 560 000.
     Fit {
@@ -194,6 +207,11 @@ fn main() -> ExitCode {
             device,
             chunks,
         ),
+        What::Products {
+            arch,
+            rows,
+            repeats,
+        } => bench::products::products(&arch, rows, repeats),
         What::Policy {
             arch,
             calls,
