@@ -128,6 +128,25 @@ where
     assert_eq!(k, k_rhs, "matmul: inner dimensions differ ({k} vs {k_rhs})");
     let lhs_data: &[T] = lhs.storage();
     let rhs_data: &[T] = rhs.storage();
+    // A weight gradient `xᵀ g`: `x` `[k, m]` and `g` `[k, n]` both row-major, `k` the rows.
+    let weight_gradient = lhs_rs == 1
+        && lhs_cs == m as isize
+        && rhs_cs == 1
+        && rhs_rs == n as isize
+        && k >= WEIGHT_GRADIENT_MIN_ROWS
+        && m.max(n) <= WEIGHT_GRADIENT_MAX_SIDE;
+    if weight_gradient && let Some(lhs_f32) = as_f32(lhs_data) {
+        let rhs_f32 = as_f32(rhs_data).expect("both operands are f32");
+        let x = &lhs_f32[lhs.layout().start_offset()..][..k * m];
+        let g = &rhs_f32[rhs.layout().start_offset()..][..k * n];
+        if let Some(dw) = weight_gradient::x_transposed_g(x, g, k, m, n) {
+            return FlexTensor::new(
+                Bytes::from_elems(dw),
+                Layout::contiguous(Shape::new([m, n])),
+                lhs.dtype(),
+            );
+        }
+    }
     let mut out: Vec<T> = Vec::with_capacity(m * n);
     let parallelism = if m.saturating_mul(n).saturating_mul(k) >= PARALLEL_THRESHOLD {
         gemm::Parallelism::Rayon(0)
@@ -170,6 +189,203 @@ where
         Layout::contiguous(Shape::new([m, n])),
         lhs.dtype(),
     )
+}
+
+/// `data` as f32, if it is.
+fn as_f32<T: 'static>(data: &[T]) -> Option<&[f32]> {
+    (std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()).then(|| {
+        // SAFETY: T is f32 (checked above), so the slice is one of f32.
+        unsafe { std::slice::from_raw_parts(data.as_ptr().cast::<f32>(), data.len()) }
+    })
+}
+
+/// Weight gradients with at least this many rows go to [`weight_gradient`], not gemm.
+const WEIGHT_GRADIENT_MIN_ROWS: usize = 256;
+/// …and result sides up to this (a layer's width).
+const WEIGHT_GRADIENT_MAX_SIDE: usize = 512;
+
+/// The weight gradient `dW = xᵀ g` in f32 without gemm's packing.
+///
+/// Its inner dimension is the batch's rows (tens of thousands) and its result a layer's
+/// `[in, out]`: gemm packs both `[rows, 50]` operands for a 50 × 50 result, which costs
+/// about what the arithmetic does (`bench products`: 40–50 GFLOP/s, against 60–70 for the
+/// forward products). Here the rows stream through once per 4-row strip of `dW`, a
+/// block of 64 rows at a time, with a strip's 4 × 16 accumulators in registers, straight
+/// from the row-major `x` and `g`. Each element of `dW` is one chain of FMAs over the
+/// rows in order, from zero, however the work is split: the same bits on any number
+/// of threads.
+mod weight_gradient {
+    /// Rows per block: a block of `x` and `g` (64 × 50 floats each) stays in L1.
+    const BLOCK: usize = 64;
+    /// Rows of `dW` per strip.
+    const I: usize = 6;
+
+    /// `xᵀ g` for `x` `[k, m]` and `g` `[k, n]` row-major, or `None` where the CPU has no
+    /// FMA (gemm's product is used there).
+    pub(super) fn x_transposed_g(
+        x: &[f32],
+        g: &[f32],
+        k: usize,
+        m: usize,
+        n: usize,
+    ) -> Option<Vec<f32>> {
+        if n < 8 && m > n {
+            // A narrow `g` (the output layer's 6 columns): lanes along `x`'s columns, as
+            // `(gᵀ x)ᵀ`; `g x` and `x g` round alike, so the bits are the same.
+            let t = x_transposed_g(g, x, k, n, m)?;
+            let mut out = vec![0f32; m * n];
+            for (j, row) in t.chunks_exact(m).enumerate() {
+                for (i, v) in row.iter().enumerate() {
+                    out[i * n + j] = *v;
+                }
+            }
+            return Some(out);
+        }
+        let strips_of: Strips = kernel()?;
+        let m_pad = m.div_ceil(I) * I;
+        let n_pad = n.div_ceil(8) * 8;
+        let mut acc = vec![0f32; m_pad * n_pad];
+        let strip_len = I * n_pad;
+        if k * m * n >= super::PARALLEL_THRESHOLD && m_pad > I && rayon::current_num_threads() > 1 {
+            let half = (m_pad / I).div_ceil(2);
+            let (a, b) = acc.split_at_mut(half * strip_len);
+            rayon::join(
+                || strips_of(x, g, k, m, n, 0, a),
+                || strips_of(x, g, k, m, n, half, b),
+            );
+        } else {
+            strips_of(x, g, k, m, n, 0, &mut acc);
+        }
+        let mut out = Vec::with_capacity(m * n);
+        for row in acc.chunks_exact(n_pad).take(m) {
+            out.extend_from_slice(&row[..n]);
+        }
+        Some(out)
+    }
+
+    /// The strips' loop: `(x, g, k, m, n, first strip, its strips of dW)`.
+    type Strips = fn(&[f32], &[f32], usize, usize, usize, usize, &mut [f32]);
+
+    /// The strips' loop compiled for the CPU's FMA, if it has one.
+    fn kernel() -> Option<Strips> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Some(|x, g, k, m, n, first, part| {
+                    // SAFETY: the CPU has the features the function was compiled for.
+                    unsafe { avx512(x, g, k, m, n, first, part) }
+                });
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                return Some(|x, g, k, m, n, first, part| {
+                    // SAFETY: as above.
+                    unsafe { avx2(x, g, k, m, n, first, part) }
+                });
+            }
+        }
+        None
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,fma")]
+    fn avx512(x: &[f32], g: &[f32], k: usize, m: usize, n: usize, first: usize, part: &mut [f32]) {
+        strips(x, g, k, m, n, first, part)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn avx2(x: &[f32], g: &[f32], k: usize, m: usize, n: usize, first: usize, part: &mut [f32]) {
+        strips(x, g, k, m, n, first, part)
+    }
+
+    /// The strips of `part` (`[I, n_pad]` each), the first being strip `first` of `dW`:
+    /// block by block of rows, every strip on the block while it is in L1.
+    #[inline(always)]
+    fn strips(x: &[f32], g: &[f32], k: usize, m: usize, n: usize, first: usize, part: &mut [f32]) {
+        let n_pad = n.div_ceil(8) * 8;
+        let n_full = n / 8 * 8;
+        let mut x_pad = [0f32; BLOCK * I];
+        let mut g_pad = [0f32; BLOCK * 8];
+        for r0 in (0..k).step_by(BLOCK) {
+            let rows = (k - r0).min(BLOCK);
+            // g's last (partial) 8 columns; the lanes past n stay zero.
+            if n_full < n {
+                for (r, pad) in g_pad.chunks_exact_mut(8).take(rows).enumerate() {
+                    let row = (r0 + r) * n;
+                    pad[..n - n_full].copy_from_slice(&g[row + n_full..row + n]);
+                }
+            }
+            for (s, strip) in part.chunks_exact_mut(I * n_pad).enumerate() {
+                let i0 = (first + s) * I;
+                // This strip's columns of x, zero-padded past m.
+                let (xs, x_stride) = if i0 + I <= m {
+                    (&x[r0 * m + i0..], m)
+                } else {
+                    for (r, pad) in x_pad.chunks_exact_mut(I).take(rows).enumerate() {
+                        let row = (r0 + r) * m;
+                        pad[..m - i0].copy_from_slice(&x[row + i0..row + m]);
+                    }
+                    (&x_pad[..], I)
+                };
+                let mut j0 = 0;
+                while j0 + 16 <= n_full {
+                    tile::<16>(xs, x_stride, &g[r0 * n + j0..], n, rows, strip, n_pad, j0);
+                    j0 += 16;
+                }
+                if j0 < n_full {
+                    tile::<8>(xs, x_stride, &g[r0 * n + j0..], n, rows, strip, n_pad, j0);
+                    j0 += 8;
+                }
+                if j0 < n {
+                    tile::<8>(xs, x_stride, &g_pad, 8, rows, strip, n_pad, j0);
+                }
+            }
+        }
+    }
+
+    /// `strip[t][j0 + j] += Σ_r xs[r][t] gs[r][j]` over `rows` rows, one FMA chain per
+    /// element in row order.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn tile<const J: usize>(
+        xs: &[f32],
+        x_stride: usize,
+        gs: &[f32],
+        g_stride: usize,
+        rows: usize,
+        strip: &mut [f32],
+        n_pad: usize,
+        j0: usize,
+    ) {
+        let mut acc = [[0f32; J]; I];
+        for (t, a) in acc.iter_mut().enumerate() {
+            a.copy_from_slice(&strip[t * n_pad + j0..][..J]);
+        }
+        assert!(
+            rows == 0
+                || ((rows - 1) * x_stride + I <= xs.len() && (rows - 1) * g_stride + J <= gs.len()),
+            "the tile's rows lie in its operands"
+        );
+        for r in 0..rows {
+            // SAFETY: row r's I (J) elements lie in xs (gs): asserted above.
+            let (xr, gr) = unsafe {
+                (
+                    &*xs.as_ptr().add(r * x_stride).cast::<[f32; I]>(),
+                    &*gs.as_ptr().add(r * g_stride).cast::<[f32; J]>(),
+                )
+            };
+            for (a, &xv) in acc.iter_mut().zip(xr) {
+                for (s, &gv) in a.iter_mut().zip(gr) {
+                    *s = xv.mul_add(gv, *s);
+                }
+            }
+        }
+        for (t, a) in acc.iter().enumerate() {
+            strip[t * n_pad + j0..][..J].copy_from_slice(a);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -243,6 +459,90 @@ mod tests {
             &dw,
             &by_definition(&transpose(&xv, m, k), &gv, k, m, n),
             "dW",
+        );
+    }
+
+    /// `dW = xᵀ g` in f32 as the weight-gradient kernel defines it: one FMA chain per
+    /// element over the rows in order, from zero (`mul_add` is the exactly rounded FMA,
+    /// in hardware or libm).
+    fn weight_gradient_by_definition(
+        x: &[f32],
+        g: &[f32],
+        k: usize,
+        m: usize,
+        n: usize,
+    ) -> Vec<f32> {
+        let mut dw = vec![0f32; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                dw[i * n + j] = (0..k).fold(0f32, |s, r| x[r * m + i].mul_add(g[r * n + j], s));
+            }
+        }
+        dw
+    }
+
+    fn f32_values(t: Tensor<2>) -> Vec<f32> {
+        t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+    }
+
+    /// The weight gradient of `x W` (`[k, m] × [m, n]`) through the backward pass.
+    fn weight_gradient_by_backward(k: usize, m: usize, n: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let device = Device::flex().autodiff();
+        let x = matrix(k, m, 6, DType::F32, &device);
+        let w = matrix(m, n, 7, DType::F32, &device).require_grad();
+        let g = matrix(k, n, 8, DType::F32, &device);
+        let (xv, gv) = (f32_values(x.clone()), f32_values(g.clone()));
+        let grads = (matmul(x, w.clone()) * g).sum().backward();
+        (f32_values(w.grad(&grads).unwrap()), xv, gv)
+    }
+
+    #[test]
+    fn weight_gradients_over_many_rows_are_one_fma_chain_per_element() {
+        let fma = cfg!(target_arch = "x86_64") && std::is_x86_feature_detected!("fma");
+        // Layers' shapes: hidden to hidden, input to hidden, hidden to the 6 outputs
+        // (computed transposed), edges in both sides, one row, and one large enough to
+        // split over threads.
+        for (k, m, n) in [
+            (300, 50, 50),
+            (1000, 30, 50),
+            (777, 50, 6),
+            (513, 7, 13),
+            (256, 1, 1),
+            (300, 100, 6),
+            (400, 6, 100),
+            (3100, 50, 50),
+        ] {
+            let (dw, x, g) = weight_gradient_by_backward(k, m, n);
+            let want = weight_gradient_by_definition(&x, &g, k, m, n);
+            for (i, (a, b)) in dw.iter().zip(&want).enumerate() {
+                if fma {
+                    assert_eq!(
+                        a.to_bits(),
+                        b.to_bits(),
+                        "[{k}, {m}, {n}] dW[{i}]: {a} vs {b}"
+                    );
+                } else {
+                    // Without FMA gemm computes it, in its own order.
+                    assert!((a - b).abs() <= 1e-4 * (1.0 + b.abs()), "[{i}]: {a} vs {b}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn weight_gradients_are_the_same_bits_on_one_and_two_threads() {
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| weight_gradient_by_backward(3100, 50, 50).0)
+        };
+        let (one, two) = (on(1), on(2));
+        assert!(
+            one.iter()
+                .zip(&two)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
         );
     }
 

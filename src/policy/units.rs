@@ -358,7 +358,14 @@ fn backward_kernel(
 /// `exp`, `log1p` and `expm1` for f32 without branches, so that loops over them
 /// vectorize, compiled for AVX-512 and AVX2 (both with FMA: the polynomials use
 /// `mul_add`) and the baseline (where `mul_add` is a libm call: slow, same values), chosen
-/// at run time. Cephes' polynomials (about 1 ulp); no denormal is ever produced.
+/// at run time. No denormal is ever produced.
+///
+/// The loops are bound by the length of each element's chain of dependent operations
+/// (the reorder window holds two or three 8-lane vectors of it), not by the arithmetic,
+/// so the polynomials are evaluated by Estrin's scheme (powers of the argument, then
+/// pairs of terms in parallel) rather than Horner's, and `log1p` is one polynomial on
+/// [0, 1] without a range reduction or a division: the softplus unit's loop takes
+/// 1.3 ns per element where it took 2.5 (`experiments/bench/README.md`).
 pub(crate) mod simd {
     /// 1.5 · 2²³: adding it to a float in [−2²², 2²²] rounds it to an integer.
     pub(super) const ROUND: f32 = 12_582_912.0;
@@ -374,53 +381,47 @@ pub(crate) mod simd {
         e * f32::from_bits(((n + 127) << 23) as u32)
     }
 
-    /// `exp(x) = 2ⁿ e^r` for `x ≤ 0` (clamped at −87): `(ROUND + n, e^r)`.
+    /// `exp(x) = 2ⁿ e^r` for `x ≤ 0` (clamped at −87): `(ROUND + n, e^r)`, with Cephes'
+    /// polynomial for `e^r` on |r| ≤ ln 2 / 2 (about 1 ulp).
     #[inline(always)]
     pub(super) fn exp_reduced(x: f32) -> (f32, f32) {
         let x = x.max(-87.0);
         let rounded = x * std::f32::consts::LOG2_E + ROUND;
         let n = rounded - ROUND;
         let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
-        let mut p = 1.987_569_1e-4_f32;
-        p = p.mul_add(r, 1.398_199_9e-3);
-        p = p.mul_add(r, 8.333_452e-3);
-        p = p.mul_add(r, 4.166_579_6e-2);
-        p = p.mul_add(r, 1.666_666_5e-1);
-        p = p.mul_add(r, 0.5);
-        (rounded, p * r * r + r + 1.0)
+        // e^r = 1 + r + r² q(r), q = 1/2 + r/6 + … by Estrin: (a + b r²) + c r⁴.
+        let r2 = r * r;
+        let a = 1.666_666_5e-1_f32.mul_add(r, 0.5);
+        let b = 8.333_452e-3_f32.mul_add(r, 4.166_579_6e-2);
+        let c = 1.987_569_1e-4_f32.mul_add(r, 1.398_199_9e-3);
+        let q = c.mul_add(r2, b).mul_add(r2, a);
+        (rounded, q.mul_add(r2, r + 1.0))
     }
 
-    /// `log(u)` for `u` in [1, 2].
-    #[inline(always)]
-    fn ln_1_to_2(u: f32) -> f32 {
-        let high = u > std::f32::consts::SQRT_2;
-        let m = if high { u * 0.5 } else { u };
-        let e = if high { 1.0 } else { 0.0 };
-        let x = m - 1.0;
-        let z = x * x;
-        let mut y = 7.037_683_6e-2_f32;
-        y = y.mul_add(x, -1.151_461e-1);
-        y = y.mul_add(x, 1.167_699_9e-1);
-        y = y.mul_add(x, -1.242_014_1e-1);
-        y = y.mul_add(x, 1.424_932_3e-1);
-        y = y.mul_add(x, -1.666_805_7e-1);
-        y = y.mul_add(x, 2.000_071_4e-1);
-        y = y.mul_add(x, -2.499_999_4e-1);
-        y = y.mul_add(x, 3.333_333e-1);
-        y = y * x * z;
-        y += -2.121_944_4e-4 * e;
-        y += -0.5 * z;
-        x + y + 0.693_359_4 * e
-    }
-
-    /// `log(1 + t)` for `t` in [0, 1], exact for tiny `t` (Goldberg's correction).
+    /// `log(1 + t)` for `t` in [0, 1]: `t P(t)`, `P` of degree 9 fitted to
+    /// `log(1 + t) / t` (least squares in the relative error at Chebyshev nodes;
+    /// 1.3 · 10⁻⁷ at most), so tiny `t` gives `t` and 0 gives 0.
     #[inline(always)]
     pub fn ln_1p_unit(t: f32) -> f32 {
-        let u = 1.0 + t;
-        let d = u - 1.0;
-        let exact = d == 0.0;
-        let ratio = t / if exact { 1.0 } else { d };
-        if exact { t } else { ln_1_to_2(u) * ratio }
+        const P: [f32; 10] = [
+            1.0,
+            -0.499_998_9,
+            0.333_296_66,
+            -0.249_511_67,
+            0.196_610_18,
+            -0.152_632_74,
+            0.105_329_506,
+            -0.056_269_526,
+            0.019_487_686,
+            -0.003_163_999_4,
+        ];
+        let t2 = t * t;
+        let t4 = t2 * t2;
+        let t8 = t4 * t4;
+        let low = P[3].mul_add(t, P[2]).mul_add(t2, P[1].mul_add(t, P[0]));
+        let high = P[7].mul_add(t, P[6]).mul_add(t2, P[5].mul_add(t, P[4]));
+        let p = P[9].mul_add(t, P[8]).mul_add(t8, high.mul_add(t4, low));
+        t * p
     }
 
     /// `log σ(s) = min(s, 0) − log(1 + exp(−|s|))`.
@@ -433,14 +434,16 @@ pub(crate) mod simd {
     /// `expm1(y)` for `y ≤ 0`: a Taylor polynomial near 0, `exp(y) − 1` beyond.
     #[inline(always)]
     pub fn exp_m1_nonpositive(y: f32) -> f32 {
-        let mut p = 1.0 / 40_320.0_f32;
-        p = p.mul_add(y, 1.0 / 5040.0);
-        p = p.mul_add(y, 1.0 / 720.0);
-        p = p.mul_add(y, 1.0 / 120.0);
-        p = p.mul_add(y, 1.0 / 24.0);
-        p = p.mul_add(y, 1.0 / 6.0);
-        p = p.mul_add(y, 0.5);
-        let near = (p * y + 1.0) * y;
+        // expm1(y) = y + y² p(y), p = Σ yᵏ/(k + 2)! for k ≤ 6, by Estrin.
+        let y2 = y * y;
+        let y4 = y2 * y2;
+        let a0 = (1.0 / 6.0_f32).mul_add(y, 0.5);
+        let a1 = (1.0 / 120.0_f32).mul_add(y, 1.0 / 24.0);
+        let a2 = (1.0 / 5040.0_f32).mul_add(y, 1.0 / 720.0);
+        let p = (1.0 / 40_320.0_f32)
+            .mul_add(y2, a2)
+            .mul_add(y4, a1.mul_add(y2, a0));
+        let near = p.mul_add(y2, y);
         if y > -0.346_573_6 {
             near
         } else {
