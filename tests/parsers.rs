@@ -211,7 +211,7 @@ proptest! {
     }
 
     #[test]
-    fn metrics_lines(bytes in mutated(&repo().join("experiments/results/deep50-by-terrain/metrics.jsonl"))) {
+    fn metrics_lines(bytes in mutated(&repo().join("experiments/results/deep50-estrin/metrics.jsonl"))) {
         let dir = scratch("metrics");
         std::fs::write(dir.join("metrics.jsonl"), &bytes).unwrap();
         let _ = RunMetrics::load(&dir);

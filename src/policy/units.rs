@@ -364,8 +364,8 @@ fn backward_kernel(
 /// (the reorder window holds two or three 8-lane vectors of it), not by the arithmetic,
 /// so the polynomials are evaluated by Estrin's scheme (powers of the argument, then
 /// pairs of terms in parallel) rather than Horner's, and `log1p` is one polynomial on
-/// [0, 1] without a range reduction or a division: the softplus unit's loop takes
-/// 1.3 ns per element where it took 2.5 (`experiments/bench/README.md`).
+/// [0, 1] without a range reduction or a division: the `log1p` alone halved the softplus
+/// loop's time per element (`experiments/bench/README.md`, issue 27).
 pub(crate) mod simd {
     /// 1.5 · 2²³: adding it to a float in [−2²², 2²²] rounds it to an integer.
     pub(super) const ROUND: f32 = 12_582_912.0;
