@@ -709,7 +709,9 @@ fn three_committed_cells_of_the_future_works_tuning_walk_exactly_their_recorded_
 /// (their checkpoints still evaluate as recorded: evaluation does not run Φ's kernels).
 #[test]
 fn three_archived_cells_of_the_future_works_grid_walk_exactly_their_recorded_test_trials() {
-    three_recorded_cells_reproduce(&repo().join("experiments/results/archive/future-work-grid-f64"));
+    three_recorded_cells_reproduce(
+        &repo().join("experiments/results/archive/future-work-grid-f64"),
+    );
 }
 
 /// A committed grid's checkpoints, re-evaluated by the paper's protocol on the test
