@@ -8,7 +8,7 @@
 //! (`perf` on `bench gps`). Here, on flex, gemm writes straight into an uninitialized
 //! `Vec<T>`, forward and backward (`dx = g Wᵀ`, `dW = xᵀ g`, transposes as strides,
 //! only for the inputs that need a gradient), except the weight gradients over many rows,
-//! which [`weight_gradient`] computes without gemm's packing. On the other backends
+//! which `weight_gradient` (below) computes without gemm's packing. On the other backends
 //! (ndarray, wgpu) the same function is Burn's `matmul`.
 
 use burn::backend::tensor::FloatTensor;
