@@ -1,7 +1,8 @@
 //! `bench products`: the layer products of one evaluation of Φ, each timed alone on one
 //! thread, as Φ runs them on one chunk of rows: the forward pass `x W`, the input
 //! gradient `g Wᵀ` and the weight gradient `xᵀ g`, through [`crate::policy::matmul`]
-//! (the same gemm calls, strides and result buffers as training).
+//! (the same calls, strides and result buffers as training: gemm, and the weight
+//! gradients' own kernel).
 //!
 //! It says how close the products are to the core's arithmetic limit: divide each
 //! figure's GFLOP/s by the core's peak (two FMA units: 32 f32 flops per cycle with

@@ -83,7 +83,7 @@ enum What {
         by_terrain: bool,
     },
     /// The layer products of one chunk of Φ (feed-forward nets), each alone on one
-    /// thread, in GFLOP/s: how near gemm is to the core's arithmetic limit.
+    /// thread, in GFLOP/s: how near they are to the core's arithmetic limit.
     Products {
         #[arg(long, default_value = "deep50")]
         arch: String,

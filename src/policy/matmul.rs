@@ -210,9 +210,9 @@ const WEIGHT_GRADIENT_MAX_SIDE: usize = 512;
 /// Its inner dimension is the batch's rows (tens of thousands) and its result a layer's
 /// `[in, out]`: gemm packs both `[rows, 50]` operands for a 50 × 50 result, which costs
 /// about what the arithmetic does (`bench products`: 40–50 GFLOP/s, against 60–70 for the
-/// forward products). Here the rows stream through once per 4-row strip of `dW`, a
-/// block of 64 rows at a time, with a strip's 4 × 16 accumulators in registers, straight
-/// from the row-major `x` and `g`. Each element of `dW` is one chain of FMAs over the
+/// forward products). Here the rows stream through a block of 64 at a time (in L1),
+/// every 6-row strip of `dW` on the block with its 6 × 16 accumulators in registers,
+/// straight from the row-major `x` and `g`. Each element of `dW` is one chain of FMAs over the
 /// rows in order, from zero, however the work is split: the same bits on any number
 /// of threads.
 mod weight_gradient {
@@ -501,8 +501,8 @@ mod tests {
     fn weight_gradients_over_many_rows_are_one_fma_chain_per_element() {
         let fma = cfg!(target_arch = "x86_64") && std::is_x86_feature_detected!("fma");
         // Layers' shapes: hidden to hidden, input to hidden, hidden to the 6 outputs
-        // (computed transposed), edges in both sides, one row, and one large enough to
-        // split over threads.
+        // (computed transposed), edges in both sides, a 1 × 1 result, and one large
+        // enough to split over threads.
         for (k, m, n) in [
             (300, 50, 50),
             (1000, 30, 50),
