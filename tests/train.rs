@@ -1540,3 +1540,57 @@ fn dagger_rounds_run_for_feed_forward_and_recurrent_nets() {
         std::fs::remove_dir_all(&dir).ok();
     }
 }
+
+#[test]
+fn the_own_samples_rule_accepts_only_candidates_whose_own_samples_return_no_less() {
+    // `gps.acceptance = "own-samples"`: θ_k becomes θ* only if its estimate beats θ*'s
+    // and its own samples' mean return is no lower than θ*'s own samples'. θ*'s own
+    // samples after an accepted iteration are exactly that candidate's: the next
+    // iteration's comparison starts from the same number.
+    let dir = scratch("own-samples");
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = smoke_config(&dir, "");
+    let text = std::fs::read_to_string(&config)
+        .unwrap()
+        .replace("[gps]\n", "[gps]\nacceptance = \"own-samples\"\n");
+    std::fs::write(&config, text).unwrap();
+    let out = train(&strs(&config_and_cache(&config, &reference().cache)));
+    ok(&out);
+    let state: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("models/smoke/state.json")).unwrap(),
+    )
+    .unwrap();
+    let history = state["history"].as_array().unwrap();
+    assert_eq!(history.len(), 3);
+    let number = |it: &serde_json::Value, key: &str| {
+        it[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key} is not logged: {it}"))
+    };
+    for it in history {
+        let by_estimate = number(it, "estimated_return") > number(it, "best_estimated_return");
+        let by_own = number(it, "own_return") >= number(it, "best_own_return");
+        assert_eq!(
+            it["accepted"].as_bool().unwrap(),
+            by_estimate && by_own,
+            "{it}"
+        );
+    }
+    assert_eq!(
+        history[0]["accepted"], true,
+        "the smoke run accepts its first step"
+    );
+    for pair in history.windows(2) {
+        if pair[0]["accepted"] == true {
+            assert_eq!(
+                number(&pair[1], "best_own_return"),
+                number(&pair[0], "own_return"),
+                "{pair:?}"
+            );
+        }
+    }
+    // Both returns reach the metrics, beside the estimates.
+    let metrics = std::fs::read_to_string(dir.join("runs/smoke/metrics.jsonl")).unwrap();
+    assert!(metrics.contains("gps/own_return") && metrics.contains("gps/best_own_return"));
+    std::fs::remove_dir_all(&dir).ok();
+}

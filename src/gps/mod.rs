@@ -24,7 +24,7 @@ pub mod sampling;
 pub mod setup;
 pub mod train;
 
-pub use config::{GpsSettings, TerrainChoice, TrainConfig};
+pub use config::{Acceptance, GpsSettings, TerrainChoice, TrainConfig};
 pub use setup::TrainOptions;
 pub use train::{Summary, train};
 

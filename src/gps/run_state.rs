@@ -90,6 +90,12 @@ pub struct IterationLog {
     pub estimated_return: f64,
     /// The same for the best policy before this iteration, on the same samples.
     pub best_estimated_return: f64,
+    /// The plain mean return per terrain of the new policy's own samples, and of θ*'s
+    /// own samples on the same terrains (none in state files from before them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub own_return: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best_own_return: Option<f64>,
     pub wr: f64,
     pub accepted: bool,
     pub samples: usize,

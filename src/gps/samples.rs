@@ -204,6 +204,33 @@ impl SampleSet {
             .sum()
     }
 
+    /// The plain mean return of the samples drawn by policies `a` and by policies `b`
+    /// (indices into [`Self::policies`]): per active terrain where both drew, the mean
+    /// total reward of each one's samples, then the mean over those terrains. `None`
+    /// when no terrain has samples of both.
+    pub fn own_returns(&self, a: &[usize], b: &[usize]) -> Option<(f64, f64)> {
+        let mean_of = |ts: &TerrainSamples, policies: &[usize]| {
+            let returns: Vec<f64> = (0..ts.samples.len())
+                .filter(|&i| {
+                    matches!(self.sources[ts.source_of[i]], Source::Policy(p) if policies.contains(&p))
+                })
+                .map(|i| ts.samples[i].total_reward())
+                .collect();
+            (!returns.is_empty()).then(|| returns.iter().sum::<f64>() / returns.len() as f64)
+        };
+        let pairs: Vec<(f64, f64)> = self
+            .active_terrains()
+            .filter_map(|ts| Some((mean_of(ts, a)?, mean_of(ts, b)?)))
+            .collect();
+        let n = pairs.len() as f64;
+        (!pairs.is_empty()).then(|| {
+            let (sa, sb) = pairs
+                .iter()
+                .fold((0.0, 0.0), |(x, y), (pa, pb)| (x + pa, y + pb));
+            (sa / n, sb / n)
+        })
+    }
+
     /// How many terrains are active.
     pub fn active_count(&self) -> usize {
         self.active.iter().filter(|a| **a).count()

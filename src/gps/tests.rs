@@ -858,3 +858,98 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
         }
     }
 }
+
+#[test]
+fn own_returns_are_plain_means_over_the_terrains_where_both_policies_drew() {
+    use crate::ddp::LinearGaussian;
+    use crate::policy::tests::random_policy;
+    use crate::terrain::{Terrain, TerrainSpec};
+    use std::sync::Arc;
+
+    let device = Device::flex();
+    let steps = 4;
+    let source = || LinearGaussian {
+        state_dim: crate::biped::STATE_DIM,
+        action_dim: 6,
+        states: vec![vec![0.0; crate::biped::STATE_DIM]; steps],
+        actions: vec![vec![0.0; 6]; steps],
+        gains: vec![vec![0.0; 6 * crate::biped::STATE_DIM]; steps],
+        cov_chol: (0..steps)
+            .map(|_| {
+                let mut l = vec![0.0; 36];
+                for k in 0..6 {
+                    l[k * 7] = 50.0;
+                }
+                l
+            })
+            .collect(),
+        demonstrator: None,
+    };
+    // Sample j of terrain `name` returns `total` in all: every step earns total / steps.
+    let sample = |name: &str, total: f64, j: usize| {
+        let mut t = trajectories(j + 1, steps).pop().unwrap();
+        t.terrain = name.into();
+        t.rewards = vec![total / steps as f64; steps];
+        t
+    };
+    let terrains: Vec<Arc<Terrain>> = ["a", "b", "c"]
+        .iter()
+        .enumerate()
+        .map(|(i, n)| Arc::new(Terrain::generate(*n, i as u64 + 1, TerrainSpec::default())))
+        .collect();
+    // Guiding samples return far more than any policy's: they must not count.
+    let guiding = terrains
+        .iter()
+        .map(|t| (t.clone(), source(), vec![sample(&t.name, 1e6, 0)]))
+        .collect();
+    let mut set = SampleSet::new(guiding, steps);
+    let config = PolicyConfig {
+        architecture: crate::policy::Architecture::Shallow,
+        hidden: 4,
+        activation: Activation::Softplus,
+        init_log_std: 0.0,
+        dropout: crate::policy::Dropout::OFF,
+        dropout_in_fit: true,
+    };
+    let policy = |seed| random_policy(config, &device, seed);
+    // Policy 0 (θ*'s first batch): a −10, −20; b −30; c −100.
+    set.add_policy(
+        policy(1),
+        vec![
+            vec![sample("a", -10.0, 1), sample("a", -20.0, 2)],
+            vec![sample("b", -30.0, 3)],
+            vec![sample("c", -100.0, 4)],
+        ],
+        &device,
+    )
+    .unwrap();
+    // Policy 1 (θ*'s resample): a −30; none elsewhere.
+    set.add_policy(
+        policy(1),
+        vec![vec![sample("a", -30.0, 5)], vec![], vec![]],
+        &device,
+    )
+    .unwrap();
+    // Policy 2 (the candidate): a −5; b −15, −25; c none.
+    set.add_policy(
+        policy(2),
+        vec![
+            vec![sample("a", -5.0, 6)],
+            vec![sample("b", -15.0, 7), sample("b", -25.0, 8)],
+            vec![],
+        ],
+        &device,
+    )
+    .unwrap();
+    // On a and b: the candidate (−5 + −20) / 2, θ* ((−10 − 20 − 30) / 3 + −30) / 2.
+    let (new, best) = set.own_returns(&[2], &[0, 1]).unwrap();
+    assert!((new - -12.5).abs() < 1e-12, "{new}");
+    assert!((best - -25.0).abs() < 1e-12, "{best}");
+    // With terrain b inactive, only a counts.
+    set.activate(&["a".to_string(), "c".to_string()]).unwrap();
+    let (new, best) = set.own_returns(&[2], &[0, 1]).unwrap();
+    assert!((new - -5.0).abs() < 1e-12 && (best - -20.0).abs() < 1e-12);
+    // No terrain where both drew: nothing to compare.
+    set.activate(&["c".to_string()]).unwrap();
+    assert_eq!(set.own_returns(&[2], &[0, 1]), None);
+}

@@ -93,6 +93,30 @@ pub struct GpsSettings {
     /// default.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub curriculum: Option<super::curriculum::Curriculum>,
+    /// How θ_k is judged against θ* ([`Acceptance`]); the paper's estimate by default.
+    #[serde(skip_serializing_if = "Acceptance::is_estimate")]
+    pub acceptance: Acceptance,
+}
+
+/// The rule that accepts θ_k as θ* (Algorithm 1, step 4's comparison).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Acceptance {
+    /// The paper's: θ_k's estimated return (Φ without the regularizer, importance-sampled
+    /// over every sample) beats θ*'s.
+    #[default]
+    Estimate,
+    /// That, and the plain mean return of θ_k's own new samples is no lower than that
+    /// of θ*'s own samples on the same terrains. The estimate rests on about one
+    /// effective sample per terrain; the own samples' mean is an unbiased Monte Carlo
+    /// estimate of each policy's expected return (issue 28's remedy).
+    OwnSamples,
+}
+
+impl Acceptance {
+    fn is_estimate(&self) -> bool {
+        *self == Acceptance::Estimate
+    }
 }
 
 impl Default for GpsSettings {
@@ -117,6 +141,7 @@ impl Default for GpsSettings {
             init_successful_only: true,
             policy_std: None,
             curriculum: None,
+            acceptance: Acceptance::Estimate,
         }
     }
 }
@@ -293,5 +318,21 @@ mod tests {
         assert!(c.validate().is_err());
         c.initialization = Some(Recipe::Paper);
         c.validate().unwrap();
+    }
+
+    #[test]
+    fn the_acceptance_rule_parses_stays_out_of_default_configs_and_needs_theta0s_samples() {
+        let (mut c, _) = TrainConfig::load("smoke").unwrap();
+        assert_eq!(c.gps.acceptance, Acceptance::Estimate);
+        // A config that does not set it serializes as before (runs resume unchanged).
+        assert!(!toml::to_string(&c).unwrap().contains("acceptance"));
+        let parsed: GpsSettings = toml::from_str("acceptance = \"own-samples\"").unwrap();
+        assert_eq!(parsed.acceptance, Acceptance::OwnSamples);
+        assert!(toml::from_str::<GpsSettings>("acceptance = \"own\"").is_err());
+        c.gps.acceptance = Acceptance::OwnSamples;
+        c.validate().unwrap();
+        c.gps.sample_initial = false;
+        let e = format!("{:#}", c.validate().unwrap_err());
+        assert!(e.contains("gps.sample_initial"), "{e}");
     }
 }
