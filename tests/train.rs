@@ -1542,17 +1542,17 @@ fn dagger_rounds_run_for_feed_forward_and_recurrent_nets() {
 }
 
 #[test]
-fn the_own_samples_rule_accepts_only_candidates_whose_own_samples_return_no_less() {
-    // `gps.acceptance = "own-samples"`: θ_k becomes θ* only if its estimate beats θ*'s
-    // and its own samples' mean return is no lower than θ*'s own samples'. θ*'s own
-    // samples after an accepted iteration are exactly that candidate's: the next
-    // iteration's comparison starts from the same number.
-    let dir = scratch("own-samples");
+fn the_own_success_rule_accepts_only_candidates_whose_own_samples_walk_no_less() {
+    // `gps.acceptance = "own-success"`: θ_k becomes θ* only if its estimate beats θ*'s
+    // and its own samples walk at least as often as θ*'s own samples. θ*'s own samples
+    // after an accepted iteration are exactly that candidate's: the next iteration's
+    // comparison starts from the same numbers.
+    let dir = scratch("own-success");
     std::fs::create_dir_all(&dir).unwrap();
     let config = smoke_config(&dir, "");
     let text = std::fs::read_to_string(&config)
         .unwrap()
-        .replace("[gps]\n", "[gps]\nacceptance = \"own-samples\"\n");
+        .replace("[gps]\n", "[gps]\nacceptance = \"own-success\"\n");
     std::fs::write(&config, text).unwrap();
     let out = train(&strs(&config_and_cache(&config, &reference().cache)));
     ok(&out);
@@ -1582,15 +1582,24 @@ fn the_own_samples_rule_accepts_only_candidates_whose_own_samples_return_no_less
     );
     for pair in history.windows(2) {
         if pair[0]["accepted"] == true {
-            assert_eq!(
-                number(&pair[1], "best_own_return"),
-                number(&pair[0], "own_return"),
-                "{pair:?}"
-            );
+            for key in ["return", "success"] {
+                assert_eq!(
+                    number(&pair[1], &format!("best_own_{key}")),
+                    number(&pair[0], &format!("own_{key}")),
+                    "{key}: {pair:?}"
+                );
+            }
         }
     }
     // Both returns reach the metrics, beside the estimates.
     let metrics = std::fs::read_to_string(dir.join("runs/smoke/metrics.jsonl")).unwrap();
-    assert!(metrics.contains("gps/own_return") && metrics.contains("gps/best_own_return"));
+    for key in [
+        "own_return",
+        "best_own_return",
+        "own_success",
+        "best_own_success",
+    ] {
+        assert!(metrics.contains(&format!("gps/{key}")), "{key}");
+    }
     std::fs::remove_dir_all(&dir).ok();
 }

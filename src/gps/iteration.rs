@@ -1,8 +1,8 @@
 //! Step 4 of Algorithm 1, one GPS iteration: choose the working set S_k, optimize Φ
 //! from θ*, draw the new policy's samples, and accept it as θ* if its estimated return
 //! beats θ*'s on every sample (w_r falls), else keep θ* (w_r rises) and, optionally,
-//! resample θ*. With `gps.acceptance = "own-samples"`, θ_k must also do no worse than θ*
-//! by the plain mean return of each one's own samples.
+//! resample θ*. With `gps.acceptance = "own-success"`, θ_k's own samples must also
+//! walk at least as often as θ*'s own samples.
 
 use std::time::Instant;
 
@@ -62,11 +62,11 @@ pub fn gps_iteration(
     // Compare by the estimate without the regularizer, on every sample.
     let (new_estimate, shares) = estimate_and_spread(&candidate, set, setup)?;
     let best_estimate = estimate(&best, set, setup)?;
-    let own = own_sample_returns(set, state);
+    let own = OwnSamples::of(set, state);
     let accepted = new_estimate > best_estimate
         && match gps.acceptance {
             Acceptance::Estimate => true,
-            Acceptance::OwnSamples => own.is_none_or(|(new, best)| new >= best),
+            Acceptance::OwnSuccess => own.success.is_none_or(|(new, best)| new >= best),
         };
     let best = if accepted {
         state.best_iteration = k;
@@ -90,9 +90,12 @@ pub fn gps_iteration(
             "iteration {k:>3}: adaptive guiding samples walk {success:.2} ({adaptive_seconds:.0} s DDP and sampling)"
         );
     }
-    let own_text = own.map_or(String::new(), |(new, best)| {
-        format!("  own samples' return {new:.1} vs θ*'s {best:.1}")
-    });
+    let own_text = match (own.returns, own.success) {
+        (Some((r, br)), Some((w, bw))) => {
+            format!("  own samples' return {r:.1} vs θ*'s {br:.1}, walk {w:.2} vs {bw:.2}")
+        }
+        _ => String::new(),
+    };
     crate::say!(
         "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1}{own_text} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  effective samples {:.1}, weight on guiding / earlier / own samples {:.4} / {:.2} / {:.2}  ({:.0} s optimize, {:.0} s sample)",
         -report.initial_loss * (set.steps * set.active_count()) as f64,
@@ -117,8 +120,10 @@ pub fn gps_iteration(
         phi,
         estimated_return: new_estimate,
         best_estimated_return: best_estimate,
-        own_return: own.map(|o| o.0),
-        best_own_return: own.map(|o| o.1),
+        own_return: own.returns.map(|o| o.0),
+        best_own_return: own.returns.map(|o| o.1),
+        own_success: own.success.map(|o| o.0),
+        best_own_success: own.success.map(|o| o.1),
         wr: state.wr,
         accepted,
         samples: set.len(),
@@ -140,20 +145,37 @@ pub fn gps_iteration(
     Ok((best, log))
 }
 
-/// The plain mean returns of the newest policy's own samples and of θ*'s (every batch
-/// θ*'s checkpoint drew), on the terrains where both drew ([`SampleSet::own_returns`]).
-fn own_sample_returns(set: &SampleSet, state: &RunState) -> Option<(f64, f64)> {
-    let newest = set.policies.len().checked_sub(1)?;
-    // `state.sampled`'s on-policy entries are the set's policies, in order.
-    let best: Vec<usize> = state
-        .sampled
-        .iter()
-        .filter(|s| s.guiding.is_none())
-        .enumerate()
-        .filter(|(p, s)| *p != newest && s.checkpoint == state.best_checkpoint)
-        .map(|(p, _)| p)
-        .collect();
-    set.own_returns(&[newest], &best)
+/// The newest policy's own samples against θ*'s (every batch θ*'s checkpoint drew), on
+/// the terrains where both drew ([`SampleSet::own_means`]): (newest, θ*) pairs.
+struct OwnSamples {
+    /// Mean total rewards.
+    returns: Option<(f64, f64)>,
+    /// Fractions that succeeded.
+    success: Option<(f64, f64)>,
+}
+
+impl OwnSamples {
+    fn of(set: &SampleSet, state: &RunState) -> Self {
+        let Some(newest) = set.policies.len().checked_sub(1) else {
+            return Self {
+                returns: None,
+                success: None,
+            };
+        };
+        // `state.sampled`'s on-policy entries are the set's policies, in order.
+        let best: Vec<usize> = state
+            .sampled
+            .iter()
+            .filter(|s| s.guiding.is_none())
+            .enumerate()
+            .filter(|(p, s)| *p != newest && s.checkpoint == state.best_checkpoint)
+            .map(|(p, _)| p)
+            .collect();
+        Self {
+            returns: set.own_means(&[newest], &best, |t| t.total_reward()),
+            success: set.own_means(&[newest], &best, |t| f64::from(u8::from(t.outcome.success))),
+        }
+    }
 }
 
 /// The samples of each terrain in the working set S_k.

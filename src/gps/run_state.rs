@@ -96,6 +96,11 @@ pub struct IterationLog {
     pub own_return: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub best_own_return: Option<f64>,
+    /// The fractions of those samples that succeeded, likewise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub own_success: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best_own_success: Option<f64>,
     pub wr: f64,
     pub accepted: bool,
     pub samples: usize,

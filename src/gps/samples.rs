@@ -204,19 +204,24 @@ impl SampleSet {
             .sum()
     }
 
-    /// The plain mean return of the samples drawn by policies `a` and by policies `b`
-    /// (indices into [`Self::policies`]): per active terrain where both drew, the mean
-    /// total reward of each one's samples, then the mean over those terrains. `None`
-    /// when no terrain has samples of both.
-    pub fn own_returns(&self, a: &[usize], b: &[usize]) -> Option<(f64, f64)> {
+    /// The plain mean of `value` over the samples drawn by policies `a` and over those
+    /// drawn by policies `b` (indices into [`Self::policies`]): per active terrain where
+    /// both drew, the mean over each one's samples, then the mean over those terrains.
+    /// `None` when no terrain has samples of both.
+    pub fn own_means(
+        &self,
+        a: &[usize],
+        b: &[usize],
+        value: impl Fn(&Trajectory) -> f64,
+    ) -> Option<(f64, f64)> {
         let mean_of = |ts: &TerrainSamples, policies: &[usize]| {
-            let returns: Vec<f64> = (0..ts.samples.len())
+            let values: Vec<f64> = (0..ts.samples.len())
                 .filter(|&i| {
                     matches!(self.sources[ts.source_of[i]], Source::Policy(p) if policies.contains(&p))
                 })
-                .map(|i| ts.samples[i].total_reward())
+                .map(|i| value(&ts.samples[i]))
                 .collect();
-            (!returns.is_empty()).then(|| returns.iter().sum::<f64>() / returns.len() as f64)
+            (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
         };
         let pairs: Vec<(f64, f64)> = self
             .active_terrains()

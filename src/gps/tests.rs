@@ -860,7 +860,7 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
 }
 
 #[test]
-fn own_returns_are_plain_means_over_the_terrains_where_both_policies_drew() {
+fn own_means_are_plain_means_over_the_terrains_where_both_policies_drew() {
     use crate::ddp::LinearGaussian;
     use crate::policy::tests::random_policy;
     use crate::terrain::{Terrain, TerrainSpec};
@@ -885,11 +885,13 @@ fn own_returns_are_plain_means_over_the_terrains_where_both_policies_drew() {
             .collect(),
         demonstrator: None,
     };
-    // Sample j of terrain `name` returns `total` in all: every step earns total / steps.
+    // Sample j of terrain `name` returns `total` in all (every step earns total / steps),
+    // and succeeds if the total is above −25.
     let sample = |name: &str, total: f64, j: usize| {
         let mut t = trajectories(j + 1, steps).pop().unwrap();
         t.terrain = name.into();
         t.rewards = vec![total / steps as f64; steps];
+        t.outcome.success = total > -25.0;
         t
     };
     let terrains: Vec<Arc<Terrain>> = ["a", "b", "c"]
@@ -941,15 +943,21 @@ fn own_returns_are_plain_means_over_the_terrains_where_both_policies_drew() {
         &device,
     )
     .unwrap();
-    // On a and b: the candidate (−5 + −20) / 2, θ* ((−10 − 20 − 30) / 3 + −30) / 2.
-    let (new, best) = set.own_returns(&[2], &[0, 1]).unwrap();
-    assert!((new - -12.5).abs() < 1e-12, "{new}");
-    assert!((best - -25.0).abs() < 1e-12, "{best}");
+    let returns = |set: &SampleSet| set.own_means(&[2], &[0, 1], |t| t.total_reward());
+    let success =
+        |set: &SampleSet| set.own_means(&[2], &[0, 1], |t| f64::from(u8::from(t.outcome.success)));
+    // On a and b: the candidate (−5 + −20) / 2, θ* ((−10 − 20 − 30) / 3 + −30) / 2; it
+    // walks (1 + 1/2) / 2, θ* (2/3 + 0) / 2.
+    let close = |(a, b): (f64, f64), (x, y): (f64, f64)| {
+        assert!((a - x).abs() < 1e-12 && (b - y).abs() < 1e-12, "{a}, {b}");
+    };
+    close(returns(&set).unwrap(), (-12.5, -25.0));
+    close(success(&set).unwrap(), (0.75, 1.0 / 3.0));
     // With terrain b inactive, only a counts.
     set.activate(&["a".to_string(), "c".to_string()]).unwrap();
-    let (new, best) = set.own_returns(&[2], &[0, 1]).unwrap();
-    assert!((new - -5.0).abs() < 1e-12 && (best - -20.0).abs() < 1e-12);
+    close(returns(&set).unwrap(), (-5.0, -20.0));
+    close(success(&set).unwrap(), (1.0, 2.0 / 3.0));
     // No terrain where both drew: nothing to compare.
     set.activate(&["c".to_string()]).unwrap();
-    assert_eq!(set.own_returns(&[2], &[0, 1]), None);
+    assert_eq!(returns(&set), None);
 }

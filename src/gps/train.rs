@@ -22,8 +22,8 @@
 //!    says), 10 on-policy samples per
 //!    terrain from the new policy, which joins the sampling mixture (log q recomputed for
 //!    every sample), then θ_k against θ* by Φ without the regularizer on every sample
-//!    (with `gps.acceptance = "own-samples"`, also by the plain mean return of each
-//!    one's own samples): accept and divide w_r by 10, or reject, multiply w_r by 10 and
+//!    (with `gps.acceptance = "own-success"`, also by how often each one's own samples
+//!    walk): accept and divide w_r by 10, or reject, multiply w_r by 10 and
 //!    draw 10 samples per terrain from θ*;
 //!    Optionally (`gps.adaptive_guiding = true`, GPS 2013's adaptive guiding samples),
 //!    right after θ_k's samples: DDP again on every terrain from its latest distribution
@@ -501,6 +501,8 @@ fn iteration_metrics(log: &super::run_state::IterationLog, supervised_loss: f64)
         )
         .chain(log.own_return.map(|v| ("gps/own_return", v)))
         .chain(log.best_own_return.map(|v| ("gps/best_own_return", v)))
+        .chain(log.own_success.map(|v| ("gps/own_success", v)))
+        .chain(log.best_own_success.map(|v| ("gps/best_own_success", v)))
         .collect::<Vec<_>>(),
     );
     if let Some(shares) = &log.weight_shares {

@@ -106,11 +106,12 @@ pub enum Acceptance {
     /// over every sample) beats θ*'s.
     #[default]
     Estimate,
-    /// That, and the plain mean return of θ_k's own new samples is no lower than that
-    /// of θ*'s own samples on the same terrains. The estimate rests on about one
-    /// effective sample per terrain; the own samples' mean is an unbiased Monte Carlo
-    /// estimate of each policy's expected return (issue 28's remedy).
-    OwnSamples,
+    /// That, and θ_k's own new samples succeed (walk, by the evaluation's criterion) at
+    /// least as often as θ*'s own samples on the same terrains. After θ⁰ the estimate
+    /// is nearly the mean return of each policy's own samples (they carry 98–100% of
+    /// its weight), and that return can rise while the walking falls (issue 28's
+    /// remedy).
+    OwnSuccess,
 }
 
 impl Acceptance {
@@ -326,10 +327,10 @@ mod tests {
         assert_eq!(c.gps.acceptance, Acceptance::Estimate);
         // A config that does not set it serializes as before (runs resume unchanged).
         assert!(!toml::to_string(&c).unwrap().contains("acceptance"));
-        let parsed: GpsSettings = toml::from_str("acceptance = \"own-samples\"").unwrap();
-        assert_eq!(parsed.acceptance, Acceptance::OwnSamples);
+        let parsed: GpsSettings = toml::from_str("acceptance = \"own-success\"").unwrap();
+        assert_eq!(parsed.acceptance, Acceptance::OwnSuccess);
         assert!(toml::from_str::<GpsSettings>("acceptance = \"own\"").is_err());
-        c.gps.acceptance = Acceptance::OwnSamples;
+        c.gps.acceptance = Acceptance::OwnSuccess;
         c.validate().unwrap();
         c.gps.sample_initial = false;
         let e = format!("{:#}", c.validate().unwrap_err());

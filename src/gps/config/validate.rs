@@ -79,7 +79,7 @@ impl TrainConfig {
         }
         ensure!(
             g.acceptance == super::Acceptance::Estimate || g.sample_initial,
-            "gps.acceptance = \"own-samples\" compares θ_k's samples with θ*'s own, so θ⁰ must draw some: it needs gps.sample_initial = true"
+            "gps.acceptance = \"own-success\" compares θ_k's samples with θ*'s own, so θ⁰ must draw some: it needs gps.sample_initial = true"
         );
         ensure!(
             g.guiding_samples >= 2,
