@@ -3,7 +3,9 @@
 //! the same config, training terrains and seed (`deep50-t10-s0`), and the paired
 //! differences in training, validation and test success are summarized per method, per
 //! unit type and overall, with their mean and 95% interval (Student's t over the
-//! pairs). The baseline is read from its record, never trained again.
+//! pairs). The baseline is read from its record, never trained again. Each method and
+//! its baseline are also measured against their supervised start θ⁰ (GPS's own gain):
+//! θ\* − θ⁰ of every pair whose cells recorded θ⁰.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -50,6 +52,10 @@ pub struct Pair {
     pub seed: u64,
     pub baseline: [f64; 3],
     pub variant: [f64; 3],
+    /// θ⁰'s success in the baseline's and the variant's cells (the same network when
+    /// the method leaves the initialization alone), if both recorded it.
+    pub baseline_initial: Option<[f64; 3]>,
+    pub variant_initial: Option<[f64; 3]>,
 }
 
 /// The paired differences (variant − baseline) over a set of pairs.
@@ -63,11 +69,16 @@ pub struct Difference {
 
 impl Difference {
     fn of(pairs: &[&Pair]) -> Option<Self> {
+        Self::between(pairs.iter().map(|p| (p.variant, p.baseline)).collect())
+    }
+
+    /// `a − b` over the pairs `(a, b)`.
+    fn between(pairs: Vec<([f64; 3], [f64; 3])>) -> Option<Self> {
         if pairs.is_empty() {
             return None;
         }
         let diff = |k: usize| {
-            let v: Vec<f64> = pairs.iter().map(|p| p.variant[k] - p.baseline[k]).collect();
+            let v: Vec<f64> = pairs.iter().map(|(a, b)| a[k] - b[k]).collect();
             Interval::of(&v, false)
         };
         Some(Self {
@@ -87,6 +98,10 @@ pub struct MethodComparison {
     pub overall: Option<Difference>,
     pub soft_units: Option<Difference>,
     pub hard_units: Option<Difference>,
+    /// θ\* − θ⁰ over the pairs with both θ⁰ recorded: the method's cells, and the
+    /// baseline's cells of the same pairs.
+    pub method_over_initial: Option<Difference>,
+    pub baseline_over_initial: Option<Difference>,
     /// Labelled cells with no baseline cell of the same config, terrains and seed.
     pub unpaired: Vec<String>,
 }
@@ -110,6 +125,7 @@ pub fn compare(
         .map(|b| ((b.config.as_str(), b.train_terrains, b.seed), b))
         .collect();
     let success = |r: &CellResult| [r.train_success, r.val_success, r.test_success];
+    let initial = |r: &CellResult| r.initial_success.as_ref().map(|s| [s.train, s.val, s.test]);
     let mut pairs = Vec::new();
     let mut unpaired: BTreeMap<(String, usize), Vec<String>> = BTreeMap::new();
     let mut methods: Vec<(String, usize)> = Vec::new();
@@ -131,6 +147,8 @@ pub fn compare(
                     seed: r.seed,
                     baseline: success(b),
                     variant: success(r),
+                    baseline_initial: initial(b),
+                    variant_initial: initial(r),
                 });
             }
             None => unpaired.entry(key).or_default().push(r.id.clone()),
@@ -147,7 +165,17 @@ pub fn compare(
                     .collect();
                 Difference::of(&chosen)
             };
+            let with_initial: Vec<&Pair> = pairs
+                .iter()
+                .filter(|p| p.method == method && p.train_terrains == k)
+                .filter(|p| p.baseline_initial.is_some() && p.variant_initial.is_some())
+                .collect();
+            let over = |pick: &dyn Fn(&Pair) -> ([f64; 3], [f64; 3])| {
+                Difference::between(with_initial.iter().map(|p| pick(p)).collect())
+            };
             MethodComparison {
+                method_over_initial: over(&|p| (p.variant, p.variant_initial.unwrap())),
+                baseline_over_initial: over(&|p| (p.baseline, p.baseline_initial.unwrap())),
                 overall: of(None),
                 soft_units: of(Some("softplus")),
                 hard_units: of(Some("relu")),
@@ -183,6 +211,27 @@ pub fn markdown(comparisons: &[MethodComparison]) -> String {
                     fmt(&d.val),
                     fmt(&d.test)
                 );
+            }
+        }
+    }
+    if comparisons.iter().any(|c| c.method_over_initial.is_some()) {
+        s += "\nGPS's own gain, θ\\* − θ⁰, over the same pairs (each cell against its own supervised start):\n\n| method | training terrains | pairs | cells | Δ train success | Δ validation success | Δ test success |\n|---|---|---|---|---|---|---|\n";
+        for c in comparisons {
+            for (cells, d) in [
+                (c.method.as_str(), &c.method_over_initial),
+                ("baseline", &c.baseline_over_initial),
+            ] {
+                if let Some(d) = d {
+                    s += &format!(
+                        "| {} | {} | {} | {cells} | {} | {} | {} |\n",
+                        c.method,
+                        c.train_terrains,
+                        d.pairs,
+                        fmt(&d.train),
+                        fmt(&d.val),
+                        fmt(&d.test)
+                    );
+                }
             }
         }
     }
@@ -412,6 +461,37 @@ mod tests {
         assert!((hard.val.mean - 0.1).abs() < 1e-12);
         let table = markdown(&comparisons);
         assert!(table.contains("| dropout | 10 | all | 3 |"), "{table}");
+        // No cell recorded θ⁰: no gain over it.
+        assert!(c.method_over_initial.is_none() && !table.contains("θ⁰, over"));
+        // θ⁰ recorded in both cells of two pairs: the gains of each side over it.
+        let with_initial = |mut c: CellResult, s: [f64; 3]| {
+            c.initial_success = Some(super::super::Success {
+                train: s[0],
+                val: s[1],
+                test: s[2],
+            });
+            c
+        };
+        let baseline = vec![
+            with_initial(baseline[0].clone(), [0.8, 0.8, 0.8]),
+            with_initial(baseline[1].clone(), [0.5, 0.5, 0.5]),
+            baseline[2].clone(),
+        ];
+        let results = vec![
+            with_initial(results[0].clone(), [0.8, 0.8, 0.8]),
+            with_initial(results[1].clone(), [0.5, 0.5, 0.5]),
+            with_initial(results[2].clone(), [0.1, 0.1, 0.1]),
+        ];
+        let (_, comparisons) = compare(&results, &baseline);
+        let c = &comparisons[0];
+        let method = c.method_over_initial.as_ref().unwrap();
+        let base = c.baseline_over_initial.as_ref().unwrap();
+        // Validation: the method 0.95 − 0.8 and 0.8 − 0.5; the baseline 0.9 − 0.8, 0.6 − 0.5.
+        assert_eq!((method.pairs, base.pairs), (2, 2));
+        assert!((method.val.mean - 0.225).abs() < 1e-12, "{:?}", method.val);
+        assert!((base.val.mean - 0.1).abs() < 1e-12, "{:?}", base.val);
+        let table = markdown(&comparisons);
+        assert!(table.contains("| dropout | 10 | 2 | baseline |"), "{table}");
         let dir = std::env::temp_dir().join(format!("compare-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         chart(&dir.join("c.svg"), &pairs).unwrap();
