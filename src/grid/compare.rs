@@ -39,6 +39,9 @@ pub fn baseline_cells(record: &Path) -> Result<Vec<CellResult>> {
     Ok(out)
 }
 
+/// Training, validation and test success.
+type Rates = [f64; 3];
+
 /// One labelled cell and its baseline.
 #[derive(Debug, Clone, Serialize)]
 pub struct Pair {
@@ -73,7 +76,7 @@ impl Difference {
     }
 
     /// `a − b` over the pairs `(a, b)`.
-    fn between(pairs: Vec<([f64; 3], [f64; 3])>) -> Option<Self> {
+    fn between(pairs: Vec<(Rates, Rates)>) -> Option<Self> {
         if pairs.is_empty() {
             return None;
         }
@@ -170,12 +173,12 @@ pub fn compare(
                 .filter(|p| p.method == method && p.train_terrains == k)
                 .filter(|p| p.baseline_initial.is_some() && p.variant_initial.is_some())
                 .collect();
-            let over = |pick: &dyn Fn(&Pair) -> ([f64; 3], [f64; 3])| {
-                Difference::between(with_initial.iter().map(|p| pick(p)).collect())
+            let over = |start: fn(&Pair) -> Rates, end: fn(&Pair) -> Rates| {
+                Difference::between(with_initial.iter().map(|p| (end(p), start(p))).collect())
             };
             MethodComparison {
-                method_over_initial: over(&|p| (p.variant, p.variant_initial.unwrap())),
-                baseline_over_initial: over(&|p| (p.baseline, p.baseline_initial.unwrap())),
+                method_over_initial: over(|p| p.variant_initial.unwrap(), |p| p.variant),
+                baseline_over_initial: over(|p| p.baseline_initial.unwrap(), |p| p.baseline),
                 overall: of(None),
                 soft_units: of(Some("softplus")),
                 hard_units: of(Some("relu")),
