@@ -192,12 +192,23 @@ pub fn compare(
 }
 
 /// The comparison as a markdown table: one row per method, terrain count and unit
-/// type, each success's paired difference with its interval.
+/// type, each success's paired difference with its interval; then, where θ⁰ was
+/// recorded, each method's and its baseline's gain over θ⁰.
 pub fn markdown(comparisons: &[MethodComparison]) -> String {
+    // One row: the leading cells, then the pairs and the three differences.
+    let row = |lead: String, d: &Difference| {
+        let fmt = |i: &Interval| format!("{:+.3} [{:+.3}, {:+.3}]", i.mean, i.low, i.high);
+        format!(
+            "| {lead} | {} | {} | {} | {} |\n",
+            d.pairs,
+            fmt(&d.train),
+            fmt(&d.val),
+            fmt(&d.test)
+        )
+    };
     let mut s = String::from(
         "| method | training terrains | units | pairs | Δ train success | Δ validation success | Δ test success |\n|---|---|---|---|---|---|---|\n",
     );
-    let fmt = |i: &Interval| format!("{:+.3} [{:+.3}, {:+.3}]", i.mean, i.low, i.high);
     for c in comparisons {
         for (units, d) in [
             ("all", &c.overall),
@@ -205,35 +216,19 @@ pub fn markdown(comparisons: &[MethodComparison]) -> String {
             ("hard", &c.hard_units),
         ] {
             if let Some(d) = d {
-                s += &format!(
-                    "| {} | {} | {units} | {} | {} | {} | {} |\n",
-                    c.method,
-                    c.train_terrains,
-                    d.pairs,
-                    fmt(&d.train),
-                    fmt(&d.val),
-                    fmt(&d.test)
-                );
+                s += &row(format!("{} | {} | {units}", c.method, c.train_terrains), d);
             }
         }
     }
     if comparisons.iter().any(|c| c.method_over_initial.is_some()) {
-        s += "\nGPS's own gain, θ\\* − θ⁰, over the same pairs (each cell against its own supervised start):\n\n| method | training terrains | pairs | cells | Δ train success | Δ validation success | Δ test success |\n|---|---|---|---|---|---|---|\n";
+        s += "\nGPS's own gain, θ\\* − θ⁰, over the same pairs (each cell against its own supervised start):\n\n| method | training terrains | cells | pairs | Δ train success | Δ validation success | Δ test success |\n|---|---|---|---|---|---|---|\n";
         for c in comparisons {
             for (cells, d) in [
                 (c.method.as_str(), &c.method_over_initial),
                 ("baseline", &c.baseline_over_initial),
             ] {
                 if let Some(d) = d {
-                    s += &format!(
-                        "| {} | {} | {} | {cells} | {} | {} | {} |\n",
-                        c.method,
-                        c.train_terrains,
-                        d.pairs,
-                        fmt(&d.train),
-                        fmt(&d.val),
-                        fmt(&d.test)
-                    );
+                    s += &row(format!("{} | {} | {cells}", c.method, c.train_terrains), d);
                 }
             }
         }
@@ -494,7 +489,7 @@ mod tests {
         assert!((method.val.mean - 0.225).abs() < 1e-12, "{:?}", method.val);
         assert!((base.val.mean - 0.1).abs() < 1e-12, "{:?}", base.val);
         let table = markdown(&comparisons);
-        assert!(table.contains("| dropout | 10 | 2 | baseline |"), "{table}");
+        assert!(table.contains("| dropout | 10 | baseline | 2 |"), "{table}");
         let dir = std::env::temp_dir().join(format!("compare-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         chart(&dir.join("c.svg"), &pairs).unwrap();
