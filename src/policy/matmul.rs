@@ -303,6 +303,11 @@ mod weight_gradient {
 
     /// The strips of `part` (`[I, n_pad]` each), the first being strip `first` of `dW`:
     /// block by block of rows, every strip on the block while it is in L1.
+    ///
+    /// A strip past `x`'s last column (or a tile past `g`'s) reads on into the next row:
+    /// those lanes feed only `dW`'s padding, which is dropped. Only where such a read
+    /// would run past the operand's end (the last rows) are the columns copied into a
+    /// zero-padded block.
     #[inline(always)]
     fn strips(x: &[f32], g: &[f32], k: usize, m: usize, n: usize, first: usize, part: &mut [f32]) {
         let n_pad = n.div_ceil(8) * 8;
@@ -311,17 +316,21 @@ mod weight_gradient {
         let mut g_pad = [0f32; BLOCK * 8];
         for r0 in (0..k).step_by(BLOCK) {
             let rows = (k - r0).min(BLOCK);
-            // g's last (partial) 8 columns; the lanes past n stay zero.
-            if n_full < n {
+            let last_row = (r0 + rows - 1) * n;
+            // g's last (partial) 8 columns, the lanes past n zero where the rows end.
+            let g_tail: (&[f32], usize) = if n_full == n || last_row + n_full + 8 <= g.len() {
+                (&g[r0 * n + n_full..], n)
+            } else {
                 for (r, pad) in g_pad.chunks_exact_mut(8).take(rows).enumerate() {
                     let row = (r0 + r) * n;
                     pad[..n - n_full].copy_from_slice(&g[row + n_full..row + n]);
                 }
-            }
+                (&g_pad[..], 8)
+            };
             for (s, strip) in part.chunks_exact_mut(I * n_pad).enumerate() {
                 let i0 = (first + s) * I;
-                // This strip's columns of x, zero-padded past m.
-                let (xs, x_stride) = if i0 + I <= m {
+                // This strip's columns of x, zero-padded past m where the rows end.
+                let (xs, x_stride) = if i0 + I <= m || (r0 + rows - 1) * m + i0 + I <= x.len() {
                     (&x[r0 * m + i0..], m)
                 } else {
                     for (r, pad) in x_pad.chunks_exact_mut(I).take(rows).enumerate() {
@@ -340,7 +349,7 @@ mod weight_gradient {
                     j0 += 8;
                 }
                 if j0 < n {
-                    tile::<8>(xs, x_stride, &g_pad, 8, rows, strip, n_pad, j0);
+                    tile::<8>(xs, x_stride, g_tail.0, g_tail.1, rows, strip, n_pad, j0);
                 }
             }
         }
