@@ -7,10 +7,14 @@ use anyhow::Result;
 use super::demonstration;
 use crate::rollout::RolloutConfig;
 
-pub fn ddp(terrain: &str, repeats: usize) -> Result<()> {
+pub fn ddp(terrain: &str, repeats: usize, forward_differences: bool) -> Result<()> {
+    use crate::ddp::biped::DynamicsModel;
     use crate::ddp::{Feedback, Problem, backward_pass};
     anyhow::ensure!(repeats > 0, "--repeats must be at least 1");
-    let (problem, demo) = demonstration(terrain)?;
+    let (mut problem, demo) = demonstration(terrain)?;
+    if forward_differences {
+        problem.dynamics = DynamicsModel::ForwardDifferences;
+    }
     let rollout = RolloutConfig::default();
     let mut phases: Vec<[f64; 4]> = Vec::new();
     for _ in 0..repeats {
@@ -48,6 +52,7 @@ pub fn ddp(terrain: &str, repeats: usize) -> Result<()> {
             "terrain": problem.terrain.name,
             "steps": rollout.steps,
             "threads": rayon::current_num_threads(),
+            "dynamics": problem.dynamics,
             "linearize_seconds": lin,
             "backward_seconds": back,
             "forward_seconds": fwd,

@@ -129,6 +129,10 @@ enum What {
         /// Repetitions; the median sets the figures.
         #[arg(long, default_value_t = 3)]
         repeats: usize,
+        /// Linearize by one-sided differences (`ddp.dynamics = "forward_differences"`)
+        /// instead of central ones.
+        #[arg(long)]
+        forward_differences: bool,
     },
 }
 
@@ -168,7 +172,11 @@ fn main() -> ExitCode {
             solver_iterations,
             flush_denormals,
         ),
-        What::Ddp { terrain, repeats } => bench::ddp::ddp(&terrain, repeats),
+        What::Ddp {
+            terrain,
+            repeats,
+            forward_differences,
+        } => bench::ddp::ddp(&terrain, repeats, forward_differences),
         What::Gps {
             arch,
             activation,

@@ -57,8 +57,8 @@ struct Args {
     /// Noisy trials that score each line-search candidate.
     #[arg(long, default_value_t = DdpSettings::default().robust_trials)]
     robust_trials: usize,
-    /// How to linearize the dynamics: finite differences through the simulator, or
-    /// least squares on noisy rollouts.
+    /// How to linearize the dynamics: central finite differences through the simulator,
+    /// one-sided ones (`forward`), or least squares on noisy rollouts.
     #[arg(long, value_enum, default_value = "fd")]
     dynamics: Dynamics,
     /// Noisy rollouts per least-squares fit.
@@ -103,6 +103,7 @@ enum Base {
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
 enum Dynamics {
     Fd,
+    Forward,
     Ls,
 }
 
@@ -140,6 +141,7 @@ fn run(args: Args) -> Result<()> {
     };
     settings.dynamics = match args.dynamics {
         Dynamics::Fd => DynamicsModel::FiniteDifferences,
+        Dynamics::Forward => DynamicsModel::ForwardDifferences,
         Dynamics::Ls => {
             ensure!(args.ls_rollouts >= 2, "--ls-rollouts must be at least 2");
             DynamicsModel::LeastSquares {

@@ -260,6 +260,23 @@ pub fn central_differences(
     Ok(Matrix::from_columns(&columns))
 }
 
+/// One-sided finite differences of `f` at `x`, given `f(x)`: column j is
+/// `(f(x + ε e_j) − f(x)) / ε`.
+pub fn forward_differences(
+    mut f: impl FnMut(&Vector) -> Result<Vector>,
+    x: &Vector,
+    fx: &Vector,
+    eps: f64,
+) -> Result<Matrix> {
+    let mut columns = Vec::with_capacity(x.len());
+    for j in 0..x.len() {
+        let mut xp = x.clone();
+        xp[j] += eps;
+        columns.push((f(&xp)? - fx) / eps);
+    }
+    Ok(Matrix::from_columns(&columns))
+}
+
 /// The backward pass. Fails if some `Q_uu − μI` is not negative definite or a
 /// number is not finite.
 pub fn backward_pass(lin: &[Linearization], quad: &[QuadraticReward], mu: f64) -> Result<Gains> {

@@ -267,6 +267,24 @@ fn finite_difference_jacobians_match_the_analytic_ones() {
 }
 
 #[test]
+fn forward_differences_are_exact_on_a_linear_map_and_first_order_on_a_quadratic() {
+    // f(x) = A x + b: exact at any step; g(x) = (x₀², x₀ x₁): error ε/2 · ∂²g per column.
+    let a = Matrix::from_row_slice(2, 2, &[1.5, -2.0, 0.25, 3.0]);
+    let b = Vector::from_vec(vec![0.3, -0.7]);
+    let x = Vector::from_vec(vec![0.7, -1.3]);
+    let f = |x: &Vector| Ok(&a * x + &b);
+    let d = forward_differences(f, &x, &f(&x).unwrap(), 0.1).unwrap();
+    assert!((d - &a).amax() < 1e-12);
+    let g = |x: &Vector| Ok(Vector::from_vec(vec![x[0] * x[0], x[0] * x[1]]));
+    let eps = 1e-3;
+    let d = forward_differences(g, &x, &g(&x).unwrap(), eps).unwrap();
+    let exact = Matrix::from_row_slice(2, 2, &[2.0 * x[0], 0.0, x[1], x[0]]);
+    // ∂²(x₀²)/∂x₀² = 2, ∂²(x₀x₁)/∂x₀² = 0, and nothing along x₁ is curved.
+    let bias = Matrix::from_row_slice(2, 2, &[eps, 0.0, 0.0, 0.0]);
+    assert!((d - exact - bias).amax() < 1e-12);
+}
+
+#[test]
 fn the_pendulum_swings_up_with_a_monotonically_rising_return() {
     let p = Pendulum { horizon: 80 };
     let initial = zero_rollout(&p, 2, 1);

@@ -1,19 +1,24 @@
 //! The dynamics' linearization around a nominal trajectory: central finite differences
-//! through restored snapshots (the default), or least squares on noisy rollouts.
+//! through restored snapshots (the default) or one-sided ones, or least squares on
+//! noisy rollouts.
 
 use anyhow::{Context, Result};
 use rayon::prelude::*;
 
 use crate::biped::{ACTION_DIM, STATE_DIM};
-use crate::ddp::{Feedback, Linearization, Matrix, Rollout, Vector, central_differences};
+use crate::ddp::{
+    Feedback, Linearization, Matrix, Rollout, Vector, central_differences, forward_differences,
+};
 use crate::seeds::{self, Purpose};
 
 use super::problem::{BipedProblem, Steps, action_of, state_of};
 
 impl BipedProblem {
+    /// `forward`: one-sided differences from the nominal step, else central ones.
     pub(super) fn finite_differences(
         &self,
         rollout: &Rollout<Steps>,
+        forward: bool,
     ) -> Result<Vec<Linearization>> {
         (0..rollout.actions.len())
             .into_par_iter()
@@ -30,6 +35,12 @@ impl BipedProblem {
                         sim.step(&action_of(&u))?;
                         Ok(Vector::from_column_slice(&sim.state()))
                     };
+                    if forward {
+                        let nominal = step(x, u)?;
+                        let fx = forward_differences(|x| step(x, u), x, &nominal, self.eps_state)?;
+                        let fu = forward_differences(|u| step(x, u), u, &nominal, self.eps_action)?;
+                        return Ok(Linearization { fx, fu });
+                    }
                     let fx = central_differences(|x| step(x, u), x, self.eps_state)?;
                     let fu = central_differences(|u| step(x, u), u, self.eps_action)?;
                     Ok(Linearization { fx, fu })

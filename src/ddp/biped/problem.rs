@@ -41,6 +41,9 @@ pub struct Steps {
 pub enum DynamicsModel {
     /// Central differences through the simulator from each step's snapshot.
     FiniteDifferences,
+    /// One-sided differences from the same snapshots, `(f(x + ε e_j) − f(x)) / ε`: 25
+    /// simulator steps per time step instead of 48, first-order accurate.
+    ForwardDifferences,
     /// Time-varying linear dynamics fitted by ridge regression to noisy rollouts of
     /// the nominal law, pooling `window` steps on either side.
     LeastSquares { rollouts: usize, window: usize },
@@ -364,7 +367,8 @@ impl Problem for BipedProblem {
 
     fn linearize(&self, rollout: &Rollout<Steps>) -> Result<Vec<Linearization>> {
         match self.dynamics {
-            DynamicsModel::FiniteDifferences => self.finite_differences(rollout),
+            DynamicsModel::FiniteDifferences => self.finite_differences(rollout, false),
+            DynamicsModel::ForwardDifferences => self.finite_differences(rollout, true),
             DynamicsModel::LeastSquares { rollouts, window } => {
                 self.least_squares(rollout, rollouts, window)
             }
