@@ -249,15 +249,7 @@ pub fn central_differences(
     x: &Vector,
     eps: f64,
 ) -> Result<Matrix> {
-    let mut columns = Vec::with_capacity(x.len());
-    for j in 0..x.len() {
-        let mut xp = x.clone();
-        xp[j] += eps;
-        let mut xm = x.clone();
-        xm[j] -= eps;
-        columns.push((f(&xp)? - f(&xm)?) / (2.0 * eps));
-    }
-    Ok(Matrix::from_columns(&columns))
+    by_columns(x, eps, |xp, xm| Ok((f(xp)? - f(xm)?) / (2.0 * eps)))
 }
 
 /// One-sided finite differences of `f` at `x`, given `f(x)`: column j is
@@ -268,11 +260,21 @@ pub fn forward_differences(
     fx: &Vector,
     eps: f64,
 ) -> Result<Matrix> {
+    by_columns(x, eps, |xp, _| Ok((f(xp)? - fx) / eps))
+}
+
+/// The matrix whose column j is `column(x + ε e_j, x − ε e_j)`.
+fn by_columns(
+    x: &Vector,
+    eps: f64,
+    mut column: impl FnMut(&Vector, &Vector) -> Result<Vector>,
+) -> Result<Matrix> {
     let mut columns = Vec::with_capacity(x.len());
     for j in 0..x.len() {
-        let mut xp = x.clone();
+        let (mut xp, mut xm) = (x.clone(), x.clone());
         xp[j] += eps;
-        columns.push((f(&xp)? - fx) / eps);
+        xm[j] -= eps;
+        columns.push(column(&xp, &xm)?);
     }
     Ok(Matrix::from_columns(&columns))
 }
