@@ -1546,7 +1546,9 @@ fn the_own_success_rule_accepts_only_candidates_whose_own_samples_walk_no_less()
     // `gps.acceptance = "own-success"`: θ_k becomes θ* only if its estimate beats θ*'s
     // and its own samples walk at least as often as θ*'s own samples. θ*'s own samples
     // after an accepted iteration are exactly that candidate's: the next iteration's
-    // comparison starts from the same numbers.
+    // comparison starts from the same numbers. (The smoke policy's samples rarely walk,
+    // so here the rule mostly decides as the estimate does; the per-terrain means it
+    // compares are checked against hand-computed ones in `gps::tests`.)
     let dir = scratch("own-success");
     std::fs::create_dir_all(&dir).unwrap();
     let config = smoke_config(&dir, "");
@@ -1569,12 +1571,14 @@ fn the_own_success_rule_accepts_only_candidates_whose_own_samples_walk_no_less()
     };
     for it in history {
         let by_estimate = number(it, "estimated_return") > number(it, "best_estimated_return");
-        let by_own = number(it, "own_return") >= number(it, "best_own_return");
+        let by_own = number(it, "own_success") >= number(it, "best_own_success");
         assert_eq!(
             it["accepted"].as_bool().unwrap(),
             by_estimate && by_own,
             "{it}"
         );
+        // The candidate's own walking is the iteration's on-policy success (one terrain).
+        assert_eq!(number(it, "own_success"), number(it, "on_policy_success"));
     }
     assert_eq!(
         history[0]["accepted"], true,

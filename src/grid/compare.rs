@@ -53,12 +53,12 @@ pub struct Pair {
     pub units: String,
     pub train_terrains: usize,
     pub seed: u64,
-    pub baseline: [f64; 3],
-    pub variant: [f64; 3],
+    pub baseline: Rates,
+    pub variant: Rates,
     /// θ⁰'s success in the baseline's and the variant's cells (the same network when
     /// the method leaves the initialization alone), if both recorded it.
-    pub baseline_initial: Option<[f64; 3]>,
-    pub variant_initial: Option<[f64; 3]>,
+    pub baseline_initial: Option<Rates>,
+    pub variant_initial: Option<Rates>,
 }
 
 /// The paired differences (variant − baseline) over a set of pairs.
