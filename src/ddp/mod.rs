@@ -127,6 +127,21 @@ pub trait Problem: Sync {
             successes: 0,
         })
     }
+
+    /// The candidate's [`score`](Problem::score) if it improves on `to_beat`, else
+    /// `None`. A noisy problem may stop its trials once the candidate can no longer keep
+    /// `to_beat`'s successes: the decision is the full score's, and the score of a
+    /// rejected candidate is never used.
+    fn score_if_better(
+        &self,
+        policy: &Feedback,
+        rollout: &Rollout<Self::Aux>,
+        round: usize,
+        to_beat: &Score,
+    ) -> Result<Option<Score>> {
+        let score = self.score(policy, rollout, round)?;
+        Ok(score.improves_on(to_beat).then_some(score))
+    }
 }
 
 /// A line-search score: a candidate is better if it keeps at least as many
@@ -138,7 +153,15 @@ pub struct Score {
 }
 
 impl Score {
-    fn improves_on(&self, other: &Score) -> bool {
+    /// The mean return and the count of successes of noisy trials, in their order.
+    pub fn of_trials(trials: &[(f64, bool)]) -> Score {
+        Score {
+            value: trials.iter().map(|t| t.0).sum::<f64>() / trials.len() as f64,
+            successes: trials.iter().filter(|t| t.1).count(),
+        }
+    }
+
+    pub fn improves_on(&self, other: &Score) -> bool {
         self.successes >= other.successes && self.value.is_finite() && self.value > other.value
     }
 }
@@ -412,6 +435,10 @@ pub fn solve_from<P: Problem>(
     let zeros_k = vec![Vector::zeros(m); nominal.actions.len()];
     // The feedback of the law that produced the nominal.
     let mut current_gains = initial_gains;
+    // The expansions around the nominal when no step has moved it since: the final
+    // backward pass reuses them, as linearizing the same trajectory again gives the
+    // same numbers (on the biped, 48 simulator steps per time step).
+    let mut around_nominal: Option<(Vec<Linearization>, Vec<QuadraticReward>)> = None;
     for iteration in 0..config.iterations {
         let start = Instant::now();
         let mut score = problem.score(
@@ -482,12 +509,11 @@ pub fn solve_from<P: Problem>(
                 // rejected whatever its noisy trials would say, so they are not run.
                 if let Ok(candidate) = problem.rollout(&feedback)
                     && candidate.total_reward() > nominal.total_reward()
+                    && let Some(candidate_score) =
+                        problem.score_if_better(&feedback, &candidate, iteration, &score)?
                 {
-                    let candidate_score = problem.score(&feedback, &candidate, iteration)?;
-                    if candidate_score.improves_on(&score) {
-                        accepted = Some((candidate, alpha, candidate_score, gains.clone()));
-                        break;
-                    }
+                    accepted = Some((candidate, alpha, candidate_score, gains.clone()));
+                    break;
                 }
                 alpha *= 0.5;
             }
@@ -497,6 +523,7 @@ pub fn solve_from<P: Problem>(
             }
         }
         let Some((candidate, alpha, candidate_score, gains)) = accepted else {
+            around_nominal = Some((lin, quad));
             history.push(Iteration {
                 iteration,
                 expected_return: nominal.total_reward(),
@@ -547,8 +574,10 @@ pub fn solve_from<P: Problem>(
             // Gentler feedback was asked for, or no step was taken: a backward pass
             // around the final trajectory. Without a step, the law the line search
             // last scored is the initial one: keep its covariance, not its gains.
-            let lin = problem.linearize(&nominal)?;
-            let quad = problem.quadratize(&nominal);
+            let (lin, quad) = match around_nominal {
+                Some(expansions) => expansions,
+                None => (problem.linearize(&nominal)?, problem.quadratize(&nominal)),
+            };
             let mut mu_final = config.mu_init.max(config.distribution_mu);
             let mut g = regularized_backward_pass(&lin, &quad, &mut mu_final, config)?;
             if last.is_none() && config.distribution_mu == 0.0 {

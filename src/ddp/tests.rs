@@ -333,11 +333,13 @@ fn a_positive_definite_q_uu_raises_the_regularization_or_fails_cleanly() {
 }
 
 /// The linear-quadratic problem with its reward's gradient reversed, so that every
-/// step DDP proposes lowers the true return; its score counts the laws it scores.
+/// step DDP proposes lowers the true return; it counts the laws it scores and the
+/// trajectories it linearizes.
 struct Misled {
     inner: LinearQuadratic,
     reversed: bool,
     scored: std::sync::atomic::AtomicUsize,
+    linearized: std::sync::atomic::AtomicUsize,
 }
 
 impl Problem for Misled {
@@ -352,6 +354,8 @@ impl Problem for Misled {
     }
 
     fn linearize(&self, r: &Rollout<()>) -> Result<Vec<Linearization>> {
+        self.linearized
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         self.inner.linearize(r)
     }
 
@@ -385,6 +389,7 @@ fn the_line_search_scores_only_steps_that_raise_the_noiseless_return() {
             inner: LinearQuadratic::new(),
             reversed,
             scored: Default::default(),
+            linearized: Default::default(),
         };
         let config = DdpConfig {
             iterations: 1,
@@ -406,4 +411,42 @@ fn the_line_search_scores_only_steps_that_raise_the_noiseless_return() {
     assert_eq!(sol.history[0].alpha, 1.0);
     assert!(sol.rollout.total_reward() > start_return);
     assert_eq!(scored, 2);
+}
+
+#[test]
+fn without_an_accepted_step_the_distribution_reuses_the_last_linearization() {
+    // When no step moves the nominal, the final backward pass (the distribution's
+    // covariance) is around the trajectory the last iteration linearized; on the biped
+    // linearizing it again costs 48 simulator steps per time step for the same numbers.
+    let p = Misled {
+        inner: LinearQuadratic::new(),
+        reversed: true,
+        scored: Default::default(),
+        linearized: Default::default(),
+    };
+    let config = DdpConfig {
+        iterations: 3,
+        ..DdpConfig::default()
+    };
+    let start = zero_rollout(&p, 3, 2);
+    let sol = solve(&p, start.clone(), &config, |_| {}).unwrap();
+    assert_eq!(
+        sol.history.len(),
+        1,
+        "stops at the first rejected iteration"
+    );
+    assert_eq!(p.linearized.load(std::sync::atomic::Ordering::Relaxed), 1);
+    // The covariance is the backward pass around the start, computed here afresh.
+    let mut mu = config.mu_init;
+    let fresh = regularized_backward_pass(
+        &p.inner.linearize(&start).unwrap(),
+        &p.quadratize(&start),
+        &mut mu,
+        &config,
+    )
+    .unwrap();
+    assert_eq!(sol.gains.q_uu, fresh.q_uu);
+    // The law kept is the start's (open loop here), with no feedforward step.
+    assert!(sol.gains.gains.iter().all(|g| g.iter().all(|&v| v == 0.0)));
+    assert!(sol.gains.k.iter().all(|k| k.iter().all(|&v| v == 0.0)));
 }

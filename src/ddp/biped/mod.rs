@@ -233,4 +233,43 @@ mod tests {
             assert_eq!(torques.mean(t, &offsets.states[t]), nominal[t]);
         }
     }
+
+    #[test]
+    fn a_candidates_score_stops_early_only_where_the_full_score_rejects_it() {
+        use crate::ddp::{Feedback, Problem, Score};
+        // The demonstration's law under the default motor noise walks 31 of its 32
+        // scoring trials on train-00: a mix, so that stopping early is exercised.
+        let (problem, demo) = crate::bench::demonstration("train-00").unwrap();
+        let no_step = vec![Vector::zeros(ACTION_DIM); demo.actions.len()];
+        let open_loop = vec![Matrix::zeros(ACTION_DIM, STATE_DIM); demo.actions.len()];
+        let law = Feedback {
+            states: &demo.states,
+            actions: &demo.actions,
+            k: &no_step,
+            gains: &open_loop,
+            alpha: 0.0,
+        };
+        let full = problem.score(&law, &demo, 0).unwrap();
+        let n = problem.robust_trials;
+        assert!(0 < full.successes && full.successes < n, "{full:?}");
+        let early = |to_beat: Score| problem.score_if_better(&law, &demo, 0, &to_beat).unwrap();
+        let below = |successes| Score {
+            value: full.value - 1.0,
+            successes,
+        };
+        // Accepted: the full score itself, bit for bit.
+        assert_eq!(early(below(full.successes)), Some(full));
+        assert_eq!(early(below(0)), Some(full));
+        // One success short: rejected by its failures alone, as soon as they show.
+        assert_eq!(early(below(full.successes + 1)), None);
+        assert_eq!(early(below(n)), None);
+        // Enough successes but no higher value: rejected on the value.
+        assert_eq!(
+            early(Score {
+                value: full.value,
+                ..full
+            }),
+            None
+        );
+    }
 }

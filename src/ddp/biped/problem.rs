@@ -229,10 +229,35 @@ impl BipedProblem {
 
     /// Trials of a feedback law (on top of the base feedback) under the problem's motor
     /// noise, trial `k` seeded with [`seeds::indexed`]`(stream, k)`, in parallel.
+    /// The return and success of the scoring trials `indices` of round `round` (each
+    /// trial's noise is its index's, so any split of the trials gives the same ones).
+    fn scoring_trials(
+        &self,
+        policy: &Feedback,
+        indices: std::ops::Range<usize>,
+        round: usize,
+    ) -> Result<Vec<(f64, bool)>> {
+        let stream = seeds::stream(seeds::DDP_SEED, Purpose::DdpScoring, round as u64);
+        Ok(self
+            .noisy_rollouts_indexed(policy, indices, stream)?
+            .iter()
+            .map(|t| (self.total_reward(t), t.outcome.success))
+            .collect())
+    }
+
     pub fn noisy_rollouts(
         &self,
         policy: &Feedback,
         count: usize,
+        stream: u64,
+    ) -> Result<Vec<crate::rollout::Trajectory>> {
+        self.noisy_rollouts_indexed(policy, 0..count, stream)
+    }
+
+    fn noisy_rollouts_indexed(
+        &self,
+        policy: &Feedback,
+        indices: std::ops::Range<usize>,
         stream: u64,
     ) -> Result<Vec<crate::rollout::Trajectory>> {
         let sim = SimConfig {
@@ -244,7 +269,7 @@ impl BipedProblem {
             reward: self.reward,
             ..RolloutConfig::default()
         };
-        (0..count)
+        indices
             .into_par_iter()
             .map(|k| {
                 let mut controller = FeedbackController::new(policy, &self.base, false);
@@ -389,19 +414,40 @@ impl Problem for BipedProblem {
                 successes: 0,
             });
         }
-        let returns: Vec<(f64, bool)> = self
-            .noisy_rollouts(
-                policy,
-                self.robust_trials,
-                seeds::stream(seeds::DDP_SEED, Purpose::DdpScoring, round as u64),
-            )?
-            .iter()
-            .map(|t| (self.total_reward(t), t.outcome.success))
-            .collect();
-        Ok(crate::ddp::Score {
-            value: returns.iter().map(|r| r.0).sum::<f64>() / returns.len() as f64,
-            successes: returns.iter().filter(|r| r.1).count(),
-        })
+        let trials = self.scoring_trials(policy, 0..self.robust_trials, round)?;
+        Ok(crate::ddp::Score::of_trials(&trials))
+    }
+
+    /// The trials in batches of one per thread, stopping after the batch in which the
+    /// candidate's failures exceed what `to_beat`'s successes allow. The line search's
+    /// candidates mostly fall (on `train-01` they kept 0–20 of 32 against the nominal's
+    /// 32), so most are rejected within the first batch.
+    fn score_if_better(
+        &self,
+        policy: &Feedback,
+        rollout: &Rollout<Steps>,
+        round: usize,
+        to_beat: &crate::ddp::Score,
+    ) -> Result<Option<crate::ddp::Score>> {
+        if self.robust_trials == 0 {
+            let score = self.score(policy, rollout, round)?;
+            return Ok(score.improves_on(to_beat).then_some(score));
+        }
+        let allowed_failures = self.robust_trials.saturating_sub(to_beat.successes);
+        let batch = rayon::current_num_threads().max(1);
+        let mut trials = Vec::with_capacity(self.robust_trials);
+        let mut failures = 0;
+        while trials.len() < self.robust_trials {
+            let next = trials.len()..(trials.len() + batch).min(self.robust_trials);
+            let done = self.scoring_trials(policy, next, round)?;
+            failures += done.iter().filter(|t| !t.1).count();
+            trials.extend(done);
+            if failures > allowed_failures {
+                return Ok(None);
+            }
+        }
+        let score = crate::ddp::Score::of_trials(&trials);
+        Ok(score.improves_on(to_beat).then_some(score))
     }
 
     fn quadratize(&self, rollout: &Rollout<Steps>) -> Vec<QuadraticReward> {
