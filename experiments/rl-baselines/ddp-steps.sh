@@ -4,9 +4,9 @@
 # terrain's distribution (--no-cache) with the configs' settings (temperature 10⁻²; the
 # rest are ddp's defaults, which are the configs': `ddp --terrain train-00 --temperature 1e-2`
 # finds the training runs' cached distribution) and counts every control step it
-# simulates. Writes experiments/results/rl-baselines/ddp-steps.json. 149 100–709 100 steps
-# a terrain, 4.67 M in all: 20–35 s a terrain on two threads with nothing else running
-# (`bench sim` ≈ 125; experiments/bench/README.md).
+# simulates. Writes experiments/results/rl-baselines/ddp-steps.json. 115 500–151 900 steps
+# a terrain, 1.37 M in all: 14–22 s a terrain on two threads with nothing else running
+# (`bench sim` ≈ 77, a slow day; experiments/bench/README.md#scoring-stops-early).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 DDP=${DDP:-target/release/ddp}

@@ -251,11 +251,19 @@ def train(args):
         return wall + time.perf_counter() - start_wall, cpu + _cpu_seconds() - start_cpu
 
     def checkpoint(steps):
-        model.save(str(run.out / "model.zip"))
+        # Each file is written beside its name and renamed over it, so a kill at any
+        # instant leaves the last checkpoint whole (progress.json is renamed last).
+        tmp = run.out / ".model.tmp.zip"
+        model.save(str(tmp))
+        os.replace(tmp, run.out / "model.zip")
         if args.algo == "tqc":
-            model.save_replay_buffer(str(run.out / "replay_buffer.pkl"))
+            tmp = run.out / ".replay_buffer.tmp.pkl"
+            model.save_replay_buffer(str(tmp))
+            os.replace(tmp, run.out / "replay_buffer.pkl")
         if settings["normalize"]:
-            venv.save(str(run.out / "vecnormalize.pkl"))
+            tmp = run.out / ".vecnormalize.tmp.pkl"
+            venv.save(str(tmp))
+            os.replace(tmp, run.out / "vecnormalize.pkl")
         w, c = elapsed()
         run.write_json(
             "progress.json",
