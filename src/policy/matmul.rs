@@ -211,10 +211,10 @@ const WEIGHT_GRADIENT_MAX_SIDE: usize = 512;
 /// `[in, out]`: gemm packs both `[rows, 50]` operands for a 50 × 50 result, which costs
 /// about what the arithmetic does (`bench products`: 40–50 GFLOP/s, against 60–70 for the
 /// forward products). Here the rows stream through a block of 64 at a time (in L1),
-/// every 6-row strip of `dW` on the block with its 6 × 16 accumulators in registers,
-/// straight from the row-major `x` and `g`. Each element of `dW` is one chain of FMAs over the
-/// rows in order, from zero, however the work is split: the same bits on any number
-/// of threads.
+/// every 6-row strip of `dW` on the block with its 6 × 48 (AVX-512) or 6 × 16 (AVX2)
+/// accumulators in registers, straight from the row-major `x` and `g`. Each element of
+/// `dW` is one chain of FMAs over the rows in order, from zero, however the work is
+/// split: the same bits on any number of threads.
 mod weight_gradient {
     /// Rows per block: a block of `x` and `g` (64 × 50 floats each) stays in L1.
     const BLOCK: usize = 64;
@@ -292,24 +292,37 @@ mod weight_gradient {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,fma")]
     fn avx512(x: &[f32], g: &[f32], k: usize, m: usize, n: usize, first: usize, part: &mut [f32]) {
-        strips(x, g, k, m, n, first, part)
+        // 48 columns: 18 of the 32 zmm registers accumulate, where 16 columns would
+        // leave the FMAs waiting on 6 chains (1.25× faster on an Ice Lake Xeon).
+        strips::<48>(x, g, k, m, n, first, part)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn avx2(x: &[f32], g: &[f32], k: usize, m: usize, n: usize, first: usize, part: &mut [f32]) {
-        strips(x, g, k, m, n, first, part)
+        // 16 columns: 12 of the 16 ymm registers accumulate.
+        strips::<16>(x, g, k, m, n, first, part)
     }
 
     /// The strips of `part` (`[I, n_pad]` each), the first being strip `first` of `dW`:
-    /// block by block of rows, every strip on the block while it is in L1.
+    /// block by block of rows, every strip on the block while it is in L1, in tiles of
+    /// `WIDE` columns, then 16, then 8 (the tiles' widths change no bits: each element is
+    /// its own chain).
     ///
     /// A strip past `x`'s last column (or a tile past `g`'s) reads on into the next row:
     /// those lanes feed only `dW`'s padding, which is dropped. Only where such a read
     /// would run past the operand's end (the last rows) are the columns copied into a
     /// zero-padded block.
     #[inline(always)]
-    fn strips(x: &[f32], g: &[f32], k: usize, m: usize, n: usize, first: usize, part: &mut [f32]) {
+    fn strips<const WIDE: usize>(
+        x: &[f32],
+        g: &[f32],
+        k: usize,
+        m: usize,
+        n: usize,
+        first: usize,
+        part: &mut [f32],
+    ) {
         let n_pad = n.div_ceil(8) * 8;
         let n_full = n / 8 * 8;
         let mut x_pad = [0f32; BLOCK * I];
@@ -340,6 +353,10 @@ mod weight_gradient {
                     (&x_pad[..], I)
                 };
                 let mut j0 = 0;
+                while j0 + WIDE <= n_full {
+                    tile::<WIDE>(xs, x_stride, &g[r0 * n + j0..], n, rows, strip, n_pad, j0);
+                    j0 += WIDE;
+                }
                 while j0 + 16 <= n_full {
                     tile::<16>(xs, x_stride, &g[r0 * n + j0..], n, rows, strip, n_pad, j0);
                     j0 += 16;
@@ -520,6 +537,8 @@ mod tests {
             (256, 1, 1),
             (300, 100, 6),
             (400, 6, 100),
+            (300, 40, 70),
+            (300, 20, 130),
             (3100, 50, 50),
         ] {
             let (dw, x, g) = weight_gradient_by_backward(k, m, n);
