@@ -236,11 +236,12 @@ pub fn markdown(comparisons: &[MethodComparison]) -> String {
     s
 }
 
-const SIZE: (u32, u32) = (1200, 900);
+const SIZE: (u32, u32) = (1800, 900);
 
 /// One row per network (and terrain count), the baseline and each method side by side
-/// with their mean success over the paired seeds and its 95% interval, for training
-/// and test success: `.png` or `.svg` by the file name.
+/// with their mean success over the paired seeds and its 95% interval, for training,
+/// validation (where a method is chosen) and test success: `.png` or `.svg` by the
+/// file name.
 pub fn chart(path: &Path, pairs: &[Pair]) -> Result<()> {
     ensure!(!pairs.is_empty(), "no paired cells to chart");
     crate::render::register_fonts();
@@ -292,11 +293,12 @@ where
     let series: Vec<String> = std::iter::once("baseline".to_string())
         .chain(methods.iter().cloned())
         .collect();
-    let panels = root.split_evenly((1, 2));
-    for (panel, (k, title)) in panels
-        .iter()
-        .zip([(0, "training success"), (2, "test success")])
-    {
+    let panels = root.split_evenly((1, 3));
+    for (panel, (k, title)) in panels.iter().zip([
+        (0, "training success"),
+        (1, "validation success"),
+        (2, "test success"),
+    ]) {
         let mut chart = ChartBuilder::on(panel)
             .caption(title, ("sans-serif", 20))
             .margin(10)
