@@ -43,6 +43,7 @@ use serde::{Deserialize, Serialize};
 use crate::gps::TrainConfig;
 
 pub mod compare;
+pub mod diagnosis;
 pub mod report;
 
 #[derive(Deserialize)]

@@ -191,7 +191,9 @@ pub fn markdown(groups: &[Group]) -> String {
 
 /// Writes `results.json`, `table.md`, `chart.png`, `chart.svg` and each finished cell's
 /// record (`cells/<id>/`: its `result.json`, the `config.toml` it ran with, its best
-/// checkpoint `best.bpk` with its `policy.json`) to `out`. Returns the number of
+/// checkpoint `best.bpk` with its `policy.json`, its `metrics.jsonl`) to `out`, and,
+/// for the cells with a `metrics.jsonl`, the importance weights' diagnosis
+/// (`diagnosis.md`, `diagnosis` in `results.json`). Returns the number of
 /// finished cells and of all cells.
 pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
     grid.refuse_stale()?;
@@ -258,13 +260,10 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
             super::compare::chart(&out.join("comparison.svg"), pairs)?;
         }
     }
-    crate::io::write_atomic(
-        &out.join("results.json"),
-        serde_json::to_string_pretty(&json)?.as_bytes(),
-    )?;
     crate::io::write_atomic(&out.join("table.md"), markdown(&groups).as_bytes())?;
     chart(&out.join("chart.png"), &groups)?;
     chart(&out.join("chart.svg"), &groups)?;
+    let mut diagnoses = Vec::new();
     for (cell, result) in finished.iter().zip(&results) {
         let dir = out.join("cells").join(&cell.id);
         std::fs::create_dir_all(&dir)?;
@@ -284,14 +283,31 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
             serde_json::to_string_pretty(result)?.as_bytes(),
         )?;
         // Every iteration's numbers, the importance weights' shares among them (tens of
-        // KB; the event files and pictures stay out). A cell recorded before it has none.
-        let metrics = cell.log_dir().join("metrics.jsonl");
-        if grid.result_dir(cell) == grid.cell_dir(cell) && metrics.is_file() {
-            let bytes = std::fs::read(&metrics)
+        // KB; the event files and pictures stay out): from the cell's own run, else from
+        // the record. A cell recorded before they were kept has none.
+        let metrics = if grid.result_dir(cell) == grid.cell_dir(cell) {
+            cell.log_dir().join("metrics.jsonl")
+        } else {
+            grid.result_dir(cell).join("metrics.jsonl")
+        };
+        if metrics.is_file() {
+            let text = std::fs::read_to_string(&metrics)
                 .with_context(|| format!("cannot read {}", metrics.display()))?;
-            crate::io::write_atomic(&dir.join("metrics.jsonl"), &bytes)?;
+            crate::io::write_atomic(&dir.join("metrics.jsonl"), text.as_bytes())?;
+            diagnoses.push(super::diagnosis::CellDiagnosis::of(result, &text)?);
         }
     }
+    if !diagnoses.is_empty() {
+        json["diagnosis"] = serde_json::to_value(&diagnoses)?;
+        crate::io::write_atomic(
+            &out.join("diagnosis.md"),
+            super::diagnosis::markdown(&diagnoses).as_bytes(),
+        )?;
+    }
+    crate::io::write_atomic(
+        &out.join("results.json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+    )?;
     Ok((results.len(), grid.cells.len()))
 }
 
