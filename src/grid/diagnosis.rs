@@ -118,6 +118,9 @@ impl CellDiagnosis {
     }
 }
 
+/// Which cells a row of the summary takes.
+type Chooser = fn(&CellDiagnosis) -> bool;
+
 /// A fall in the fraction walking this large is beyond sampling noise: about twice the
 /// standard error of the difference of two fractions near 0.8 over 100 samples each
 /// (an iteration's on-policy samples on 10 terrains).
@@ -159,7 +162,7 @@ pub fn markdown(cells: &[CellDiagnosis]) -> String {
         s += "\n\\* The cell ran before its own samples' success was logged: judged by each iteration's fresh samples; θ\\*'s is its fresh samples' of the iteration that accepted it, θ⁰'s is unknown (an acceptance while θ\\* is θ⁰ is not judged), and θ\\*'s resampled batches are left out.\n";
     }
     s += "\nGPS's gain over θ⁰ (mean and 95% interval over the cells):\n\n| cells | count | θ\\* − θ⁰ train | val | test |\n|---|---|---|---|---|\n";
-    let groups: [(&str, fn(&CellDiagnosis) -> bool); 3] = [
+    let groups: [(&str, Chooser); 3] = [
         ("that accepted a candidate walking 0.10 or more less", |c| {
             c.largest_fall >= LARGE_FALL - 1e-9
         }),
