@@ -705,6 +705,18 @@ fn three_committed_cells_of_the_future_works_tuning_walk_exactly_their_recorded_
     three_recorded_cells_reproduce(&repo().join("experiments/results/future-work/tuning"));
 }
 
+/// The future work's grid on today's build, and its baseline (the paper grid's cells
+/// trained again on the same build).
+#[test]
+fn three_committed_cells_of_the_future_works_grid_walk_exactly_their_recorded_test_trials() {
+    three_recorded_cells_reproduce(&repo().join("experiments/results/future-work/grid"));
+}
+
+#[test]
+fn three_committed_cells_of_the_paper_rerun_walk_exactly_their_recorded_test_trials() {
+    three_recorded_cells_reproduce(&repo().join("experiments/results/paper-rerun"));
+}
+
 /// The future work's first cells, archived when the grid started again on today's build
 /// (their checkpoints still evaluate as recorded: evaluation does not run Φ's kernels).
 #[test]
