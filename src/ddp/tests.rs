@@ -342,6 +342,17 @@ struct Misled {
     linearized: std::sync::atomic::AtomicUsize,
 }
 
+impl Misled {
+    fn new(reversed: bool) -> Self {
+        Self {
+            inner: LinearQuadratic::new(),
+            reversed,
+            scored: Default::default(),
+            linearized: Default::default(),
+        }
+    }
+}
+
 impl Problem for Misled {
     type Aux = ();
 
@@ -385,12 +396,7 @@ fn the_line_search_scores_only_steps_that_raise_the_noiseless_return() {
     // The noisy score costs 32 rollouts on the biped; a candidate whose own return
     // falls is rejected whatever it says, so it must not be asked.
     let solve_counting = |reversed| {
-        let p = Misled {
-            inner: LinearQuadratic::new(),
-            reversed,
-            scored: Default::default(),
-            linearized: Default::default(),
-        };
+        let p = Misled::new(reversed);
         let config = DdpConfig {
             iterations: 1,
             ..DdpConfig::default()
@@ -418,12 +424,7 @@ fn without_an_accepted_step_the_distribution_reuses_the_last_linearization() {
     // When no step moves the nominal, the final backward pass (the distribution's
     // covariance) is around the trajectory the last iteration linearized; on the biped
     // linearizing it again costs 48 simulator steps per time step for the same numbers.
-    let p = Misled {
-        inner: LinearQuadratic::new(),
-        reversed: true,
-        scored: Default::default(),
-        linearized: Default::default(),
-    };
+    let p = Misled::new(true);
     let config = DdpConfig {
         iterations: 3,
         ..DdpConfig::default()

@@ -227,8 +227,6 @@ impl BipedProblem {
         Ok(self.torque_distribution(offsets, &solution.rollout.aux.torques))
     }
 
-    /// Trials of a feedback law (on top of the base feedback) under the problem's motor
-    /// noise, trial `k` seeded with [`seeds::indexed`]`(stream, k)`, in parallel.
     /// The return and success of the scoring trials `indices` of round `round` (each
     /// trial's noise is its index's, so any split of the trials gives the same ones).
     fn scoring_trials(
@@ -245,6 +243,8 @@ impl BipedProblem {
             .collect())
     }
 
+    /// Trials of a feedback law (on top of the base feedback) under the problem's motor
+    /// noise, trial `k` seeded with [`seeds::indexed`]`(stream, k)`, in parallel.
     pub fn noisy_rollouts(
         &self,
         policy: &Feedback,
@@ -254,6 +254,7 @@ impl BipedProblem {
         self.noisy_rollouts_indexed(policy, 0..count, stream)
     }
 
+    /// [`Self::noisy_rollouts`] for the trials `indices` alone.
     fn noisy_rollouts_indexed(
         &self,
         policy: &Feedback,
