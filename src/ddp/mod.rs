@@ -27,7 +27,10 @@
 //! noise, and prints a JSON summary (`demo_return`, `ddp_return`, `iterations`,
 //! `sample_success_rate`, `base`, …). Distributions are cached under `runs/cache/ddp/`
 //! ([`cache`]), keyed by the terrain, the gait, the simulator, reward and DDP settings and
-//! the algorithm's version; `--no-cache` recomputes.
+//! the algorithm's version; `--no-cache` recomputes. A training's guiding samples are
+//! cached beside them ([`sample_cache`], `runs/cache/ddp/guiding-samples/`, about 25 MB a
+//! terrain), keyed by the distribution and the seed, so the runs of a grid that share a
+//! seed draw them once.
 //!
 //! The solver is checked against a linear-quadratic problem solved as one dense linear
 //! system (actions and gains within 1e-8 after one iteration) and a pendulum swing-up
@@ -37,6 +40,7 @@
 pub mod biped;
 pub mod cache;
 mod gaussian;
+pub mod sample_cache;
 
 use std::time::Instant;
 

@@ -12,7 +12,8 @@ use super::run_state::{RunDir, RunState, SampledPolicy};
 use super::samples::{Guiding, SampleSet};
 use super::setup::{Progress, Setup, snapshot};
 use crate::ddp::biped::{
-    DdpSettings, PolicyPrior, adapt, cached_distribution_unless_busy, guiding_samples,
+    DdpSettings, PolicyPrior, adapt, cached_distribution_unless_busy, cached_guiding_samples,
+    guiding_samples,
 };
 use crate::ddp::{DdpConfig, LinearGaussian};
 use crate::policy::{InferencePolicy, Policy, PolicyController};
@@ -71,13 +72,14 @@ fn guiding_on(
     if !cached {
         progress.println(format!("DDP on {} computed and cached", terrain.name));
     }
-    let samples = guiding_samples(
+    let (samples, _) = cached_guiding_samples(
         &dist,
         terrain,
         &setup.sim,
         &setup.rollout,
         config.gps.guiding_samples,
         setup.stream(Purpose::GuidingSamples, 0),
+        &setup.cache_dir,
     )
     .with_context(|| format!("guiding samples on {}", terrain.name))?;
     progress.inc();

@@ -55,7 +55,8 @@ mod problem;
 pub use base::{Base, BaseFeedback, BaseLaw};
 pub use pipeline::{
     ALGORITHM_VERSION, DdpSettings, Optimized, adapt, cached_distribution,
-    cached_distribution_unless_busy, guiding_samples, mean_trajectory, optimize, policy_distance,
+    cached_distribution_unless_busy, cached_guiding_samples, guiding_samples, mean_trajectory,
+    optimize, policy_distance,
 };
 pub use prior::{ActionPrior, PolicyPrior};
 pub use problem::{BipedProblem, DynamicsModel, Steps};

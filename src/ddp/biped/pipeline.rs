@@ -303,6 +303,37 @@ pub fn guiding_samples(
         .collect()
 }
 
+/// [`guiding_samples`] through the samples' cache beside the distributions' in
+/// `ddp_cache`: keyed by the distribution itself and everything else the draw depends
+/// on, so a run with another network but the same seed reads back the very samples it
+/// would draw. Returns them and whether they came from the cache.
+#[allow(clippy::too_many_arguments)]
+pub fn cached_guiding_samples(
+    dist: &crate::ddp::LinearGaussian,
+    terrain: &Arc<Terrain>,
+    sim: &SimConfig,
+    rollout: &RolloutConfig,
+    count: usize,
+    stream: u64,
+    ddp_cache: &std::path::Path,
+) -> Result<(Vec<crate::rollout::Trajectory>, bool)> {
+    let key = (
+        ALGORITHM_VERSION,
+        dist,
+        &**terrain,
+        sim,
+        rollout,
+        count,
+        stream,
+    );
+    crate::ddp::sample_cache::get_or_draw(
+        &crate::ddp::sample_cache::dir(ddp_cache),
+        &terrain.name,
+        &key,
+        || guiding_samples(dist, terrain, sim, rollout, count, stream),
+    )
+}
+
 /// How far the distribution's expected trajectory is from what `policy` would do
 /// along it: the mean `|u_t − μ(x_t)|`, N·m per joint and step.
 pub fn policy_distance(
