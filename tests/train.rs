@@ -794,6 +794,63 @@ fn a_run_killed_during_its_initialization_resumes_to_the_uninterrupted_result() 
     );
 }
 
+/// The reference's second run read its guiding samples back from the cache its first
+/// run wrote, and ended as the first did. A damaged entry is never trusted: a run with
+/// it draws the samples again, ends the same, and leaves a whole entry behind.
+#[test]
+fn damaged_cached_guiding_samples_are_drawn_again_to_the_same_result() {
+    let reference = reference();
+    let base = scratch("damaged-samples");
+    let cache = base.join("cache");
+    // The reference's cache, but for files other runs are writing right now.
+    let mut entries = Vec::new();
+    for sub in ["", "guiding-samples"] {
+        std::fs::create_dir_all(cache.join(sub)).unwrap();
+        for entry in std::fs::read_dir(reference.cache.join(sub))
+            .unwrap()
+            .flatten()
+        {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let keep = name.ends_with(".json") || name.ends_with(".bin");
+            if entry.path().is_file() && keep && !name.starts_with('.') {
+                std::fs::copy(entry.path(), cache.join(sub).join(&name)).unwrap();
+                if name.ends_with(".bin") {
+                    entries.push(cache.join(sub).join(&name));
+                }
+            }
+        }
+    }
+    assert!(
+        !entries.is_empty(),
+        "the reference run cached its guiding samples"
+    );
+    let whole: Vec<Vec<u8>> = entries.iter().map(|e| std::fs::read(e).unwrap()).collect();
+    for (entry, bytes) in entries.iter().zip(&whole) {
+        let mut damaged = bytes.clone();
+        let at = damaged.len() / 3;
+        damaged[at] ^= 1;
+        std::fs::write(entry, damaged).unwrap();
+    }
+    let dir = base.join("run");
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = train(&strs(&config_and_cache(&smoke_config(&dir, ""), &cache)));
+    ok(&out);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("ignoring the cached guiding samples"),
+        "the damage was noticed"
+    );
+    assert_eq!(
+        outcome(&last_json(&out), &dir.join("models/smoke")),
+        reference.expected
+    );
+    let rewritten: Vec<Vec<u8>> = entries.iter().map(|e| std::fs::read(e).unwrap()).collect();
+    assert!(
+        whole.iter().any(|w| rewritten.contains(w)),
+        "the smoke run's entry is whole again"
+    );
+    std::fs::remove_dir_all(&base).ok();
+}
+
 #[test]
 fn theta_star_is_evaluated_once_per_checkpoint() {
     // A rejected iteration keeps θ*, whose evaluation the fixed seeds would repeat to
