@@ -1085,6 +1085,12 @@ fn a_full_disk_ends_the_run_with_a_clear_error_and_a_resume_finishes_it() {
     let state: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&state_path).unwrap()).unwrap();
     assert!(state["completed"].as_u64().is_some(), "{state}");
+    // … no half-written file is left to fill the disk further, …
+    let partial: Vec<_> = snapshot_files(&disk.0)
+        .into_keys()
+        .filter(|p| p.to_string_lossy().contains(".tmp-"))
+        .collect();
+    assert!(partial.is_empty(), "partial files left behind: {partial:?}");
     // … and once space is freed a resume ends as the uninterrupted run did.
     std::fs::remove_file(&filler).unwrap();
     let mut resume = strs(&args);
