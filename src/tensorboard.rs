@@ -6,7 +6,7 @@
 //! holding one `Event` protobuf: the first names the file version, the others carry a
 //! `Summary` with a scalar (`simple_value`) or a PNG image at a step. The few fields
 //! used are encoded here (field numbers from TensorFlow's `event.proto` and
-//! `summary.proto`); `tests/train.rs` decodes the files independently.
+//! `summary.proto`); `tests/train/events.rs` decodes the files independently.
 
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};

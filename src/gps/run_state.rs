@@ -48,7 +48,7 @@
 //! values (`gps.wr_initial (1.0 → 2.0)`), except `gps.iterations`, which may grow to
 //! extend a run; a refusal changes no file. A run that never committed its first state
 //! starts over under `--resume`; an existing run is never overwritten without it.
-//! `tests/train.rs` kills a smoke run with SIGKILL at 17 instants spread over the whole
+//! `tests/train/kills.rs` kills a smoke run with SIGKILL at 17 instants spread over the whole
 //! run — two inside DDP, the supervised fit, each file write before and after its
 //! rename (`init.bpk`, `policy.json`, `state.json`, `iter-002.bpk`, `best.bpk`,
 //! `result.json`), the evaluations, sampling, the optimization of Φ, a log append —
