@@ -197,7 +197,7 @@ pub fn compare(
 pub fn markdown(comparisons: &[MethodComparison]) -> String {
     // One row: the leading cells, then the pairs and the three differences.
     let row = |lead: String, d: &Difference| {
-        let fmt = |i: &Interval| format!("{:+.3} [{:+.3}, {:+.3}]", i.mean, i.low, i.high);
+        let fmt = |i: &Interval| i.show(d.pairs, 3, true);
         format!(
             "| {lead} | {} | {} | {} | {} |\n",
             d.pairs,
@@ -461,6 +461,9 @@ mod tests {
         assert!((hard.val.mean - 0.1).abs() < 1e-12);
         let table = markdown(&comparisons);
         assert!(table.contains("| dropout | 10 | all | 3 |"), "{table}");
+        // One pair has a difference but no interval.
+        let one = format!("| dropout | 10 | hard | 1 | {:+.3} |", hard.train.mean);
+        assert!(table.contains(&one), "{table}");
         // No cell recorded θ⁰: no gain over it.
         assert!(c.method_over_initial.is_none() && !table.contains("θ⁰, over"));
         // θ⁰ recorded in both cells of two pairs: the gains of each side over it.

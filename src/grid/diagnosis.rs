@@ -184,8 +184,11 @@ pub fn markdown(cells: &[CellDiagnosis]) -> String {
             continue;
         }
         let at = |k: usize| {
-            let i = Interval::of(&gains.iter().map(|g| g[k]).collect::<Vec<_>>(), false);
-            format!("{:+.3} [{:+.3}, {:+.3}]", i.mean, i.low, i.high)
+            Interval::of(&gains.iter().map(|g| g[k]).collect::<Vec<_>>(), false).show(
+                gains.len(),
+                3,
+                true,
+            )
         };
         let _ = writeln!(
             s,
@@ -306,13 +309,13 @@ mod tests {
         );
         assert!(
             md.contains(
-                "| whose candidates walked less by under 0.10 | 1 | +0.300 [+0.300, +0.300] |"
+                "| whose candidates walked less by under 0.10 | 1 | +0.300 | +0.300 | +0.300 |"
             ),
             "{md}"
         );
         assert!(
             md.contains(
-                "| that accepted no candidate walking less | 1 | +0.100 [+0.100, +0.100] |"
+                "| that accepted no candidate walking less | 1 | +0.100 | +0.100 | +0.100 |"
             ),
             "{md}"
         );

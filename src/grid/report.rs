@@ -46,6 +46,23 @@ impl Interval {
             Self { mean, low, high }
         }
     }
+
+    /// `mean [low, high]` to `decimals` places (with its sign where `signed`), or the
+    /// mean alone where it comes from one value, which gives no interval.
+    pub fn show(&self, values: usize, decimals: usize, signed: bool) -> String {
+        let f = |x: f64| {
+            if signed {
+                format!("{x:+.decimals$}")
+            } else {
+                format!("{x:.decimals$}")
+            }
+        };
+        if values > 1 {
+            format!("{} [{}, {}]", f(self.mean), f(self.low), f(self.high))
+        } else {
+            f(self.mean)
+        }
+    }
 }
 
 /// The 97.5% quantile of Student's t with `df` degrees of freedom (tabulated to 20;
@@ -144,13 +161,7 @@ pub fn groups(results: &[CellResult]) -> Vec<Group> {
 
 /// The markdown table, one row per group.
 pub fn markdown(groups: &[Group]) -> String {
-    let cell = |i: &Interval, n: usize| {
-        if n > 1 {
-            format!("{:.2} [{:.2}, {:.2}]", i.mean, i.low, i.high)
-        } else {
-            format!("{:.2}", i.mean)
-        }
-    };
+    let cell = |i: &Interval, n: usize| i.show(n, 2, false);
     // A column for the variant where a grid has labelled blocks.
     let labelled = groups.iter().any(|g| g.label.is_some());
     let mut s = String::from(if labelled {
@@ -513,6 +524,16 @@ mod tests {
             }
         );
         assert_eq!(Interval::of(&[0.9, 1.0], true).high, 1.0);
+        // One value has no interval to show, though two equal ones have a zero-width one.
+        assert_eq!(Interval::of(&[0.02], false).show(1, 3, true), "+0.020");
+        assert_eq!(
+            Interval::of(&[0.02, 0.02], false).show(2, 3, true),
+            "+0.020 [+0.020, +0.020]"
+        );
+        assert_eq!(
+            Interval::of(&[0.5, 0.6, 0.7], true).show(3, 2, false),
+            "0.60 [0.35, 0.85]"
+        );
     }
 
     fn result(config: &str, arch: &str, k: usize, seed: u64, test: f64) -> CellResult {
