@@ -73,6 +73,15 @@ pub(crate) fn kill_at(args: &[&str], n: usize) -> String {
     line
 }
 
+/// The outcome of `train ARGS --resume`, which must succeed.
+pub(crate) fn resumed_outcome(args: &[String], models: &Path) -> serde_json::Value {
+    let mut resume = args.to_vec();
+    resume.push("--resume".into());
+    let out = train(&strs(&resume));
+    ok(&out);
+    outcome(&last_json(&out), models)
+}
+
 /// The parts of a run that must not depend on how often it was interrupted: the final
 /// JSON without timings and paths, and the state's history, sampled policies and
 /// logged numbers without timings.
@@ -215,12 +224,8 @@ fn kill_at_each(name: &str, cold: bool, points: &[(usize, &str)]) {
             line.contains(label),
             "asked for '{label}', killed at {line}"
         );
-        let mut resume = args.clone();
-        resume.push("--resume".into());
-        let out = train(&strs(&resume));
-        ok(&out);
         assert_eq!(
-            outcome(&last_json(&out), &dir.join("models/smoke")),
+            resumed_outcome(&args, &dir.join("models/smoke")),
             reference.expected,
             "killed at {line}"
         );

@@ -59,12 +59,8 @@ fn adaptive_guiding_samples_join_the_mixture_and_a_killed_run_resumes_to_the_sam
     let killed = base.join("killed");
     let args = args_for(&killed);
     let line = kill_at(&strs(&args), adaptive[adaptive.len() / 2] + 1);
-    let mut resume = args.clone();
-    resume.push("--resume".into());
-    let out = train(&strs(&resume));
-    ok(&out);
     assert_eq!(
-        outcome(&last_json(&out), &killed.join("models/smoke")),
+        resumed_outcome(&args, &killed.join("models/smoke")),
         expected,
         "killed at {line}"
     );
@@ -154,12 +150,8 @@ fn a_run_with_a_curriculum_and_dropout_keeps_its_budget_and_a_killed_one_resumes
         let dir = base.join(format!("kill-{i}"));
         let args = future_work_args(&dir, &cache);
         let line = kill_at(&strs(&args), n);
-        let mut resume = args.clone();
-        resume.push("--resume".into());
-        let out = train(&strs(&resume));
-        ok(&out);
         assert_eq!(
-            outcome(&last_json(&out), &dir.join("models/smoke")),
+            resumed_outcome(&args, &dir.join("models/smoke")),
             expected,
             "killed at {line}"
         );
