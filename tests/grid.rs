@@ -279,6 +279,32 @@ fn a_fresh_clone_picks_up_the_grid_where_its_committed_record_stopped() {
     let text = String::from_utf8_lossy(&list.stdout);
     assert_eq!(text.matches("(recorded)").count(), 2, "{text}");
     assert_eq!(text.matches(" new").count(), 2, "{text}");
+    // What is left, at the finished cells' mean time: their own lines' seconds (each
+    // rounded to the second) give the mean to within one.
+    let seconds: Vec<f64> = text
+        .lines()
+        .filter(|l| l.contains("done: "))
+        .map(|l| {
+            let s = l.rsplit(", ").next().unwrap();
+            s.trim_end_matches(" s (recorded)").parse().unwrap()
+        })
+        .collect();
+    let listed_mean = seconds.iter().sum::<f64>() / seconds.len() as f64;
+    let summary = text
+        .lines()
+        .find(|l| l.starts_with("2 of 4 cells done; 2 to go, about "))
+        .unwrap_or_else(|| panic!("no summary in {text}"));
+    let mean = summary
+        .split_once("(2 × ")
+        .and_then(|(_, s)| s.strip_suffix(" s, the finished cells' mean)"))
+        .unwrap_or_else(|| panic!("summary: {summary}"));
+    let mean: f64 = mean.parse().unwrap();
+    assert!(
+        (mean - listed_mean).abs() <= 1.0,
+        "{summary} against {seconds:?}"
+    );
+    let hours = format!("about {:.1} hours of one worker", 2.0 * mean / 3600.0);
+    assert!(summary.contains(&hours), "{summary}");
     let run = output(grid(&[
         "run", SMOKE, "--root", fresh_s, "--record", record_s, "--jobs", "2",
     ]));

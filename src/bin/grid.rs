@@ -154,22 +154,26 @@ fn run(args: Args) -> Result<()> {
         }
         What::List { grid } => {
             let g = grid.load()?;
+            let mut finished_seconds = Vec::new();
             for (i, cell) in g.cells.iter().enumerate() {
                 let status = match g.status(cell)? {
                     Status::New => "new".to_string(),
                     Status::Started => "started".to_string(),
-                    Status::Done(r) => format!(
-                        "done: train {:.2}, val {:.2}, test {:.2}, {:.0} s{}",
-                        r.train_success,
-                        r.val_success,
-                        r.test_success,
-                        r.seconds,
-                        if g.result_dir(cell) == g.cell_dir(cell) {
-                            ""
-                        } else {
-                            " (recorded)"
-                        }
-                    ),
+                    Status::Done(r) => {
+                        finished_seconds.push(r.seconds);
+                        format!(
+                            "done: train {:.2}, val {:.2}, test {:.2}, {:.0} s{}",
+                            r.train_success,
+                            r.val_success,
+                            r.test_success,
+                            r.seconds,
+                            if g.result_dir(cell) == g.cell_dir(cell) {
+                                ""
+                            } else {
+                                " (recorded)"
+                            }
+                        )
+                    }
                     Status::Stale(keys) => {
                         format!("stale: ran with another {}", keys.join(", "))
                     }
@@ -177,6 +181,7 @@ fn run(args: Args) -> Result<()> {
                 };
                 gps_biped::say!("{i:>3}  {:<28} {status}", cell.id);
             }
+            gps_biped::say!("{}", remaining(g.cells.len(), &finished_seconds));
             Ok(())
         }
         What::Report { grid, out } => {
@@ -464,4 +469,19 @@ fn slurm(
         serde_json::json!({"grid": g.name, "cells": n, "scripts": out, "submit": out.join("submit.sh")})
     );
     Ok(())
+}
+
+/// How much of a grid is done, and what the rest would take one worker at the finished
+/// cells' mean training time (the cells differ, so it is a rough figure).
+fn remaining(total: usize, finished_seconds: &[f64]) -> String {
+    let done = finished_seconds.len();
+    let left = total - done;
+    if done == 0 {
+        return format!("0 of {total} cells done");
+    }
+    let mean = finished_seconds.iter().sum::<f64>() / done as f64;
+    format!(
+        "{done} of {total} cells done; {left} to go, about {:.1} hours of one worker ({left} × {mean:.0} s, the finished cells' mean)",
+        left as f64 * mean / 3600.0
+    )
 }
