@@ -6,7 +6,9 @@ by the paper's protocol (issue 29's baselines).
 
 A run is resumable: it checkpoints the model (and TQC's replay buffer, and PPO's
 observation normalization) every ``--checkpoint-every`` steps under ``--out``, and the
-same command continues it; ``--budget`` may grow between sittings. Every
+same command continues it; ``--budget`` may grow between sittings. SIGTERM or SIGINT (a
+scheduler's time limit, Ctrl-C) checkpoints at the next step and exits with 128 + the
+signal's number, so an ended sitting loses nothing. Every
 ``--eval-every`` steps the deterministic policy is scored on the validation terrains
 (``curve.jsonl``: environment steps, validation success, wall and CPU seconds); at the
 end, on the test terrains too (``result.json``). Settings are chosen on validation only.
@@ -21,6 +23,7 @@ import json
 import os
 import pathlib
 import resource
+import signal
 import sys
 import time
 
@@ -247,6 +250,11 @@ def train(args):
     start_wall, start_cpu = time.perf_counter(), _cpu_seconds()
     from stable_baselines3.common.callbacks import BaseCallback
 
+    # A signal only asks: the step in progress finishes, then the run checkpoints.
+    asked = []
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda signum, _frame: asked.append(signum))
+
     def elapsed():
         return wall + time.perf_counter() - start_wall, cpu + _cpu_seconds() - start_cpu
 
@@ -299,6 +307,9 @@ def train(args):
 
         def _on_step(self):
             steps = self.model.num_timesteps
+            if asked:
+                checkpoint(steps)
+                return False
             if steps >= self.next_eval:
                 validate(steps)
                 self.next_eval += args.eval_every
@@ -311,6 +322,10 @@ def train(args):
         model.learn(total_timesteps=args.budget - done, reset_num_timesteps=False,
                     callback=Sittings(), progress_bar=False)
         done = model.num_timesteps
+        if asked:
+            print(f"stopped by signal {asked[0]} at {done} steps, checkpointed: the same command "
+                  "resumes it", flush=True)
+            raise SystemExit(128 + asked[0])
         checkpoint(done)
         validate(done)
     test = score("test")
