@@ -552,12 +552,9 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
     ok(&output(grid(&["run", SMOKE, "--root", a_s, "--jobs", "2"])));
     let list = output(grid(&["list", SMOKE, "--root", a_s]));
     ok(&list);
-    assert_eq!(
-        String::from_utf8_lossy(&list.stdout)
-            .matches("done:")
-            .count(),
-        4
-    );
+    let text = String::from_utf8_lossy(&list.stdout);
+    assert_eq!(text.matches("done:").count(), 4);
+    assert!(text.ends_with("all 4 cells done\n"), "{text}");
     let report_a = dir.join("report-a");
     report(a_s, &report_a);
     // θ⁰'s success in the report is its checkpoint's: re-evaluated on the validation

@@ -479,6 +479,9 @@ fn remaining(total: usize, finished_seconds: &[f64]) -> String {
     if done == 0 {
         return format!("0 of {total} cells done");
     }
+    if left == 0 {
+        return format!("all {total} cells done");
+    }
     let mean = finished_seconds.iter().sum::<f64>() / done as f64;
     format!(
         "{done} of {total} cells done; {left} to go, about {:.1} hours of one worker ({left} × {mean:.0} s, the finished cells' mean)",
