@@ -219,20 +219,16 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         };
         assert_eq!(json["recipe"], recipe, "{name}");
     }
-    let eval = |model: &Path| {
-        Command::new(env!("CARGO_BIN_EXE_eval"))
-            .args([
-                "--model",
-                model.to_str().unwrap(),
-                "--trials",
-                "1",
-                "--steps",
-                "10",
-            ])
-            .output()
-            .unwrap()
-    };
-    fails_with(&eval(&dir.join("missing.bpk")), "cannot read");
+    let missing = dir.join("missing.bpk");
+    let out = eval(&[
+        "--model",
+        missing.to_str().unwrap(),
+        "--trials",
+        "1",
+        "--steps",
+        "10",
+    ]);
+    fails_with(&out, "cannot read");
     std::fs::remove_dir_all(&dir).ok();
 }
 

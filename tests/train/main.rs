@@ -47,6 +47,13 @@ fn train(args: &[&str]) -> Output {
         .unwrap()
 }
 
+fn eval(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_eval"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
 /// `train --config <config> --resume` with more arguments.
 fn resume(config: &Path, extra: &[&str]) -> Output {
     let mut args = vec!["--config", config.to_str().unwrap(), "--resume"];

@@ -171,51 +171,46 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
     // Evaluate the checkpoint.
     let model = json["checkpoint"].as_str().unwrap();
     let png = dir.join("eval.png");
-    let out = Command::new(env!("CARGO_BIN_EXE_eval"))
-        .args([
-            "--model",
-            model,
-            "--terrain",
-            "test-00",
-            "--trials",
-            "2",
-            "--steps",
-            "100",
-        ])
-        .args(["--render", png.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let out = eval(&[
+        "--model",
+        model,
+        "--terrain",
+        "test-00",
+        "--trials",
+        "2",
+        "--steps",
+        "100",
+        "--render",
+        png.to_str().unwrap(),
+    ]);
     ok(&out);
-    let eval = last_json(&out);
-    assert_eq!(eval["trials"], 2);
-    assert_eq!(eval["per_terrain"][0]["name"], "test-00");
-    assert!(eval["success_rate"].as_f64().is_some() && eval["mean_return"].as_f64().is_some());
+    let report = last_json(&out);
+    assert_eq!(report["trials"], 2);
+    assert_eq!(report["per_terrain"][0]["name"], "test-00");
+    assert!(report["success_rate"].as_f64().is_some() && report["mean_return"].as_f64().is_some());
     assert!(png.metadata().unwrap().len() > 1000);
     // `eval` reproduces the run's own final evaluation bit for bit: the same trials, seeds
     // and floating-point environment (serde_json writes and reads f64 exactly).
-    let out = Command::new(env!("CARGO_BIN_EXE_eval"))
-        .args([
-            "--model",
-            model,
-            "--terrain",
-            "test-00",
-            "--terrain",
-            "test-01",
-            "--trials",
-            "2",
-            "--steps",
-            "200",
-        ])
-        .output()
-        .unwrap();
+    let out = eval(&[
+        "--model",
+        model,
+        "--terrain",
+        "test-00",
+        "--terrain",
+        "test-01",
+        "--trials",
+        "2",
+        "--steps",
+        "200",
+    ]);
     ok(&out);
-    let eval = last_json(&out);
+    let report = last_json(&out);
     let record: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join("models/smoke/result.json")).unwrap(),
     )
     .unwrap();
     let recorded = &record["evaluations"]["test"];
-    assert_eq!(eval["per_terrain"], recorded["per_terrain"]);
+    assert_eq!(report["per_terrain"], recorded["per_terrain"]);
     for key in [
         "success_rate",
         "mean_return",
@@ -223,25 +218,22 @@ fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
         "mean_head_height",
     ] {
         assert_eq!(
-            eval[key].as_f64().map(f64::to_bits),
+            report[key].as_f64().map(f64::to_bits),
             recorded[key].as_f64().map(f64::to_bits),
             "{key}: eval {} vs train {}",
-            eval[key],
+            report[key],
             recorded[key]
         );
     }
     // `--set train` is the run's own training terrains, as policy.json records them.
-    let out = Command::new(env!("CARGO_BIN_EXE_eval"))
-        .args([
-            "--model", model, "--set", "train", "--trials", "1", "--steps", "50",
-        ])
-        .output()
-        .unwrap();
+    let out = eval(&[
+        "--model", model, "--set", "train", "--trials", "1", "--steps", "50",
+    ]);
     ok(&out);
-    let eval = last_json(&out);
-    assert_eq!(eval["terrains"], 1);
-    assert_eq!(eval["per_terrain"][0]["name"], "train-00");
-    assert_eq!(eval["trained_on"]["run"], "smoke");
+    let report = last_json(&out);
+    assert_eq!(report["terrains"], 1);
+    assert_eq!(report["per_terrain"][0]["name"], "train-00");
+    assert_eq!(report["trained_on"]["run"], "smoke");
     // The run's result, written atomically beside its checkpoints.
     let result: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join("models/smoke/result.json")).unwrap(),
