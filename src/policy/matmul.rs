@@ -340,7 +340,10 @@ mod weight_gradient {
                 }
                 (&g_pad[..], 8)
             };
+            let strips = part.len() / (I * n_pad);
             for (s, strip) in part.chunks_exact_mut(I * n_pad).enumerate() {
+                prefetch_share(x, (r0 + BLOCK) * m, BLOCK * m, s, strips);
+                prefetch_share(g, (r0 + BLOCK) * n, BLOCK * n, s, strips);
                 let i0 = (first + s) * I;
                 // This strip's columns of x, zero-padded past m where the rows end.
                 let (xs, x_stride) = if i0 + I <= m || (r0 + rows - 1) * m + i0 + I <= x.len() {
@@ -367,6 +370,31 @@ mod weight_gradient {
                 }
                 if j0 < n {
                     tile::<8>(xs, x_stride, g_tail.0, g_tail.1, rows, strip, n_pad, j0);
+                }
+            }
+        }
+    }
+
+    /// Share `s` of `shares` of `data[start..start + len]` (the next block's rows) brought
+    /// into the cache ahead of use, so that the first strip of the next block does not
+    /// wait on memory. A prefetch changes no value.
+    #[inline(always)]
+    fn prefetch_share(data: &[f32], start: usize, len: usize, s: usize, shares: usize) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            const LINE: usize = 16;
+            let end = (start + len).min(data.len());
+            if start >= end {
+                return;
+            }
+            let lines = (end - start).div_ceil(LINE);
+            let (a, b) = (lines * s / shares, lines * (s + 1) / shares);
+            for line in a..b {
+                // SAFETY: the address lies in `data` (start + line × LINE < end); a
+                // prefetch reads nothing architecturally.
+                unsafe {
+                    use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+                    _mm_prefetch::<_MM_HINT_T0>(data.as_ptr().add(start + line * LINE).cast());
                 }
             }
         }
