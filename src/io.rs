@@ -173,3 +173,18 @@ pub fn kill_point(label: &str) {
         }
     }
 }
+
+/// FNV-1a, 64 bits, eight bytes at a time (a guard against damaged files, not against
+/// tampering).
+pub fn checksum(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let words = bytes.chunks_exact(8);
+    let tail = words.remainder();
+    for w in words {
+        h = (h ^ u64::from_le_bytes(w.try_into().expect("8 bytes"))).wrapping_mul(0x0100_0000_01b3);
+    }
+    for &b in tail {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}

@@ -581,8 +581,31 @@ fn a_killed_grid_resumes_to_the_uninterrupted_result_and_reports() {
         "--task-index",
         "0",
     ])));
+    // The kill point: a few after the cell's first commit, as a run of the same cell
+    // numbers them (its DDP, guiding samples and θ⁰'s fit from the cache grid `a` filled).
+    let c = dir.join("c");
+    let listing = output(
+        grid(&[
+            "run",
+            SMOKE,
+            "--root",
+            c.to_str().unwrap(),
+            "--task-index",
+            "1",
+        ])
+        .env("GPS_BIPED_KILL_POINTS", "list"),
+    );
+    ok(&listing);
+    let committed: usize = String::from_utf8_lossy(&listing.stderr)
+        .lines()
+        .filter_map(|l| l.strip_prefix("kill-point "))
+        .find(|l| l.contains("write state.json: renamed"))
+        .and_then(|l| l.split_once(' '))
+        .map(|(n, _)| n.parse().unwrap())
+        .expect("the cell commits its initialization");
+    let kill_at = (committed + 5).to_string();
     let mut runner = grid(&["run", SMOKE, "--root", b_s, "--jobs", "1"])
-        .env("GPS_BIPED_KILL_AT", "140")
+        .env("GPS_BIPED_KILL_AT", &kill_at)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

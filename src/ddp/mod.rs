@@ -30,7 +30,9 @@
 //! the algorithm's version; `--no-cache` recomputes. A training's guiding samples are
 //! cached beside them ([`sample_cache`], `runs/cache/ddp/guiding-samples/`, about 25 MB a
 //! terrain), keyed by the distribution and the seed, so the runs of a grid that share a
-//! seed draw them once.
+//! seed draw them once; and so is the supervised fit of θ⁰ on them
+//! ([`crate::gps::init_cache`], `runs/cache/ddp/initializations/`, under 20 KB a fit), keyed
+//! by the fit's inputs and the build.
 //!
 //! The solver is checked against a linear-quadratic problem solved as one dense linear
 //! system (actions and gains within 1e-8 after one iteration) and a pendulum swing-up

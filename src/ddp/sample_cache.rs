@@ -94,7 +94,7 @@ fn encode(samples: &[Trajectory]) -> Result<Vec<u8>> {
         }
         out.extend(t.foot_contacts.iter().flatten().map(|&c| u8::from(c)));
     }
-    let hash = fnv(&out);
+    let hash = crate::io::checksum(&out);
     out.extend_from_slice(&hash.to_le_bytes());
     Ok(out)
 }
@@ -103,7 +103,7 @@ fn decode(bytes: &[u8]) -> Result<Vec<Trajectory>> {
     ensure!(bytes.len() >= 8, "the file is too short");
     let (body, hash) = bytes.split_at(bytes.len() - 8);
     ensure!(
-        fnv(body).to_le_bytes() == hash,
+        crate::io::checksum(body).to_le_bytes() == hash,
         "its checksum does not match (a partial or damaged file)"
     );
     let mut lines = body.splitn(3, |&b| b == b'\n');
@@ -155,21 +155,6 @@ fn rows<const N: usize>(flat: &[f64]) -> Vec<[f64; N]> {
     flat.chunks_exact(N)
         .map(|r| r.try_into().expect("N floats"))
         .collect()
-}
-
-/// FNV-1a, 64 bits, eight bytes at a time (a guard against damaged files, not against
-/// tampering).
-fn fnv(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let words = bytes.chunks_exact(8);
-    let tail = words.remainder();
-    for w in words {
-        h = (h ^ u64::from_le_bytes(w.try_into().expect("8 bytes"))).wrapping_mul(0x0100_0000_01b3);
-    }
-    for &b in tail {
-        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-    }
-    h
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! Step 3 of Algorithm 1: the supervised initialization θ* — maximum likelihood of the
 //! guiding samples' actions (the paper's) — optionally followed by DAgger rounds with
-//! SIMBICON as the expert (`[dagger]`, beyond the paper).
+//! SIMBICON as the expert (`[dagger]`, beyond the paper). The fit is cached
+//! ([`super::init_cache`]): runs that share its inputs, and the build, share θ⁰.
 
 use std::time::Instant;
 
@@ -25,17 +26,40 @@ pub struct Initialization {
     pub initial_loss: f64,
     pub final_loss: f64,
     pub evaluations: usize,
+    /// This run's seconds (a cached fit's are only its reading).
     pub seconds: f64,
+    /// Where the supervised fit came from the cache: the seconds it took when made.
+    pub cached_fit_seconds: Option<f64>,
 }
 
 /// θ* before the first GPS iteration: normalization fitted to the imitated samples,
-/// maximum likelihood, DAgger rounds if configured, then the GPS noise if fixed.
+/// maximum likelihood (or the same fit from the cache), DAgger rounds if configured,
+/// then the GPS noise if fixed.
 pub fn initialize(setup: &Setup, set: &SampleSet) -> Result<Initialization> {
     let t0 = Instant::now();
     let normalization =
         Normalization::fit(&imitated_samples(setup, set))?.ignoring(&setup.config.ignored_features);
-    let policy = Policy::new(setup.config.policy, normalization, &setup.device);
-    let (mut policy, mut report) = supervised_fit(setup, policy, set)?;
+    let mut policy = Policy::new(setup.config.policy, normalization, &setup.device);
+    let key = FitInputs::of(setup, &policy, set);
+    let fit = super::init_cache::get_or_fit(
+        &super::init_cache::dir(&setup.cache_dir),
+        &key,
+        policy.net.clone(),
+        |net| {
+            let t0 = Instant::now();
+            let (policy, report) = supervised_fit(
+                setup,
+                Policy {
+                    net,
+                    ..policy.clone()
+                },
+                set,
+            )?;
+            Ok((policy.net, report, t0.elapsed().as_secs_f64()))
+        },
+    )?;
+    policy.net = fit.net;
+    let mut report = fit.report;
     let initial_loss = report.initial_loss;
     if setup.config.recipe() == super::config::Recipe::Dagger {
         (policy, report) = dagger(setup, policy, set)?;
@@ -49,7 +73,66 @@ pub fn initialize(setup: &Setup, set: &SampleSet) -> Result<Initialization> {
         final_loss: report.final_loss,
         evaluations: report.evaluations,
         seconds: t0.elapsed().as_secs_f64(),
+        cached_fit_seconds: fit.cached,
     })
+}
+
+/// Everything the supervised fit reads, by value: what its cache is keyed by (with the
+/// build, which [`super::init_cache`] adds). The network's architecture and the fit's
+/// dropout, not the policy's whole config: dropout in Φ alone leaves the fit as it is.
+#[derive(serde::Serialize)]
+struct FitInputs<'a> {
+    backend: crate::backend::Backend,
+    architecture: crate::policy::Architecture,
+    hidden: usize,
+    activation: crate::policy::Activation,
+    dropout: Dropout,
+    /// The initial weights' bits (the seed's draw).
+    initial_weights: u64,
+    normalization: &'a Normalization,
+    optimizer: &'a OptimizerConfig,
+    minibatch_stream: u64,
+    dropout_stream: u64,
+    /// The imitated samples' features and actions, bit for bit, and the steps they are
+    /// padded to.
+    samples: u64,
+    steps: usize,
+}
+
+impl<'a> FitInputs<'a> {
+    fn of(setup: &'a Setup, policy: &'a Policy, set: &SampleSet) -> Self {
+        let weights: Vec<u8> = InferencePolicy::flat_parameters(&policy.net)
+            .iter()
+            .flat_map(|v| v.to_bits().to_le_bytes())
+            .collect();
+        let samples: Vec<u8> = imitated_samples(setup, set)
+            .iter()
+            .flat_map(|t| {
+                let features = bytemuck::cast_slice::<_, u8>(&t.features);
+                let actions = bytemuck::cast_slice::<_, u8>(&t.actions);
+                [
+                    (t.len() as u64).to_le_bytes(),
+                    crate::io::checksum(features).to_le_bytes(),
+                    crate::io::checksum(actions).to_le_bytes(),
+                ]
+            })
+            .flatten()
+            .collect();
+        Self {
+            backend: setup.config.device,
+            architecture: policy.config.architecture,
+            hidden: policy.config.hidden,
+            activation: policy.config.activation,
+            dropout: policy.config.fit_dropout(),
+            initial_weights: crate::io::checksum(&weights),
+            normalization: &policy.normalization,
+            optimizer: &setup.config.init_optimizer,
+            minibatch_stream: setup.stream(Purpose::Minibatches, 0),
+            dropout_stream: setup.stream(Purpose::Dropout, 0),
+            samples: crate::io::checksum(&samples),
+            steps: set.steps,
+        }
+    }
 }
 
 /// `log π(u | x)` in torque units for a batch, through any network (the closure form

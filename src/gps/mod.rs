@@ -1,6 +1,6 @@
 //! Guided policy search: the importance-sampled objective, the optimizers, the sample
 //! set with its mixture sampling density, and the training loop (Algorithm 1) in its
-//! parts: the run's setup, the samples, the initialization, one GPS iteration, the run
+//! parts: the run's setup, the samples, the initialization (and its cache), one GPS iteration, the run
 //! state on disk, and the logs; and the paper's proposed curriculum over terrains.
 
 pub mod objective;
@@ -16,6 +16,7 @@ pub mod config;
 pub mod curriculum;
 pub mod dagger;
 pub mod init;
+pub mod init_cache;
 pub mod iteration;
 pub mod logger;
 pub mod run_state;

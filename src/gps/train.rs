@@ -323,12 +323,17 @@ fn commit_initialization(
     policy.save_trained(&run.checkpoint("init"), Some(trained))?;
     let initial_estimate = estimate(&policy, set, setup)?;
     let eval = setup.evaluate(&policy)?;
+    let fit = match init.cached_fit_seconds {
+        None => format!("{} evaluations, {:.1} s", init.evaluations, init.seconds),
+        Some(fitted) => format!(
+            "{} evaluations, fitted in {fitted:.1} s by an earlier run, read from the cache in {:.1} s",
+            init.evaluations, init.seconds
+        ),
+    };
     crate::say!(
-        "supervised initialization: loss {:.3} → {:.3} ({} evaluations, {:.1} s); estimated return {:.1}; success train {:.2} val {:.2} test {:.2}",
+        "supervised initialization: loss {:.3} → {:.3} ({fit}); estimated return {:.1}; success train {:.2} val {:.2} test {:.2}",
         init.initial_loss,
         init.final_loss,
-        init.evaluations,
-        init.seconds,
         initial_estimate,
         eval.train.success_rate,
         eval.val.success_rate,

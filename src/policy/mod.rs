@@ -653,13 +653,17 @@ impl Policy {
 
     /// Writes only the network's weights (Burn's burnpack record), atomically.
     pub fn save_weights(&self, weights: &Path) -> Result<()> {
-        let bytes = self
-            .net
+        crate::io::write_atomic(weights, &Self::weights_bytes(&self.net)?)
+    }
+
+    /// A network's weights as Burn's burnpack record.
+    pub fn weights_bytes(net: &PolicyNet) -> Result<Vec<u8>> {
+        Ok(net
             .clone()
             .into_record()
             .into_bytes()
-            .map_err(|e| anyhow::anyhow!("cannot encode the policy weights: {e:?}"))?;
-        crate::io::write_atomic(weights, &bytes)
+            .map_err(|e| anyhow::anyhow!("cannot encode the policy weights: {e:?}"))?
+            .to_vec())
     }
 
     /// Loads a policy from its weights file and the `policy.json` beside it.
@@ -674,16 +678,20 @@ impl Policy {
     pub fn load_weights(net: PolicyNet, weights: &Path) -> Result<PolicyNet> {
         let bytes = std::fs::read(weights)
             .with_context(|| format!("cannot read the checkpoint {}", weights.display()))?;
+        Self::weights_from_bytes(net, bytes, &weights.display().to_string())
+    }
+
+    /// [`Policy::load_weights`] from the record's bytes, `what` naming them in errors.
+    pub fn weights_from_bytes(net: PolicyNet, bytes: Vec<u8>, what: &str) -> Result<PolicyNet> {
         let record = ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
-            .map_err(|e| anyhow::anyhow!("{} is not a Burn record: {e:?}", weights.display()))?;
-        let net = net.try_load_record(record).map_err(|e| {
-            anyhow::anyhow!("{} does not fit this network: {e:?}", weights.display())
-        })?;
+            .map_err(|e| anyhow::anyhow!("{what} is not a Burn record: {e:?}"))?;
+        let net = net
+            .try_load_record(record)
+            .map_err(|e| anyhow::anyhow!("{what} does not fit this network: {e:?}"))?;
         let values = inference::InferencePolicy::flat_parameters(&net);
         ensure!(
             values.iter().all(|v| v.is_finite()),
-            "{} holds non-finite weights",
-            weights.display()
+            "{what} holds non-finite weights"
         );
         Ok(net)
     }

@@ -140,8 +140,8 @@ pub(crate) fn config_and_cache(config: &Path, cache: &Path) -> Vec<String> {
 
 /// The uninterrupted smoke run the kill tests compare against, made once per test
 /// binary (the first test to ask makes it; the others wait): its kill points with DDP
-/// computed and with DDP from the cache, its outcome, and the DDP cache it filled, which
-/// every warm run of this binary reuses.
+/// computed and with DDP, the guiding samples and θ⁰'s fit from the cache, its outcome,
+/// and the cache it filled, which every warm run of this binary reuses.
 pub(crate) struct Reference {
     pub(crate) cache: PathBuf,
     cold_points: Vec<String>,
@@ -167,6 +167,14 @@ pub(crate) fn reference() -> &'static Reference {
         let args = config_and_cache(&smoke_config(&again, ""), &cache);
         let (warm_points, json) = kill_points(&strs(&args));
         assert_eq!(outcome(&json, &again.join("models/smoke")), expected);
+        // The second run read θ⁰ from the cache: it never stepped the supervised fit.
+        let fits = |points: &[String]| points.iter().filter(|p| p.contains("supervised")).count();
+        assert!(fits(&cold_points) > 0, "the first run fitted θ⁰");
+        assert_eq!(
+            fits(&warm_points),
+            0,
+            "the second run read θ⁰'s fit from the cache"
+        );
         Reference {
             cache,
             cold_points,
@@ -251,7 +259,6 @@ fn a_run_killed_during_its_initialization_resumes_to_the_uninterrupted_result() 
         "kill-init",
         false,
         &[
-            ("supervised", 0.5),
             ("write init.bpk: before the rename", 0.0),
             ("write policy.json: renamed", 0.0),
             ("evaluate on the validation terrains", 0.0),
@@ -262,6 +269,28 @@ fn a_run_killed_during_its_initialization_resumes_to_the_uninterrupted_result() 
     );
 }
 
+/// The distributions and guiding samples of the cache `from` (but for files other runs
+/// are writing right now), copied into `to`, without θ⁰'s fits: a run with it fits θ⁰,
+/// as a run that lists its kill points before any fit is cached does.
+pub(crate) fn copy_without_fits(from: &Path, to: &Path) {
+    for sub in ["", "guiding-samples"] {
+        std::fs::create_dir_all(to.join(sub)).unwrap();
+        for entry in std::fs::read_dir(from.join(sub)).unwrap().flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let keep = name.ends_with(".json") || name.ends_with(".bin");
+            if entry.path().is_file() && keep && !name.starts_with('.') {
+                std::fs::copy(entry.path(), to.join(sub).join(&name)).unwrap();
+            }
+        }
+    }
+}
+
+/// A warm run reads θ⁰'s fit from the cache, so a kill inside the fit needs a cold one.
+#[test]
+fn a_run_killed_in_its_supervised_fit_resumes_to_the_uninterrupted_result() {
+    kill_and_resume("kill-fit", true, &[("supervised", 0.5)]);
+}
+
 /// The reference's second run read its guiding samples back from the cache its first
 /// run wrote, and ended as the first did. A damaged entry is never trusted: a run with
 /// it draws the samples again, ends the same, and leaves a whole entry behind.
@@ -270,24 +299,11 @@ fn damaged_cached_guiding_samples_are_drawn_again_to_the_same_result() {
     let reference = reference();
     let base = scratch("damaged-samples");
     let cache = base.join("cache");
-    // The reference's cache, but for files other runs are writing right now.
-    let mut entries = Vec::new();
-    for sub in ["", "guiding-samples"] {
-        std::fs::create_dir_all(cache.join(sub)).unwrap();
-        for entry in std::fs::read_dir(reference.cache.join(sub))
-            .unwrap()
-            .flatten()
-        {
-            let name = entry.file_name().to_string_lossy().into_owned();
-            let keep = name.ends_with(".json") || name.ends_with(".bin");
-            if entry.path().is_file() && keep && !name.starts_with('.') {
-                std::fs::copy(entry.path(), cache.join(sub).join(&name)).unwrap();
-                if name.ends_with(".bin") {
-                    entries.push(cache.join(sub).join(&name));
-                }
-            }
-        }
-    }
+    copy_without_fits(&reference.cache, &cache);
+    let entries: Vec<PathBuf> = std::fs::read_dir(cache.join("guiding-samples"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     assert!(
         !entries.is_empty(),
         "the reference run cached its guiding samples"

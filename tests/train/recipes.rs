@@ -92,9 +92,15 @@ fn future_work_args(dir: &Path, cache: &Path) -> Vec<String> {
 fn a_run_with_a_curriculum_and_dropout_keeps_its_budget_and_a_killed_one_resumes_to_the_same_result()
  {
     let base = scratch("future-work");
-    let cache = reference().cache.clone();
+    // Each run on its own copy of the reference's cache, so that each fits θ⁰ and its
+    // kill points are numbered as the listing run's.
+    let cache_for = |run: &str| {
+        let cache = base.join(format!("cache-{run}"));
+        copy_without_fits(&reference().cache, &cache);
+        cache
+    };
     let whole = base.join("whole");
-    let (points, json) = kill_points(&strs(&future_work_args(&whole, &cache)));
+    let (points, json) = kill_points(&strs(&future_work_args(&whole, &cache_for("whole"))));
     let models = whole.join("models/smoke");
     let expected = outcome(&json, &models);
     // Stage 1 (iteration 1) trains on one terrain, stage 2 on both.
@@ -148,7 +154,7 @@ fn a_run_with_a_curriculum_and_dropout_keeps_its_budget_and_a_killed_one_resumes
     ];
     for (i, n) in instants.into_iter().enumerate() {
         let dir = base.join(format!("kill-{i}"));
-        let args = future_work_args(&dir, &cache);
+        let args = future_work_args(&dir, &cache_for(&format!("kill-{i}")));
         let line = kill_at(&strs(&args), n);
         assert_eq!(
             resumed_outcome(&args, &dir.join("models/smoke")),
