@@ -321,7 +321,7 @@ impl FusedRecurrence for Flex {
         bias: FloatTensor<Self>,
         h0: FloatTensor<Self>,
     ) -> FloatTensor<Self> {
-        by_dtype!(xw.dtype(), T => forward_loop::<T>(&xw, &u, &bias, &h0, FlexUnit::LogSigmoid))
+        by_dtype!(xw.dtype(), T => forward_loop::<T>(xw, &u, &bias, &h0, FlexUnit::LogSigmoid))
     }
 
     fn recurrence_relu(
@@ -330,7 +330,7 @@ impl FusedRecurrence for Flex {
         bias: FloatTensor<Self>,
         h0: FloatTensor<Self>,
     ) -> FloatTensor<Self> {
-        by_dtype!(xw.dtype(), T => forward_loop::<T>(&xw, &u, &bias, &h0, FlexUnit::Relu))
+        by_dtype!(xw.dtype(), T => forward_loop::<T>(xw, &u, &bias, &h0, FlexUnit::Relu))
     }
 }
 
@@ -341,7 +341,7 @@ impl RecurrenceGrads for Flex {
         u: FloatTensor<Self>,
         h0: FloatTensor<Self>,
     ) -> Grads<Self> {
-        by_dtype!(states.dtype(), T => backward_loop::<T>(&states, &grad, &u, &h0, FlexUnit::LogSigmoid))
+        by_dtype!(states.dtype(), T => backward_loop::<T>(&states, grad, &u, &h0, FlexUnit::LogSigmoid))
     }
 
     fn recurrence_relu_grads(
@@ -350,7 +350,7 @@ impl RecurrenceGrads for Flex {
         u: FloatTensor<Self>,
         h0: FloatTensor<Self>,
     ) -> Grads<Self> {
-        by_dtype!(states.dtype(), T => backward_loop::<T>(&states, &grad, &u, &h0, FlexUnit::Relu))
+        by_dtype!(states.dtype(), T => backward_loop::<T>(&states, grad, &u, &h0, FlexUnit::Relu))
     }
 }
 
@@ -434,7 +434,7 @@ fn gemm_into<T: Scalar>(
 
 /// `h_t = a(x_t W + b + h_{t-1} U)` for t = 1..T.
 fn forward_loop<T: Scalar>(
-    xw: &FlexTensor,
+    xw: FlexTensor,
     u: &FlexTensor,
     bias: &FlexTensor,
     h0: &FlexTensor,
@@ -443,23 +443,20 @@ fn forward_loop<T: Scalar>(
     let shape = xw.shape();
     assert_eq!(shape.num_dims(), 3, "the recurrence takes x W as [T, n, H]");
     let (t_len, n, h) = (shape[0], shape[1], shape[2]);
-    let (xw, u, b, h0) = (
-        values::<T>(xw),
-        values::<T>(u),
-        values::<T>(bias),
-        values::<T>(h0),
-    );
+    let (u, b, h0) = (values::<T>(u), values::<T>(bias), values::<T>(h0));
     assert!(
         u.len() == h * h && b.len() == h && h0.len() == h,
         "shapes of U, b, h_0"
     );
     let step = n * h;
-    let mut out: Vec<T> = Vec::with_capacity(t_len * step);
+    // The states in place of x W (in its own buffer when no one else holds it).
+    let mut states = super::units::owned_contiguous(xw);
+    let out: &mut [T] = states.storage_mut::<T>();
     let initial: Vec<T> = (0..n).flat_map(|_| h0.iter().copied()).collect();
     for t in 0..t_len {
-        // z = x_t W + b, then + h_{t-1} U, then the unit, all in the new rows.
-        out.extend_from_slice(&xw[t * step..(t + 1) * step]);
-        let (done, current) = out.split_at_mut(t * step);
+        // z = x_t W + b, then + h_{t-1} U, then the unit, all in step t's rows.
+        let (done, rest) = out.split_at_mut(t * step);
+        let current = &mut rest[..step];
         for row in current.chunks_exact_mut(h) {
             row.iter_mut().zip(b.iter()).for_each(|(v, b)| *v = *v + *b);
         }
@@ -474,23 +471,26 @@ fn forward_loop<T: Scalar>(
             FlexUnit::Relu => T::relu_in_place(current),
         }
     }
-    tensor(out, Shape::new([t_len, n, h]))
+    states
 }
 
 /// Backpropagation through time from the states `h_1..h_T` and their gradient.
 fn backward_loop<T: Scalar>(
     states: &FlexTensor,
-    grad: &FlexTensor,
+    grad: FlexTensor,
     u: &FlexTensor,
     h0: &FlexTensor,
     unit: FlexUnit,
 ) -> Grads<Flex> {
     let shape = states.shape();
+    assert_eq!(grad.shape(), shape, "states and gradient shapes differ");
     let (t_len, n, h) = (shape[0], shape[1], shape[2]);
     let (s, u, h0) = (values::<T>(states), values::<T>(u), values::<T>(h0));
     let step = n * h;
-    // dz_t in place of g_t, from the last step back.
-    let mut dz: Vec<T> = values::<T>(grad).into_owned();
+    // dz_t in place of g_t (in its own buffer when no one else holds it), from the last
+    // step back.
+    let mut dz_tensor = super::units::owned_contiguous(grad);
+    let dz: &mut [T] = dz_tensor.storage_mut::<T>();
     let mut carry = vec![T::zero(); step];
     for t in (0..t_len).rev() {
         let dz_t = &mut dz[t * step..(t + 1) * step];
@@ -513,7 +513,7 @@ fn backward_loop<T: Scalar>(
         }
         sums
     };
-    let db: Vec<T> = column_sums(&dz)
+    let db: Vec<T> = column_sums(dz)
         .into_iter()
         .map(<T as Scalar>::from_f64)
         .collect();
@@ -547,7 +547,7 @@ fn backward_loop<T: Scalar>(
         );
     }
     (
-        tensor(dz, Shape::new([t_len, n, h])),
+        dz_tensor,
         tensor(du, Shape::new([h, h])),
         tensor(db, Shape::new([h])),
         tensor(dh0, Shape::new([h])),

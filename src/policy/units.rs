@@ -229,7 +229,7 @@ pub(crate) fn relu_grad_f64(y: f64, g: f64) -> f64 {
 
 /// The tensor's elements in a contiguous buffer this tensor alone owns: itself when it
 /// already is one, else a copy.
-fn owned_contiguous(t: FlexTensor) -> FlexTensor {
+pub(super) fn owned_contiguous(t: FlexTensor) -> FlexTensor {
     let n = t.layout().num_elements();
     let whole = t.is_contiguous()
         && t.layout().start_offset() == 0
