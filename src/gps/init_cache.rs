@@ -46,9 +46,22 @@ pub fn get_or_fit(
     initial: PolicyNet,
     fit: impl FnOnce(PolicyNet) -> Result<(PolicyNet, OptimizeReport, f64)>,
 ) -> Result<Fit> {
+    let build = match build() {
+        Ok(build) => build,
+        Err(e) => {
+            // No build to key by: fit, and leave the cache alone.
+            eprintln!("warning: the supervised fit is not cached: {e:#}");
+            let (net, report, _) = fit(initial)?;
+            return Ok(Fit {
+                net,
+                report,
+                cached: None,
+            });
+        }
+    };
     let file = dir.join(format!(
         "{:016x}.bin",
-        crate::ddp::cache::key(&(FORMAT, build()?, key))?
+        crate::ddp::cache::key(&(FORMAT, build, key))?
     ));
     if file.exists() {
         match std::fs::read(&file)
@@ -75,13 +88,17 @@ pub fn get_or_fit(
 }
 
 /// A hash of the running executable: the build whose code makes the fits it keys.
+/// Read through `/proc/self/exe`, which is the running file even after a rebuild has
+/// replaced it on disk (its path then names the new build, or nothing).
 fn build() -> Result<u64> {
     static BUILD: OnceLock<u64> = OnceLock::new();
     if let Some(&b) = BUILD.get() {
         return Ok(b);
     }
-    let exe = std::env::current_exe().context("cannot find the running executable")?;
-    let bytes = std::fs::read(&exe).with_context(|| format!("cannot read {}", exe.display()))?;
+    let bytes = std::fs::read("/proc/self/exe").or_else(|_| {
+        let exe = std::env::current_exe().context("cannot find the running executable")?;
+        std::fs::read(&exe).with_context(|| format!("cannot read {}", exe.display()))
+    })?;
     Ok(*BUILD.get_or_init(|| crate::io::checksum(&bytes)))
 }
 

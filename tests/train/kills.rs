@@ -405,6 +405,73 @@ fn a_run_killed_at_every_instant_resumes_to_the_uninterrupted_result() {
     kill_at_each("kill-every", false, &every);
 }
 
+/// A rebuild that replaces the binary of a running training (cargo writing
+/// `target/release/train` anew, or `cp` then `mv`) leaves the run keyed by the build it
+/// runs: it reads θ⁰'s fit from the entry its own build wrote, and ends as before.
+#[test]
+fn a_training_whose_binary_is_replaced_still_reads_its_own_builds_fits() {
+    let reference = reference();
+    let base = scratch("replaced-binary");
+    let cache = base.join("cache");
+    copy_without_fits(&reference.cache, &cache);
+    let exe = base.join("train");
+    std::fs::copy(env!("CARGO_BIN_EXE_train"), &exe).unwrap();
+    let run = |name: &str| -> (Command, PathBuf) {
+        let dir = base.join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut command = Command::new(&exe);
+        command.args(config_and_cache(&smoke_config(&dir, ""), &cache));
+        (command, dir.join("models/smoke"))
+    };
+    // The copy's first run fits θ⁰ and caches it under the copy's build.
+    let (mut first, _) = run("first");
+    ok(&first.output().unwrap());
+    // The second pauses at its first kill point, before its initialization; the binary
+    // is replaced there, and it goes on.
+    let (mut second, models) = run("second");
+    let go = base.join("go");
+    let mut child = second
+        .env("GPS_BIPED_KILL_AT", "1")
+        .env("GPS_BIPED_PAUSE_UNTIL", &go)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let log = std::thread::spawn(move || {
+        use std::io::BufRead;
+        let mut log = String::new();
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if line.contains("paused until") {
+                tx.send(()).ok();
+            }
+            log.push_str(&line);
+            log.push('\n');
+        }
+        log
+    });
+    rx.recv_timeout(Duration::from_secs(600))
+        .expect("the run never paused");
+    let new = base.join("train.new");
+    std::fs::write(&new, b"another build").unwrap();
+    std::fs::rename(&new, &exe).unwrap();
+    std::fs::write(&go, "").unwrap();
+    let out = child.wait_with_output().unwrap();
+    let log = log.join().unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{log}");
+    assert!(
+        said.contains("read from the cache"),
+        "θ⁰ was fitted again: {said}{log}"
+    );
+    assert_eq!(outcome(&last_json(&out), &models), reference.expected);
+    std::fs::remove_dir_all(&base).ok();
+}
+
 #[test]
 fn a_second_process_on_a_running_run_is_refused_at_once_and_the_first_finishes_alone() {
     let reference = reference();
