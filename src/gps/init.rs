@@ -11,6 +11,7 @@ use burn::tensor::Tensor;
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{Rng, SeedableRng};
 
+use super::TrainConfig;
 use super::objective::{loss_and_gradient_by_chunks, masked_supervised_loss, supervised_loss};
 use super::optimizer::{OptimizeReport, OptimizerConfig, minimize_stochastic, minimize_with};
 use super::samples::SampleSet;
@@ -37,10 +38,10 @@ pub struct Initialization {
 /// then the GPS noise if fixed.
 pub fn initialize(setup: &Setup, set: &SampleSet) -> Result<Initialization> {
     let t0 = Instant::now();
-    let normalization =
-        Normalization::fit(&imitated_samples(setup, set))?.ignoring(&setup.config.ignored_features);
+    let normalization = Normalization::fit(&imitated_samples(&setup.config, set))?
+        .ignoring(&setup.config.ignored_features);
     let mut policy = Policy::new(setup.config.policy, normalization, &setup.device);
-    let key = FitInputs::of(setup, &policy, set);
+    let key = FitInputs::of(&setup.config, &policy, set);
     let fit = super::init_cache::get_or_fit(
         &super::init_cache::dir(&setup.cache_dir),
         &key,
@@ -81,7 +82,7 @@ pub fn initialize(setup: &Setup, set: &SampleSet) -> Result<Initialization> {
 /// build, which [`super::init_cache`] adds). The network's architecture and the fit's
 /// dropout, not the policy's whole config: dropout in Φ alone leaves the fit as it is.
 #[derive(serde::Serialize)]
-struct FitInputs<'a> {
+pub(super) struct FitInputs<'a> {
     backend: crate::backend::Backend,
     architecture: crate::policy::Architecture,
     hidden: usize,
@@ -100,12 +101,12 @@ struct FitInputs<'a> {
 }
 
 impl<'a> FitInputs<'a> {
-    fn of(setup: &'a Setup, policy: &'a Policy, set: &SampleSet) -> Self {
+    pub(super) fn of(config: &'a TrainConfig, policy: &'a Policy, set: &SampleSet) -> Self {
         let weights: Vec<u8> = InferencePolicy::flat_parameters(&policy.net)
             .iter()
             .flat_map(|v| v.to_bits().to_le_bytes())
             .collect();
-        let samples: Vec<u8> = imitated_samples(setup, set)
+        let samples: Vec<u8> = imitated_samples(config, set)
             .iter()
             .flat_map(|t| {
                 let features = bytemuck::cast_slice::<_, u8>(&t.features);
@@ -119,16 +120,16 @@ impl<'a> FitInputs<'a> {
             .flatten()
             .collect();
         Self {
-            backend: setup.config.device,
+            backend: config.device,
             architecture: policy.config.architecture,
             hidden: policy.config.hidden,
             activation: policy.config.activation,
             dropout: policy.config.fit_dropout(),
             initial_weights: crate::io::checksum(&weights),
             normalization: &policy.normalization,
-            optimizer: &setup.config.init_optimizer,
-            minibatch_stream: setup.stream(Purpose::Minibatches, 0),
-            dropout_stream: setup.stream(Purpose::Dropout, 0),
+            optimizer: &config.init_optimizer,
+            minibatch_stream: seeds::stream(config.seed, Purpose::Minibatches, 0),
+            dropout_stream: seeds::stream(config.seed, Purpose::Dropout, 0),
             samples: crate::io::checksum(&samples),
             steps: set.steps,
         }
@@ -150,13 +151,13 @@ pub fn log_prob(net: &PolicyNet, norm: &Normalization, batch: &TrajectoryBatch) 
 /// The samples the supervised initialization imitates, and its normalization is fitted
 /// to: the guiding samples of the active terrains (a curriculum's first stage, or all),
 /// those that walked only if the config says so.
-fn imitated_samples<'a>(setup: &Setup, set: &'a SampleSet) -> Vec<&'a Trajectory> {
+fn imitated_samples<'a>(config: &TrainConfig, set: &'a SampleSet) -> Vec<&'a Trajectory> {
     let all: Vec<&Trajectory> = set
         .active_terrains()
         .flat_map(|t| t.samples.iter())
         .collect();
     let walked: Vec<&Trajectory> = all.iter().copied().filter(|t| t.outcome.success).collect();
-    if setup.config.gps.init_successful_only && !walked.is_empty() {
+    if config.gps.init_successful_only && !walked.is_empty() {
         walked
     } else {
         all
@@ -169,7 +170,7 @@ fn supervised_fit(
     mut policy: Policy,
     set: &SampleSet,
 ) -> Result<(Policy, OptimizeReport)> {
-    let samples = imitated_samples(setup, set);
+    let samples = imitated_samples(&setup.config, set);
     let config = &setup.config.init_optimizer;
     let progress = Progress::new(config.iterations as u64, "supervised");
     let norm = policy.normalization.clone();
@@ -293,7 +294,7 @@ fn dagger(setup: &Setup, mut policy: Policy, set: &SampleSet) -> Result<(Policy,
             best = Some((walked, round - 1, policy.net.clone()));
         }
         corrections.extend(new);
-        let mut data = imitated_samples(setup, set);
+        let mut data = imitated_samples(&setup.config, set);
         data.extend(corrections.iter());
         let progress = Progress::new(settings.optimizer.iterations as u64, "dagger");
         let (norm, optimizer) = (&policy.normalization, &settings.optimizer);

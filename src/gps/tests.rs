@@ -961,3 +961,104 @@ fn own_means_are_plain_means_over_the_terrains_where_both_policies_drew() {
     set.activate(&["c".to_string()]).unwrap();
     assert_eq!(returns(&set), None);
 }
+
+/// θ⁰'s cache is keyed by what the fit reads and by nothing else: a change to the
+/// imitated samples (one bit of one action), the seed, the fit's settings, the units or
+/// the fit's dropout misses; dropout in Φ alone, the run's name and GPS's own settings
+/// hit.
+#[test]
+fn the_supervised_fits_cache_key_holds_what_the_fit_reads_and_nothing_else() {
+    use super::TrainConfig;
+    use super::init::FitInputs;
+    use crate::ddp::LinearGaussian;
+    use crate::policy::Dropout;
+    use crate::policy::tests::random_policy;
+    use crate::terrain::{Terrain, TerrainSpec};
+    use std::sync::Arc;
+
+    let device = Device::flex();
+    let steps = 5;
+    let source = || LinearGaussian {
+        state_dim: crate::biped::STATE_DIM,
+        action_dim: 6,
+        states: vec![vec![0.0; crate::biped::STATE_DIM]; steps],
+        actions: vec![vec![0.0; 6]; steps],
+        gains: vec![vec![0.0; 6 * crate::biped::STATE_DIM]; steps],
+        cov_chol: (0..steps)
+            .map(|_| {
+                let mut l = vec![0.0; 36];
+                for k in 0..6 {
+                    l[k * 7] = 1.0;
+                }
+                l
+            })
+            .collect(),
+        demonstrator: None,
+    };
+    let terrains: Vec<Arc<Terrain>> = ["a", "b"]
+        .iter()
+        .enumerate()
+        .map(|(i, n)| Arc::new(Terrain::generate(*n, i as u64 + 1, TerrainSpec::default())))
+        .collect();
+    let set_of = |flip: bool| {
+        let mut trajs = trajectories(4, steps);
+        if flip {
+            let u = &mut trajs[3].actions[2][1];
+            *u = f64::from_bits(u.to_bits() ^ 1);
+        }
+        let guiding = terrains
+            .iter()
+            .zip(trajs.chunks(2))
+            .map(|(t, s)| {
+                let mut s = s.to_vec();
+                s.iter_mut().for_each(|x| x.terrain = t.name.clone());
+                (t.clone(), source(), s)
+            })
+            .collect();
+        SampleSet::new(guiding, steps)
+    };
+    let (set, flipped) = (set_of(false), set_of(true));
+    let text = std::fs::read_to_string(TrainConfig::resolve("smoke").unwrap()).unwrap();
+    let base = TrainConfig::parse(&text, "smoke").unwrap();
+    let key = |config: &TrainConfig, set: &SampleSet| {
+        let policy = random_policy(config.policy, &device, 7);
+        crate::ddp::cache::key(&FitInputs::of(config, &policy, set)).unwrap()
+    };
+    let k0 = key(&base, &set);
+    assert_eq!(key(&base, &set), k0, "the same inputs, the same key");
+    let with = |edit: &dyn Fn(&mut TrainConfig)| {
+        let mut c = base.clone();
+        edit(&mut c);
+        key(&c, &set)
+    };
+    let dropout = Dropout::new(&[0.2, 0.2]).unwrap();
+    assert_ne!(key(&base, &flipped), k0, "one bit of one action");
+    assert_ne!(with(&|c| c.seed += 1), k0, "the seed");
+    assert_ne!(
+        with(&|c| c.init_optimizer.iterations += 1),
+        k0,
+        "the fit's settings"
+    );
+    assert_ne!(
+        with(&|c| c.policy.activation = Activation::Relu),
+        k0,
+        "the units"
+    );
+    assert_ne!(
+        with(&|c| c.policy.dropout = dropout),
+        k0,
+        "the fit's dropout"
+    );
+    assert_eq!(
+        with(&|c| {
+            c.policy.dropout = dropout;
+            c.policy.dropout_in_fit = false;
+        }),
+        k0,
+        "dropout in Φ alone"
+    );
+    assert_eq!(with(&|c| c.name = "another".into()), k0, "the run's name");
+    assert_eq!(with(&|c| c.gps.iterations += 5), k0, "GPS's iterations");
+    assert_eq!(with(&|c| c.optimizer.iterations += 5), k0, "Φ's optimizer");
+    assert_eq!(with(&|c| c.eval_trials += 1), k0, "the evaluation");
+}
