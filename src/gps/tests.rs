@@ -753,9 +753,34 @@ fn log_ratios_over_700_steps_match_an_f64_reference() {
     );
 }
 
+/// A DDP source over `steps` steps without gains: a Gaussian around `means` (zero torques
+/// when none) with spread `sigma` on each torque.
+fn diagonal_source(
+    steps: usize,
+    sigma: [f64; 6],
+    means: Option<&[Vec<f64>]>,
+) -> crate::ddp::LinearGaussian {
+    crate::ddp::LinearGaussian {
+        state_dim: crate::biped::STATE_DIM,
+        action_dim: 6,
+        states: vec![vec![0.0; crate::biped::STATE_DIM]; steps],
+        actions: means.map_or_else(|| vec![vec![0.0; 6]; steps], <[_]>::to_vec),
+        gains: vec![vec![0.0; 6 * crate::biped::STATE_DIM]; steps],
+        cov_chol: (0..steps)
+            .map(|_| {
+                let mut l = vec![0.0; 36];
+                for k in 0..6 {
+                    l[k * 7] = sigma[k];
+                }
+                l
+            })
+            .collect(),
+        demonstrator: None,
+    }
+}
+
 #[test]
 fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
-    use crate::ddp::LinearGaussian;
     use crate::policy::tests::random_policy;
     use crate::terrain::{Terrain, TerrainSpec};
     use std::sync::Arc;
@@ -768,23 +793,8 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
         t.terrain = "t".into();
     }
     // DDP's sources: Gaussians around fixed torques with known diagonal spreads.
-    let gaussian_source = |sigma: [f64; 6], means: &[Vec<f64>]| LinearGaussian {
-        state_dim: crate::biped::STATE_DIM,
-        action_dim: 6,
-        states: vec![vec![0.0; crate::biped::STATE_DIM]; steps],
-        actions: means.to_vec(),
-        gains: vec![vec![0.0; 6 * crate::biped::STATE_DIM]; steps],
-        cov_chol: (0..steps)
-            .map(|_| {
-                let mut l = vec![0.0; 36];
-                for k in 0..6 {
-                    l[k * 7] = sigma[k];
-                }
-                l
-            })
-            .collect(),
-        demonstrator: None,
-    };
+    let gaussian_source =
+        |sigma: [f64; 6], means: &[Vec<f64>]| diagonal_source(steps, sigma, Some(means));
     let sigma = [30.0, 25.0, 20.0, 35.0, 15.0, 40.0];
     let means: Vec<Vec<f64>> = (0..steps)
         .map(|t| (0..6).map(|k| 10.0 * noise(900 + 6 * t + k)).collect())
@@ -861,30 +871,13 @@ fn the_mixture_density_of_the_sample_set_equals_a_direct_computation() {
 
 #[test]
 fn own_means_are_plain_means_over_the_terrains_where_both_policies_drew() {
-    use crate::ddp::LinearGaussian;
     use crate::policy::tests::random_policy;
     use crate::terrain::{Terrain, TerrainSpec};
     use std::sync::Arc;
 
     let device = Device::flex();
     let steps = 4;
-    let source = || LinearGaussian {
-        state_dim: crate::biped::STATE_DIM,
-        action_dim: 6,
-        states: vec![vec![0.0; crate::biped::STATE_DIM]; steps],
-        actions: vec![vec![0.0; 6]; steps],
-        gains: vec![vec![0.0; 6 * crate::biped::STATE_DIM]; steps],
-        cov_chol: (0..steps)
-            .map(|_| {
-                let mut l = vec![0.0; 36];
-                for k in 0..6 {
-                    l[k * 7] = 50.0;
-                }
-                l
-            })
-            .collect(),
-        demonstrator: None,
-    };
+    let source = || diagonal_source(steps, [50.0; 6], None);
     // Sample j of terrain `name` returns `total` in all (every step earns total / steps),
     // and succeeds if the total is above −25.
     let sample = |name: &str, total: f64, j: usize| {
@@ -970,7 +963,6 @@ fn own_means_are_plain_means_over_the_terrains_where_both_policies_drew() {
 fn the_supervised_fits_cache_key_holds_what_the_fit_reads_and_nothing_else() {
     use super::TrainConfig;
     use super::init::FitInputs;
-    use crate::ddp::LinearGaussian;
     use crate::policy::Dropout;
     use crate::policy::tests::random_policy;
     use crate::terrain::{Terrain, TerrainSpec};
@@ -978,23 +970,7 @@ fn the_supervised_fits_cache_key_holds_what_the_fit_reads_and_nothing_else() {
 
     let device = Device::flex();
     let steps = 5;
-    let source = || LinearGaussian {
-        state_dim: crate::biped::STATE_DIM,
-        action_dim: 6,
-        states: vec![vec![0.0; crate::biped::STATE_DIM]; steps],
-        actions: vec![vec![0.0; 6]; steps],
-        gains: vec![vec![0.0; 6 * crate::biped::STATE_DIM]; steps],
-        cov_chol: (0..steps)
-            .map(|_| {
-                let mut l = vec![0.0; 36];
-                for k in 0..6 {
-                    l[k * 7] = 1.0;
-                }
-                l
-            })
-            .collect(),
-        demonstrator: None,
-    };
+    let source = || diagonal_source(steps, [1.0; 6], None);
     let terrains: Vec<Arc<Terrain>> = ["a", "b"]
         .iter()
         .enumerate()
