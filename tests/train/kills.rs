@@ -405,6 +405,42 @@ fn a_run_killed_at_every_instant_resumes_to_the_uninterrupted_result() {
     kill_at_each("kill-every", false, &every);
 }
 
+/// Spawns `command` to pause at its `n`-th kill point until `go` exists, and returns once
+/// it has paused: the child, and its standard error as a whole once it ends.
+fn paused_at(
+    command: &mut Command,
+    n: usize,
+    go: &Path,
+) -> (std::process::Child, std::thread::JoinHandle<String>) {
+    let mut child = command
+        .env("GPS_BIPED_KILL_AT", n.to_string())
+        .env("GPS_BIPED_PAUSE_UNTIL", go)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let log = std::thread::spawn(move || {
+        use std::io::BufRead;
+        let mut log = String::new();
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if line.contains("paused until") {
+                tx.send(()).ok();
+            }
+            log.push_str(&line);
+            log.push('\n');
+        }
+        log
+    });
+    rx.recv_timeout(Duration::from_secs(600))
+        .expect("the run never paused");
+    (child, log)
+}
+
 /// A rebuild that replaces the binary of a running training (cargo writing
 /// `target/release/train` anew, or `cp` then `mv`) leaves the run keyed by the build it
 /// runs: it reads θ⁰'s fit from the entry its own build wrote, and ends as before.
@@ -430,32 +466,7 @@ fn a_training_whose_binary_is_replaced_still_reads_its_own_builds_fits() {
     // is replaced there, and it goes on.
     let (mut second, models) = run("second");
     let go = base.join("go");
-    let mut child = second
-        .env("GPS_BIPED_KILL_AT", "1")
-        .env("GPS_BIPED_PAUSE_UNTIL", &go)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    let log = std::thread::spawn(move || {
-        use std::io::BufRead;
-        let mut log = String::new();
-        for line in std::io::BufReader::new(stderr)
-            .lines()
-            .map_while(Result::ok)
-        {
-            if line.contains("paused until") {
-                tx.send(()).ok();
-            }
-            log.push_str(&line);
-            log.push('\n');
-        }
-        log
-    });
-    rx.recv_timeout(Duration::from_secs(600))
-        .expect("the run never paused");
+    let (child, log) = paused_at(&mut second, 1, &go);
     let new = base.join("train.new");
     std::fs::write(&new, b"another build").unwrap();
     std::fs::rename(&new, &exe).unwrap();
@@ -480,29 +491,9 @@ fn a_second_process_on_a_running_run_is_refused_at_once_and_the_first_finishes_a
     // The first process pauses at a kill point inside its GPS iterations …
     let go = base.join("go");
     let n = nth_point(&reference.warm_points, "optimize Φ", 0.5);
-    let mut first = Command::new(env!("CARGO_BIN_EXE_train"))
-        .args(&args)
-        .env("GPS_BIPED_KILL_AT", n.to_string())
-        .env("GPS_BIPED_PAUSE_UNTIL", &go)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = first.stderr.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        use std::io::BufRead;
-        for line in std::io::BufReader::new(stderr)
-            .lines()
-            .map_while(Result::ok)
-        {
-            if line.contains("paused until") {
-                tx.send(()).ok();
-            }
-        }
-    });
-    rx.recv_timeout(Duration::from_secs(600))
-        .expect("the first process never paused");
+    let mut command = Command::new(env!("CARGO_BIN_EXE_train"));
+    command.args(&args);
+    let (first, _) = paused_at(&mut command, n, &go);
     let models = base.join("models");
     let before = snapshot_files(&models);
     // … a second one on the same run, fresh or resuming, is refused, naming the holder.
