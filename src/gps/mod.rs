@@ -1,7 +1,7 @@
 //! Guided policy search: the importance-sampled objective, the optimizers, the sample
 //! set with its mixture sampling density, and the training loop (Algorithm 1) in its
 //! parts: the run's setup, the samples, the initialization (and its cache), one GPS iteration, the run
-//! state on disk, and the logs; and the paper's proposed curriculum over terrains.
+//! state on disk, the logs and where the importance weights lie; and the paper's proposed curriculum over terrains.
 
 pub mod objective;
 pub mod optimizer;
@@ -24,6 +24,7 @@ pub mod samples;
 pub mod sampling;
 pub mod setup;
 pub mod train;
+pub mod weight_shares;
 
 pub use config::{Acceptance, GpsSettings, TerrainChoice, TrainConfig};
 pub use setup::TrainOptions;

@@ -115,7 +115,7 @@ pub struct IterationLog {
     /// The new policy's importance weights in full: on guiding, earlier and its own
     /// samples, over time, per terrain (none in state files from before it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub weight_shares: Option<super::iteration::WeightShares>,
+    pub weight_shares: Option<super::weight_shares::WeightShares>,
     /// With a curriculum, the terrains this iteration trained on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub curriculum_terrains: Option<usize>,

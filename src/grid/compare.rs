@@ -16,7 +16,7 @@ use plotters::prelude::*;
 use serde::Serialize;
 
 use super::CellResult;
-use super::report::Interval;
+use super::interval::Interval;
 
 /// The finished cells of a baseline grid's record (`<record>/cells/*/result.json`).
 pub fn baseline_cells(record: &Path) -> Result<Vec<CellResult>> {

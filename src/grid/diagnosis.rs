@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 use super::CellResult;
-use super::report::Interval;
+use super::interval::Interval;
 
 /// One cell's iterations, summarized.
 #[derive(Debug, Clone, Serialize, PartialEq)]

@@ -44,6 +44,7 @@ use crate::gps::TrainConfig;
 
 pub mod compare;
 pub mod diagnosis;
+pub mod interval;
 pub mod report;
 
 #[derive(Deserialize)]

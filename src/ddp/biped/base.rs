@@ -1,16 +1,12 @@
 //! The closed loop DDP's offsets act in: SIMBICON itself (the default) or its feedback
 //! linearized once along the demonstration, and the controllers that add the offsets.
 
-use anyhow::Result;
-use rayon::prelude::*;
-
-use crate::biped::{ACTION_DIM, Action, State};
-use crate::ddp::{Feedback, Matrix, Rollout, Vector, central_differences};
+use crate::biped::{Action, State};
+use crate::ddp::{Feedback, Matrix, Vector};
 use crate::rollout::{Controller, Observation};
 use crate::simbicon::Simbicon;
-use crate::task;
 
-use super::problem::{BipedProblem, Steps, action_of, state_of};
+use super::steps::action_of;
 
 /// What DDP's offsets are added to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -24,7 +20,8 @@ pub enum BaseLaw {
     Demonstrator,
 }
 
-/// The closed loop DDP's offsets act in, set by [`BipedProblem::demonstration`].
+/// The closed loop DDP's offsets act in, set by
+/// [`BipedProblem::demonstration`](super::BipedProblem::demonstration).
 #[derive(Debug, Clone)]
 pub enum Base {
     /// Offsets are torques.
@@ -121,59 +118,6 @@ impl Controller for FeedbackController<'_> {
                 u
             }
             _ => action_of(&v),
-        }
-    }
-}
-
-impl BipedProblem {
-    /// The torque of offset `v` at state `x` and step `t` of `rollout`: the base's
-    /// feedback (SIMBICON's machine as it was at that step) plus `v`.
-    pub(super) fn torque(
-        &self,
-        rollout: &Rollout<Steps>,
-        t: usize,
-        x: &Vector,
-        v: &Vector,
-    ) -> Vector {
-        match &self.base {
-            Base::None => v.clone(),
-            Base::Linearized(base) => base.torque(t, v, x),
-            Base::Demonstrator(_) => {
-                let s = state_of(x);
-                let contact = rollout.aux.contacts[t];
-                let features = task::features(&s, contact, &self.terrain);
-                let obs = Observation {
-                    step: t,
-                    time: t as f64 * self.sim.control_dt,
-                    state: &s,
-                    features: &features,
-                    foot_contact: contact,
-                };
-                v + Vector::from_column_slice(&rollout.aux.machines[t].torques(&obs))
-            }
-        }
-    }
-
-    /// `∂u/∂x` of the base at every step of `rollout` (none without a base): SIMBICON's
-    /// feedback by central differences with its machine frozen, or the linearization.
-    pub(super) fn base_gains(&self, rollout: &Rollout<Steps>) -> Option<Vec<Matrix>> {
-        match &self.base {
-            Base::None => None,
-            Base::Linearized(base) => Some(base.gains.clone()),
-            Base::Demonstrator(_) => {
-                let zero = Vector::zeros(ACTION_DIM);
-                (0..rollout.actions.len())
-                    .into_par_iter()
-                    .map(|t| {
-                        central_differences(
-                            |x| Ok(self.torque(rollout, t, x, &zero)),
-                            &rollout.states[t],
-                            1e-6,
-                        )
-                    })
-                    .collect::<Result<Vec<_>>>()
-                    .ok()
-            }
         }
     }
 }

@@ -11,7 +11,8 @@ use crate::ddp::{
 };
 use crate::seeds::{self, Purpose};
 
-use super::problem::{BipedProblem, Steps, action_of, state_of};
+use super::problem::BipedProblem;
+use super::steps::{Steps, action_of, state_of};
 
 impl BipedProblem {
     /// `forward`: one-sided differences from the nominal step, else central ones.

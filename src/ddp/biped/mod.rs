@@ -51,6 +51,7 @@ mod dynamics;
 mod pipeline;
 mod prior;
 mod problem;
+mod steps;
 
 pub use base::{Base, BaseFeedback, BaseLaw};
 pub use pipeline::{
@@ -59,7 +60,8 @@ pub use pipeline::{
     optimize, policy_distance,
 };
 pub use prior::{ActionPrior, PolicyPrior};
-pub use problem::{BipedProblem, DynamicsModel, Steps};
+pub use problem::{BipedProblem, DynamicsModel};
+pub use steps::Steps;
 
 #[cfg(test)]
 mod tests {

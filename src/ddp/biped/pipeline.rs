@@ -89,6 +89,21 @@ impl DdpSettings {
     }
 }
 
+impl BipedProblem {
+    /// Takes the finite-difference steps, scoring trials and dynamics model from
+    /// `settings`.
+    pub fn with_settings(self, settings: &DdpSettings) -> Self {
+        Self {
+            eps_state: settings.eps_state,
+            eps_action: settings.eps_action,
+            robust_trials: settings.robust_trials,
+            dynamics: settings.dynamics,
+            base_law: settings.base,
+            ..self
+        }
+    }
+}
+
 /// The result of DDP on one terrain.
 pub struct Optimized {
     pub dist: crate::ddp::LinearGaussian,

@@ -1,15 +1,12 @@
 //! The adaptive-guiding prior (GPS 2013): the reward term `λ log π(u_t | x_t)` that
-//! pulls DDP's trajectories toward a policy, and its quadratic expansion.
+//! pulls DDP's trajectories toward a policy (its quadratic expansion in the offsets is
+//! the problem's, `BipedProblem::add_prior_expansion`).
 
 use std::sync::Arc;
 
-use rayon::prelude::*;
-
 use crate::biped::{ACTION_DIM, Action};
-use crate::ddp::{Matrix, QuadraticReward, Rollout, Vector, central_differences};
-use crate::task::{self, Features};
-
-use super::problem::{BipedProblem, Steps, state_of};
+use crate::ddp::Vector;
+use crate::task::Features;
 
 /// A policy DDP can be rewarded for agreeing with, as adaptive guiding samples need
 /// (GPS 2013): the policy's mean torques, advancing a recurrent memory (empty for
@@ -61,56 +58,5 @@ impl PolicyPrior {
                 self.weight * (log_norm - 0.5 * quad)
             })
             .collect()
-    }
-}
-
-impl BipedProblem {
-    /// Adds `λ log π(u | x)`'s expansion in the offsets to `quad`: with
-    /// `e = S(x) + v − μ(x)`, `J = ∂e/∂x = K^s − ∂μ/∂x` and `P = λ Σ_π⁻¹`,
-    /// `r_v = −P e`, `r_x = −Jᵀ P e`, `r_vv = −P`, `r_xx ≈ −Jᵀ P J`, `r_vx = −P J`.
-    pub(super) fn add_prior_expansion(
-        &self,
-        prior: &PolicyPrior,
-        rollout: &Rollout<Steps>,
-        base_gains: Option<&[Matrix]>,
-        quad: &mut [QuadraticReward],
-    ) {
-        let (memories, means) = prior.along(&rollout.aux.features);
-        let std = prior.policy.torque_std();
-        let precision = Matrix::from_diagonal(&Vector::from_fn(ACTION_DIM, |k, _| {
-            prior.weight / (std[k] * std[k])
-        }));
-        let mean_gains: Vec<Matrix> = (0..quad.len())
-            .into_par_iter()
-            .map(|t| {
-                let contact = rollout.aux.contacts[t];
-                central_differences(
-                    |x| {
-                        let features = task::features(&state_of(x), contact, &self.terrain);
-                        let mut memory = memories[t].clone();
-                        Ok(Vector::from_column_slice(
-                            &prior.policy.mean(&features, &mut memory),
-                        ))
-                    },
-                    &rollout.states[t],
-                    1e-6,
-                )
-                .expect("the policy's mean never fails")
-            })
-            .collect();
-        for (t, q) in quad.iter_mut().enumerate() {
-            let e = &rollout.aux.torques[t] - Vector::from_column_slice(&means[t]);
-            let j = match base_gains {
-                Some(gains) => &gains[t] - &mean_gains[t],
-                None => -&mean_gains[t],
-            };
-            let pe = &precision * e;
-            let pj = &precision * &j;
-            q.ru -= &pe;
-            q.rx -= j.transpose() * &pe;
-            q.ruu -= &precision;
-            q.rxx -= j.transpose() * &pj;
-            q.rux -= pj;
-        }
     }
 }

@@ -1,39 +1,26 @@
 //! The biped on one terrain as a DDP [`Problem`]: rollouts through the shared rollout
-//! path, the noisy score of a line-search candidate, and the reward's quadratic model.
+//! path, the noisy score of a line-search candidate, the torque of an offset on its base
+//! (and the base's gains), and the reward's quadratic model with the prior's expansion.
 
 use std::sync::Arc;
 
 use anyhow::Result;
 use rayon::prelude::*;
 
-use crate::biped::{ACTION_DIM, Action, NQ, STATE_DIM, State};
+use crate::biped::{ACTION_DIM, NQ, STATE_DIM};
 use crate::ddp::{
     Feedback, Linearization, Matrix, Problem, QuadraticReward, Rollout, Vector, central_differences,
 };
 use crate::rollout::{Controller, Observation, RolloutConfig, rollout_observed};
 use crate::seeds::{self, Purpose};
 use crate::simbicon::Simbicon;
-use crate::simulator::{SimConfig, Simulator, Snapshot};
-use crate::task::{self, Features, RewardConfig};
+use crate::simulator::{SimConfig, Simulator};
+use crate::task::{self, RewardConfig};
 use crate::terrain::Terrain;
 
 use super::base::{Base, BaseFeedback, BaseLaw, FeedbackController, Recording};
-use super::pipeline::DdpSettings;
 use super::prior::PolicyPrior;
-
-/// What a biped rollout keeps beyond states and actions: the simulator's snapshot
-/// before every step (for finite differences), the torques actually commanded, the
-/// feet's contacts and, with the demonstrator as the base, its machine after each
-/// step's switch (what its feedback is differentiated with).
-#[derive(Clone)]
-pub struct Steps {
-    pub snapshots: Vec<Snapshot>,
-    pub torques: Vec<Vector>,
-    pub contacts: Vec<[bool; 2]>,
-    /// The observed features, what a policy prior sees.
-    pub features: Vec<Features>,
-    pub machines: Vec<Simbicon>,
-}
+use super::steps::{Steps, state_of};
 
 /// How the dynamics are linearized around a nominal trajectory.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -72,14 +59,6 @@ pub struct BipedProblem {
     pub prior: Option<PolicyPrior>,
 }
 
-pub(super) fn state_of(x: &Vector) -> State {
-    std::array::from_fn(|i| x[i])
-}
-
-pub(super) fn action_of(u: &Vector) -> Action {
-    std::array::from_fn(|i| u[i])
-}
-
 impl BipedProblem {
     pub fn new(
         terrain: Arc<Terrain>,
@@ -103,19 +82,6 @@ impl BipedProblem {
             dynamics: DynamicsModel::FiniteDifferences,
             motor_noise: sim.motor_noise,
             prior: None,
-        }
-    }
-
-    /// Takes the finite-difference steps, scoring trials and dynamics model from
-    /// `settings`.
-    pub fn with_settings(self, settings: &DdpSettings) -> Self {
-        Self {
-            eps_state: settings.eps_state,
-            eps_action: settings.eps_action,
-            robust_trials: settings.robust_trials,
-            dynamics: settings.dynamics,
-            base_law: settings.base,
-            ..self
         }
     }
 
@@ -523,5 +489,109 @@ impl BipedProblem {
                 .sum()
         });
         trajectory.total_reward() + prior
+    }
+}
+
+impl BipedProblem {
+    /// The torque of offset `v` at state `x` and step `t` of `rollout`: the base's
+    /// feedback (SIMBICON's machine as it was at that step) plus `v`.
+    pub(super) fn torque(
+        &self,
+        rollout: &Rollout<Steps>,
+        t: usize,
+        x: &Vector,
+        v: &Vector,
+    ) -> Vector {
+        match &self.base {
+            Base::None => v.clone(),
+            Base::Linearized(base) => base.torque(t, v, x),
+            Base::Demonstrator(_) => {
+                let s = state_of(x);
+                let contact = rollout.aux.contacts[t];
+                let features = task::features(&s, contact, &self.terrain);
+                let obs = Observation {
+                    step: t,
+                    time: t as f64 * self.sim.control_dt,
+                    state: &s,
+                    features: &features,
+                    foot_contact: contact,
+                };
+                v + Vector::from_column_slice(&rollout.aux.machines[t].torques(&obs))
+            }
+        }
+    }
+
+    /// `∂u/∂x` of the base at every step of `rollout` (none without a base): SIMBICON's
+    /// feedback by central differences with its machine frozen, or the linearization.
+    pub(super) fn base_gains(&self, rollout: &Rollout<Steps>) -> Option<Vec<Matrix>> {
+        match &self.base {
+            Base::None => None,
+            Base::Linearized(base) => Some(base.gains.clone()),
+            Base::Demonstrator(_) => {
+                let zero = Vector::zeros(ACTION_DIM);
+                (0..rollout.actions.len())
+                    .into_par_iter()
+                    .map(|t| {
+                        central_differences(
+                            |x| Ok(self.torque(rollout, t, x, &zero)),
+                            &rollout.states[t],
+                            1e-6,
+                        )
+                    })
+                    .collect::<Result<Vec<_>>>()
+                    .ok()
+            }
+        }
+    }
+}
+
+impl BipedProblem {
+    /// Adds `λ log π(u | x)`'s expansion in the offsets to `quad`: with
+    /// `e = S(x) + v − μ(x)`, `J = ∂e/∂x = K^s − ∂μ/∂x` and `P = λ Σ_π⁻¹`,
+    /// `r_v = −P e`, `r_x = −Jᵀ P e`, `r_vv = −P`, `r_xx ≈ −Jᵀ P J`, `r_vx = −P J`.
+    pub(super) fn add_prior_expansion(
+        &self,
+        prior: &PolicyPrior,
+        rollout: &Rollout<Steps>,
+        base_gains: Option<&[Matrix]>,
+        quad: &mut [QuadraticReward],
+    ) {
+        let (memories, means) = prior.along(&rollout.aux.features);
+        let std = prior.policy.torque_std();
+        let precision = Matrix::from_diagonal(&Vector::from_fn(ACTION_DIM, |k, _| {
+            prior.weight / (std[k] * std[k])
+        }));
+        let mean_gains: Vec<Matrix> = (0..quad.len())
+            .into_par_iter()
+            .map(|t| {
+                let contact = rollout.aux.contacts[t];
+                central_differences(
+                    |x| {
+                        let features = task::features(&state_of(x), contact, &self.terrain);
+                        let mut memory = memories[t].clone();
+                        Ok(Vector::from_column_slice(
+                            &prior.policy.mean(&features, &mut memory),
+                        ))
+                    },
+                    &rollout.states[t],
+                    1e-6,
+                )
+                .expect("the policy's mean never fails")
+            })
+            .collect();
+        for (t, q) in quad.iter_mut().enumerate() {
+            let e = &rollout.aux.torques[t] - Vector::from_column_slice(&means[t]);
+            let j = match base_gains {
+                Some(gains) => &gains[t] - &mean_gains[t],
+                None => -&mean_gains[t],
+            };
+            let pe = &precision * e;
+            let pj = &precision * &j;
+            q.ru -= &pe;
+            q.rx -= j.transpose() * &pe;
+            q.ruu -= &precision;
+            q.rxx -= j.transpose() * &pj;
+            q.rux -= pj;
+        }
     }
 }
