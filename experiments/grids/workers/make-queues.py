@@ -1,42 +1,91 @@
 """make-queues.py [BASELINE_GRID VARIANT_GRID]: writes runs/queue-0.txt and runs/queue-1.txt,
 the cells the two grids (default paper-rerun.toml and future-work.toml) have left, one
 queue per worker. They go in (network, seed) trios kept on one worker: the baseline cell,
-then its labelled twins, which read the θ⁰ the first of them fitted from the cache. The
-two queues are balanced by the seed-0 cells' times, which each line carries
-(`GRIDFILE INDEX  # ID ~SECONDSs`) for worker.sh's deadline. Existing queues are kept
-unless --force is given."""
-import os, re, subprocess, sys
+then its labelled twins, which read the θ⁰ the first of them fitted from the cache. Each
+line carries its cell's estimated seconds (`GRIDFILE INDEX  # ID ~SECONDSs`, for
+worker.sh's deadline): the median of the finished cells of the same network and method,
+else of the same network. The queues are balanced by them. A cell a worker is training
+(runs/current-CORE) is left out, and
+the rest of its trio goes first on that worker's queue. Existing queues are kept unless --force is given."""
+import fcntl
+import os
+import re
+import statistics
+import subprocess
+import sys
+
 os.chdir(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", ".."))
 force = "--force" in sys.argv[1:]
 args = [a for a in sys.argv[1:] if a != "--force"]
-RR, FW = (args if len(args) == 2 else
-          ("experiments/grids/paper-rerun.toml", "experiments/grids/future-work.toml"))
+BASELINE, VARIANTS = (args if len(args) == 2 else
+                      ("experiments/grids/paper-rerun.toml", "experiments/grids/future-work.toml"))
 existing = [f"runs/queue-{w}.txt" for w in (0, 1) if os.path.exists(f"runs/queue-{w}.txt")]
 if existing and not force:
     sys.exit(f"{', '.join(existing)} exist (a worker may be reading them): --force replaces them")
-def cells(f):
-    out = subprocess.run(["runs/bin-acc/grid", "list", f], capture_output=True, text=True, check=True).stdout
+
+# The workers' own locks, held until the new queues are in place, so that no worker takes
+# a cell from the old ones meanwhile.
+os.makedirs("runs", exist_ok=True)
+locks = [open(f"runs/queue-{w}.txt.lock", "w") for w in (0, 1)]
+for lock in locks:
+    fcntl.flock(lock, fcntl.LOCK_EX)
+
+CELL = re.compile(r"(.+?)(?:-(curriculum|dropout))?-t(\d+)-s(\d+)$")
+
+
+def cells(grid):
+    """(index, id, status) of every cell, as `grid list` prints them."""
+    out = subprocess.run(["runs/bin-acc/grid", "list", grid],
+                         capture_output=True, text=True, check=True).stdout
     for line in out.splitlines():
         m = re.match(r"\s*(\d+)\s+(\S+)\s+(.*)", line)
-        if m: yield int(m[1]), m[2], m[3]
-fw, rr = list(cells(FW)), list(cells(RR))
-secs = {}
-for _, cid, st in fw + rr:
-    m = re.search(r"(\d+) s", st)
-    if st.startswith("done") and m: secs[cid] = int(m[1])
-trios = {}
-for f, lst in ((RR, rr), (FW, fw)):
-    for i, cid, st in lst:
-        m = re.match(r"(.+?)(?:-(curriculum|dropout))?-t10-s(\d)$", cid)
-        if not m or st.startswith("done"): continue
-        net, var, seed = m[1], m[2] or "", int(m[3])
-        est = secs.get(f"{net}-{var}-t10-s0".replace("--", "-")) or secs.get(f"{net}-t10-s0", 1500)
-        trios.setdefault((seed, net), []).append((f, i, cid, est))
-load, queues = [0, 0], [[], []]
-for key in sorted(trios):
-    w = 0 if load[0] <= load[1] else 1
-    for f, i, cid, est in trios[key]:
-        queues[w].append(f"{f} {i}  # {cid} ~{est}s"); load[w] += est
+        if m:
+            yield int(m[1]), m[2], m[3]
+
+
+training = {}
 for w in (0, 1):
-    open(f"runs/queue-{w}.txt", "w").write("\n".join(queues[w]) + "\n")
-    print(w, len(queues[w]), f"{load[w]/3600:.1f} h")
+    if os.path.exists(f"runs/current-{w}"):
+        fields = open(f"runs/current-{w}").read().split()
+        if len(fields) >= 2:
+            training[(fields[0], int(fields[1]))] = w
+
+listed = {grid: list(cells(grid)) for grid in (BASELINE, VARIANTS)}
+by_method, by_network = {}, {}
+for grid, lst in listed.items():
+    for _, cid, status in lst:
+        m, secs = CELL.match(cid), re.search(r"(\d+) s", status)
+        if m and status.startswith("done") and secs:
+            by_method.setdefault((m[1], m[2] or ""), []).append(int(secs[1]))
+            by_network.setdefault(m[1], []).append(int(secs[1]))
+
+
+def estimate(net, method):
+    times = by_method.get((net, method)) or by_network.get(net) or [1500]
+    return round(statistics.median(times))
+
+
+trios, owner = {}, {}
+for grid, lst in listed.items():
+    for i, cid, status in lst:
+        m = CELL.match(cid)
+        if not m or status.startswith("done"):
+            continue
+        key = (int(m[4]), m[1], m[3])
+        if (grid, i) in training:
+            # The rest of its trio goes to the same worker, which then finds its θ⁰.
+            owner[key] = training[(grid, i)]
+            continue
+        trios.setdefault(key, []).append((grid, i, cid, estimate(m[1], m[2] or "")))
+
+load, queues = [0, 0], [[], []]
+for key in sorted(trios, key=lambda k: (k not in owner, k)):
+    w = owner.get(key, 0 if load[0] <= load[1] else 1)
+    for grid, i, cid, est in trios[key]:
+        queues[w].append(f"{grid} {i}  # {cid} ~{est}s")
+        load[w] += est
+for w in (0, 1):
+    with open(f"runs/queue-{w}.txt.new", "w") as f:
+        f.write("\n".join(queues[w]) + "\n")
+    os.replace(f"runs/queue-{w}.txt.new", f"runs/queue-{w}.txt")
+    print(f"worker {w}: {len(queues[w])} cells, about {load[w] / 3600:.1f} hours")
