@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # commit-cell.sh GRIDFILE INDEX: reports the grid (`grid report`) and commits its record,
-# the finished cell's success in the message. Serialized by /tmp/git.lock, which any other
+# the finished cell's success in the message; and reports again, in the same commit, each
+# grid whose `baseline` that record is, since their pairs read it. Serialized by /tmp/git.lock, which any other
 # commit made while workers run should take too (flock /tmp/git.lock git commit ...).
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -14,6 +15,12 @@ id=$($g list "$file" | awk -v i="$idx" '$1==i {print $2; exit}')
 [[ -n "$id" ]] || { echo "no cell $idx in $file"; exit 1; }
 [[ -e "$record/cells/$id/result.json" ]] && git diff --quiet HEAD -- "$record/cells/$id" && git ls-files --error-unmatch "$record/cells/$id/result.json" >/dev/null 2>&1 && { echo "$id already committed"; exit 0; }
 $g report "$file" > /dev/null
+paths=("$record")
+for other in experiments/grids/*.toml; do
+  [[ "$other" -ef "$file" ]] && continue
+  uses=$(python3 -c "import tomllib,sys; g=tomllib.load(open(sys.argv[1],'rb')); print(g.get('record','')) if g.get('baseline','').rstrip('/')==sys.argv[2].rstrip('/') else None" "$other" "$record" 2>/dev/null | grep -v '^None$' || true)
+  if [[ -n "$uses" && -d "$uses" ]]; then $g report "$other" > /dev/null && paths+=("$uses"); fi
+done
 summary=$($g list "$file" | tail -1)
 done_of=$(echo "$summary" | grep -oE '^[0-9]+ of [0-9]+|all [0-9]+' | head -1)
 msg=$(python3 - "$record/cells/$id/result.json" "$name" "$done_of" <<'PY'
@@ -23,6 +30,6 @@ f=lambda x: f"{x:.2f}"
 print(f"{sys.argv[2]}: {r['id']}, {f(r['train_success'])}/{f(r['val_success'])}/{f(r['test_success'])} (θ⁰ {f(i['train'])}/{f(i['val'])}/{f(i['test'])}); {sys.argv[3]} cells")
 PY
 )
-git add -- "$record"
-git commit -q -m "$msg" -- "$record"
+git add -- "${paths[@]}"
+git commit -q -m "$msg" -- "${paths[@]}"
 echo "committed: $msg"
