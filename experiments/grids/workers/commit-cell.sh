@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # commit-cell.sh GRIDFILE INDEX: reports the grid (`grid report`) and commits its record,
 # the finished cell's success in the message; and reports again, in the same commit, each
-# grid whose `baseline` that record is, since their pairs read it. Serialized by /tmp/git.lock, which any other
-# commit made while workers run should take too (flock /tmp/git.lock git commit ...).
+# grid whose `baseline` that record is, since their pairs read it. Serialized by
+# /tmp/git.lock, which any other commit made while workers run should take too
+# (flock /tmp/git.lock git commit ...).
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 file=$1 idx=$2
