@@ -5,8 +5,8 @@ then its labelled twins, which read the θ⁰ the first of them fitted from the 
 line carries its cell's estimated seconds (`GRIDFILE INDEX  # ID ~SECONDSs`, for
 worker.sh's deadline): the median of the finished cells of the same network and method,
 else of the same network. The queues are balanced by them. A cell a worker is training
-(runs/current-CORE) is left out, and
-the rest of its trio goes first on that worker's queue. Existing queues are kept unless --force is given."""
+(runs/current-CORE) is left out, and the rest of its trio goes first on that worker's
+queue. Existing queues are kept unless --force is given."""
 import fcntl
 import os
 import re

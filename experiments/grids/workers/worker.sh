@@ -1,10 +1,9 @@
 #!/usr/bin/env bash
-# worker.sh CORE [PID FILE INDEX]: trains the cells of runs/queue-CORE.txt (make-queues.py),
+# worker.sh CORE: trains the cells of runs/queue-CORE.txt (make-queues.py),
 # one at a time, pinned to core CORE, and commits each finished cell's record
 # (commit-cell.sh). The queue is re-read before each cell, so it can be edited while the
 # worker runs. With runs/deadline (a Unix time: when the sitting ends) it takes the first
-# cell whose estimate ends before then, else the first. PID FILE INDEX: first wait for
-# that process (cell INDEX of FILE, which an earlier worker started) and commit its cell.
+# cell whose estimate ends before then, else the first.
 # runs/current-CORE names the cell in training (next.sh puts it back on the queue);
 # runs/stop-CORE stops the worker after its cell.
 set -u
@@ -12,18 +11,12 @@ cd "$(dirname "$0")/../../.."
 core=$1
 q=runs/queue-$core.txt
 log=runs/logs/q$core.log
-if [[ -n "${2:-}" ]]; then
-  while [[ -e /proc/$2 ]]; do sleep 10; done
-  echo "$(date -u +%FT%TZ) end $3 $4 (an earlier worker's)" >> "$log"
-  experiments/grids/workers/commit-cell.sh "$3" "$4" >> "$log" 2>&1
-fi
 while [[ ! -e runs/stop-$core ]]; do
   line=$(exec 8>"$q.lock"; flock 8
     left=$(( $(cat runs/deadline 2>/dev/null || echo 0) - $(date +%s) ))
-    pick=$(awk -v left="$left" 'NF && $1 !~ /^#/ { n++; if (n == 1) first = NR
+    pick=$(awk -v left="$left" 'NF && $1 !~ /^#/ {
         est = 0; if (match($0, /~[0-9]+s/)) est = substr($0, RSTART + 1, RLENGTH - 2) + 0
-        if (left <= 0 || est <= left) { print NR; exit } }
-        END { }' "$q")
+        if (left <= 0 || est <= left) { print NR; exit } }' "$q")
     [[ -z "$pick" ]] && pick=$(awk 'NF && $1 !~ /^#/ { print NR; exit }' "$q")
     [[ -z "$pick" ]] && exit 0
     sed -n "${pick}p" "$q"
