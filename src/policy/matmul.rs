@@ -10,6 +10,12 @@
 //! only for the inputs that need a gradient), except the weight gradients over many rows,
 //! which `weight_gradient` (below) computes without gemm's packing. On the other backends
 //! (ndarray, wgpu) the same function is Burn's `matmul`.
+//!
+//! The backward products skip the incoming gradient's rows that are exactly zero
+//! (`zero_rows`, below). In Φ those are most rows: a time step whose importance weight
+//! and every later one underflowed to zero gets no gradient at all (the share is measured
+//! in `experiments/bench/README.md`, "zero rows"). A zero row adds exactly nothing to
+//! `xᵀ g`'s chains and gives a zero row of `g Wᵀ`, so skipping it changes no bit.
 
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, DispatchDevice, Flex, backend_extension};
@@ -35,6 +41,13 @@ pub trait LayerMatmul: Backend {
     /// `lhs rhs` for 2-D operands, either possibly a strided view (a transpose).
     fn layer_matmul(lhs: FloatTensor<Self>, rhs: FloatTensor<Self>) -> FloatTensor<Self> {
         Self::float_matmul(lhs, rhs)
+    }
+
+    /// A product of the backward pass, `g Wᵀ` or `xᵀ g` with `g` the incoming gradient:
+    /// the same values as [`Self::layer_matmul`], which flex finds without `g`'s zero
+    /// rows.
+    fn gradient_matmul(lhs: FloatTensor<Self>, rhs: FloatTensor<Self>) -> FloatTensor<Self> {
+        Self::layer_matmul(lhs, rhs)
     }
 }
 
@@ -65,11 +78,11 @@ mod autodiff {
             let (x, w) = ops.state;
             let [x_node, w_node] = ops.parents;
             if let (Some(node), Some(w)) = (x_node, w) {
-                let dx = B::layer_matmul(grad.clone(), B::float_transpose(w));
+                let dx = B::gradient_matmul(grad.clone(), B::float_transpose(w));
                 grads.register::<B>(node.id, dx);
             }
             if let (Some(node), Some(x)) = (w_node, x) {
-                let dw = B::layer_matmul(B::float_transpose(x), grad);
+                let dw = B::gradient_matmul(B::float_transpose(x), grad);
                 grads.register::<B>(node.id, dw);
             }
         }
@@ -111,6 +124,12 @@ impl LayerMatmul for Flex {
             dtype => panic!("layer matmul: unsupported dtype {dtype:?}"),
         }
     }
+
+    fn gradient_matmul(lhs: FloatTensor<Self>, rhs: FloatTensor<Self>) -> FloatTensor<Self> {
+        zero_rows::weight_gradient(&lhs, &rhs)
+            .or_else(|| zero_rows::data_gradient(&lhs, &rhs))
+            .unwrap_or_else(|| Self::layer_matmul(lhs, rhs))
+    }
 }
 
 /// `lhs rhs` into a fresh contiguous buffer, written once by gemm.
@@ -118,6 +137,11 @@ fn product<T>(lhs: &FlexTensor, rhs: &FlexTensor) -> FlexTensor
 where
     T: burn::tensor::Element + bytemuck::Pod + num_traits::Zero + num_traits::One + 'static,
 {
+    if let Some(WeightGradient { x, g, k, m, n }) = WeightGradient::of(lhs, rhs)
+        && let Some(dw) = weight_gradient::x_transposed_g(x, g, k, m, n)
+    {
+        return contiguous_f32(dw, m, n);
+    }
     let (m, k, lhs_rs, lhs_cs) = lhs
         .layout()
         .as_2d_strides()
@@ -129,26 +153,49 @@ where
     assert_eq!(k, k_rhs, "matmul: inner dimensions differ ({k} vs {k_rhs})");
     let lhs_data: &[T] = lhs.storage();
     let rhs_data: &[T] = rhs.storage();
-    // A weight gradient `xᵀ g`: `x` `[k, m]` and `g` `[k, n]` both row-major, `k` the rows.
-    let weight_gradient = lhs_rs == 1
-        && lhs_cs == m as isize
-        && rhs_cs == 1
-        && rhs_rs == n as isize
-        && k >= WEIGHT_GRADIENT_MIN_ROWS
-        && m.max(n) <= WEIGHT_GRADIENT_MAX_SIDE;
-    if weight_gradient && let Some(lhs_f32) = as_f32(lhs_data) {
-        let rhs_f32 = as_f32(rhs_data).expect("both operands are f32");
-        let x = &lhs_f32[lhs.layout().start_offset()..][..k * m];
-        let g = &rhs_f32[rhs.layout().start_offset()..][..k * n];
-        if let Some(dw) = weight_gradient::x_transposed_g(x, g, k, m, n) {
-            return FlexTensor::new(
-                Bytes::from_elems(dw),
-                Layout::contiguous(Shape::new([m, n])),
-                lhs.dtype(),
-            );
-        }
-    }
     let mut out: Vec<T> = Vec::with_capacity(m * n);
+    // SAFETY: the operands' layouts describe valid strided views of their storage (flex
+    // keeps them in bounds).
+    unsafe {
+        gemm_into(
+            &mut out,
+            (m, n, k),
+            (
+                lhs_data.as_ptr().add(lhs.layout().start_offset()),
+                lhs_rs,
+                lhs_cs,
+            ),
+            (
+                rhs_data.as_ptr().add(rhs.layout().start_offset()),
+                rhs_rs,
+                rhs_cs,
+            ),
+        );
+    }
+    FlexTensor::new(
+        Bytes::from_elems(out),
+        Layout::contiguous(Shape::new([m, n])),
+        lhs.dtype(),
+    )
+}
+
+/// `lhs rhs` (`[m, k] × [k, n]`, each a pointer with its row and column strides) into
+/// `out`, empty with room for `m × n` elements, which gemm writes once.
+///
+/// # Safety
+/// The pointers and strides must describe `[m, k]` and `[k, n]` views of valid memory.
+unsafe fn gemm_into<T>(
+    out: &mut Vec<T>,
+    (m, n, k): (usize, usize, usize),
+    (lhs, lhs_rs, lhs_cs): (*const T, isize, isize),
+    (rhs, rhs_rs, rhs_cs): (*const T, isize, isize),
+) where
+    T: bytemuck::Pod + num_traits::Zero + num_traits::One + 'static,
+{
+    assert!(
+        out.is_empty() && out.capacity() >= m * n,
+        "room for the product"
+    );
     let parallelism = if m.saturating_mul(n).saturating_mul(k) >= PARALLEL_THRESHOLD {
         gemm::Parallelism::Rayon(0)
     } else {
@@ -157,9 +204,9 @@ where
     if k == 0 {
         out.resize(m * n, T::zero());
     } else if m * n > 0 {
-        // SAFETY: the operands' layouts describe valid strided views of their storage
-        // (flex keeps them in bounds); `out` has room for m × n elements, which gemm
-        // writes (read_dst = false: it never reads them) before `set_len`.
+        // SAFETY: the views are valid (the caller's promise); `out` has room for m × n
+        // elements, which gemm writes (read_dst = false: it never reads them) before
+        // `set_len`.
         unsafe {
             gemm::gemm(
                 m,
@@ -169,10 +216,10 @@ where
                 1,
                 n as isize,
                 false,
-                lhs_data.as_ptr().add(lhs.layout().start_offset()),
+                lhs,
                 lhs_cs,
                 lhs_rs,
-                rhs_data.as_ptr().add(rhs.layout().start_offset()),
+                rhs,
                 rhs_cs,
                 rhs_rs,
                 T::zero(),
@@ -185,19 +232,144 @@ where
             out.set_len(m * n);
         }
     }
+}
+
+/// A weight gradient `xᵀ g` that [`weight_gradient`] computes: `x` `[k, m]` and `g`
+/// `[k, n]`, both f32 and row-major, `k` the rows.
+struct WeightGradient<'a> {
+    x: &'a [f32],
+    g: &'a [f32],
+    k: usize,
+    m: usize,
+    n: usize,
+}
+
+impl<'a> WeightGradient<'a> {
+    fn of(lhs: &'a FlexTensor, rhs: &'a FlexTensor) -> Option<Self> {
+        let (m, k, lhs_rs, lhs_cs) = lhs.layout().as_2d_strides()?;
+        let (_, n, rhs_rs, rhs_cs) = rhs.layout().as_2d_strides()?;
+        let shaped = lhs_rs == 1
+            && lhs_cs == m as isize
+            && rhs_cs == 1
+            && rhs_rs == n as isize
+            && k >= WEIGHT_GRADIENT_MIN_ROWS
+            && m.max(n) <= WEIGHT_GRADIENT_MAX_SIDE;
+        if !shaped || lhs.dtype() != DType::F32 || rhs.dtype() != DType::F32 {
+            return None;
+        }
+        let x = &lhs.storage::<f32>()[lhs.layout().start_offset()..][..k * m];
+        let g = &rhs.storage::<f32>()[rhs.layout().start_offset()..][..k * n];
+        Some(Self { x, g, k, m, n })
+    }
+}
+
+fn contiguous_f32(values: Vec<f32>, rows: usize, cols: usize) -> FlexTensor {
     FlexTensor::new(
-        Bytes::from_elems(out),
-        Layout::contiguous(Shape::new([m, n])),
-        lhs.dtype(),
+        Bytes::from_elems(values),
+        Layout::contiguous(Shape::new([rows, cols])),
+        DType::F32,
     )
 }
 
-/// `data` as f32, if it is.
-fn as_f32<T: 'static>(data: &[T]) -> Option<&[f32]> {
-    (std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()).then(|| {
-        // SAFETY: T is f32 (checked above), so the slice is one of f32.
-        unsafe { std::slice::from_raw_parts(data.as_ptr().cast::<f32>(), data.len()) }
-    })
+/// The backward products without the incoming gradient's zero rows, in f32: the same
+/// bits as the products over every row.
+///
+/// - `xᵀ g`: each element is one FMA chain over the rows, from +0, so a row whose `g`
+///   is zero adds an exact ±0 and leaves the chain as it was (a chain from +0 never
+///   holds −0). Its rows are gathered without those and go to the same kernel.
+/// - `g Wᵀ`: gemm computes each element of a row alone, one FMA chain over `k` from +0
+///   (its general kernel; `k` is a layer's width, within one of gemm's depth blocks), so
+///   a zero row of `g` gives a row of +0 and the others their own bits, whatever rows
+///   surround them. The kept rows go to gemm packed, and the zero rows are written as
+///   +0. Fewer than [`MIN_KEPT_ROWS`] kept rows would reach gemm's small-size paths,
+///   which sum in another order: those products run whole.
+///
+/// Both hold only while no operand holds an infinity or NaN (`0 · ∞` is NaN); a NaN
+/// in `g` makes its row one that is kept.
+pub(crate) mod zero_rows {
+    use burn_flex::FlexTensor;
+
+    /// Fewer zero rows than one in this many are not worth the gathering.
+    const MIN_ZERO_SHARE: usize = 8;
+    /// The fewest kept rows the data gradient sends to gemm.
+    pub(super) const MIN_KEPT_ROWS: usize = 64;
+
+    /// `xᵀ g` over the rows where `g` is not zero, if enough of them are.
+    pub(super) fn weight_gradient(lhs: &FlexTensor, rhs: &FlexTensor) -> Option<FlexTensor> {
+        let super::WeightGradient { x, g, k, m, n } = super::WeightGradient::of(lhs, rhs)?;
+        let kept = kept_rows(g, k, n)?;
+        let (xk, gk) = (gather(x, m, &kept), gather(g, n, &kept));
+        let dw = super::weight_gradient::x_transposed_g(&xk, &gk, kept.len(), m, n)?;
+        Some(super::contiguous_f32(dw, m, n))
+    }
+
+    /// `g Wᵀ` (`g` `[m, k]` row-major f32) over the rows where `g` is not zero, if enough
+    /// of them are; the other rows are +0.
+    pub(super) fn data_gradient(lhs: &FlexTensor, rhs: &FlexTensor) -> Option<FlexTensor> {
+        use burn::tensor::DType;
+        if lhs.dtype() != DType::F32 || rhs.dtype() != DType::F32 {
+            return None;
+        }
+        let (m, k, lhs_rs, lhs_cs) = lhs.layout().as_2d_strides()?;
+        let (k_rhs, n, rhs_rs, rhs_cs) = rhs.layout().as_2d_strides()?;
+        if lhs_cs != 1 || lhs_rs != k as isize || k != k_rhs || k == 0 || n == 0 {
+            return None;
+        }
+        let g = &lhs.storage::<f32>()[lhs.layout().start_offset()..][..m * k];
+        let kept = kept_rows(g, m, k)?;
+        if kept.len() < MIN_KEPT_ROWS {
+            return None;
+        }
+        let packed = gather(g, k, &kept);
+        let mut product = Vec::with_capacity(kept.len() * n);
+        let w = &rhs.storage::<f32>()[rhs.layout().start_offset()..];
+        // SAFETY: `packed` is `[kept, k]` row-major; `rhs`'s layout describes a valid
+        // `[k, n]` view of its storage.
+        unsafe {
+            super::gemm_into(
+                &mut product,
+                (kept.len(), n, k),
+                (packed.as_ptr(), k as isize, 1),
+                (w.as_ptr(), rhs_rs, rhs_cs),
+            );
+        }
+        // Each element written once: a kept row's values, or +0.
+        let mut out = Vec::with_capacity(m * n);
+        let mut kept_values = kept.iter().zip(product.chunks_exact(n)).peekable();
+        for r in 0..m {
+            match kept_values.next_if(|(k, _)| **k == r) {
+                Some((_, values)) => out.extend_from_slice(values),
+                None => out.resize(out.len() + n, 0.0),
+            }
+        }
+        Some(super::contiguous_f32(out, m, n))
+    }
+
+    /// The rows of `a` (`[rows, cols]` row-major) with an element other than ±0, when
+    /// at least one row in [`MIN_ZERO_SHARE`] is zero.
+    pub(super) fn kept_rows(a: &[f32], rows: usize, cols: usize) -> Option<Vec<usize>> {
+        let kept: Vec<usize> = (0..rows)
+            .filter(|&r| !is_zero(&a[r * cols..][..cols]))
+            .collect();
+        let zero = rows - kept.len();
+        (zero > 0 && zero * MIN_ZERO_SHARE >= rows).then_some(kept)
+    }
+
+    /// Whether every element is ±0 (a NaN is not): the bits without the sign, or-ed
+    /// together, which vectorizes where a search for the first nonzero would not.
+    #[inline]
+    pub(crate) fn is_zero(row: &[f32]) -> bool {
+        row.iter().fold(0u32, |any, v| any | (v.to_bits() << 1)) == 0
+    }
+
+    /// The rows `kept` of `a` (`cols` wide), packed in order.
+    fn gather(a: &[f32], cols: usize, kept: &[usize]) -> Vec<f32> {
+        let mut out = Vec::with_capacity(kept.len() * cols);
+        for &r in kept {
+            out.extend_from_slice(&a[r * cols..][..cols]);
+        }
+        out
+    }
 }
 
 /// Weight gradients with at least this many rows go to [`weight_gradient`], not gemm.
@@ -601,6 +773,74 @@ mod tests {
                 .zip(&two)
                 .all(|(a, b)| a.to_bits() == b.to_bits())
         );
+    }
+
+    /// `g` `[k, n]` with the rows `zero(r)` zero, of both signs.
+    fn with_zero_rows(k: usize, n: usize, zero: impl Fn(usize) -> bool) -> Vec<f32> {
+        let dense = f32_values(matrix(k, n, 9, DType::F32, &Device::flex()));
+        let mut g = Vec::with_capacity(k * n);
+        for (r, row) in dense.chunks_exact(n).enumerate() {
+            let z = if r % 2 == 0 { 0.0 } else { -0.0 };
+            g.extend(row.iter().map(|v| if zero(r) { z } else { *v }));
+        }
+        g
+    }
+
+    #[test]
+    fn backward_products_without_the_gradients_zero_rows_are_the_dense_products_bit_for_bit() {
+        let device = Device::flex();
+        let autodiff = device.clone().autodiff();
+        // (rows, in, out, which rows of g are zero, whether xᵀ g and g Wᵀ skip them):
+        // layers' shapes with most rows zero as in Φ, kept rows around gemm's small-size
+        // bound, all rows zero, none zero, and one large enough for the threads.
+        type ZeroRow = fn(usize) -> bool;
+        let cases: [(usize, usize, usize, ZeroRow, [bool; 2]); 9] = [
+            (3000, 50, 50, |r| r % 5 != 0, [true, true]),
+            (3000, 29, 50, |r| r % 7 != 3, [true, true]),
+            (2000, 50, 6, |r| r > 300, [true, true]),
+            (700, 50, 50, |r| r >= 63, [true, false]),
+            (700, 50, 50, |r| r >= 64, [true, true]),
+            (700, 50, 50, |r| !(100..165).contains(&r), [true, true]),
+            (700, 20, 50, |_| true, [true, false]),
+            (700, 50, 20, |_| false, [false, false]),
+            (40_000, 50, 50, |r| r % 3 == 0, [true, true]),
+        ];
+        for (k, m, n, zero, skips) in cases {
+            let x = matrix(k, m, 6, DType::F32, &device);
+            let w = matrix(m, n, 7, DType::F32, &device);
+            let g = Tensor::<2>::from_data(
+                TensorData::new(with_zero_rows(k, n, zero), [k, n]),
+                (&device, DType::F32),
+            );
+            let (xa, wa) = (
+                Tensor::<2>::from_data(x.to_data(), &autodiff).require_grad(),
+                Tensor::<2>::from_data(w.to_data(), &autodiff).require_grad(),
+            );
+            let ga = Tensor::<2>::from_data(g.to_data(), &autodiff);
+            let grads = (matmul(xa.clone(), wa.clone()) * ga).sum().backward();
+            let dw = f32_values(wa.grad(&grads).unwrap());
+            let dx = f32_values(xa.grad(&grads).unwrap());
+            // The products that skip, called directly: they must be the ones taken.
+            let flex = |t: &Tensor<2>| burn_flex::FlexTensor::from_data(t.to_data());
+            let (xt, wt, gf) = (flex(&x).transpose(0, 1), flex(&w).transpose(0, 1), flex(&g));
+            let skipped = [
+                super::zero_rows::weight_gradient(&xt, &gf).is_some(),
+                super::zero_rows::data_gradient(&gf, &wt).is_some(),
+            ];
+            assert_eq!(skipped, skips, "[{k}, {m}, {n}]: which products skip");
+            let dense_dw = f32_values(matmul(x.transpose(), g.clone()));
+            let dense_dx = f32_values(matmul(g, w.transpose()));
+            for (what, got, want) in [("dW", dw, dense_dw), ("dx", dx, dense_dx)] {
+                assert_eq!(got.len(), want.len());
+                for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                    assert_eq!(
+                        a.to_bits(),
+                        b.to_bits(),
+                        "[{k}, {m}, {n}] {what}[{i}]: {a:e} vs {b:e}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

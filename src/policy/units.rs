@@ -195,16 +195,26 @@ impl FusedUnits for Flex {
         output: FloatTensor<Self>,
         grad: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
-        backward_kernel(output, grad, simd::log_sigmoid_grad_in_place, |y, g| {
-            -g * y.exp_m1()
-        })
+        backward_kernel(
+            output,
+            grad,
+            simd::log_sigmoid_grad_in_place,
+            |y, g| -g * y.exp_m1(),
+            ZeroRows::Skip,
+        )
     }
 
     fn relu_grads(
         output: FloatTensor<Self>,
         grad: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
-        backward_kernel(output, grad, simd::relu_grad_in_place, relu_grad_f64)
+        backward_kernel(
+            output,
+            grad,
+            simd::relu_grad_in_place,
+            relu_grad_f64,
+            ZeroRows::Compute,
+        )
     }
 }
 
@@ -295,12 +305,26 @@ fn forward_kernel(
     }
 }
 
+/// What the backward pass does with the rows of `g` that are exactly zero (most of Φ's:
+/// see [`super::matmul`]).
+#[derive(Clone, Copy, PartialEq)]
+enum ZeroRows {
+    /// Leaves them as they are: `dz = g` there, to the bit, where `a'(y)` is positive
+    /// and finite for every output (softplus: `σ(−s) > 0`). They add nothing to the
+    /// column sums, which start from +0.
+    Skip,
+    /// Computes them like any other row (ReLU: `g [y > 0]` writes +0 where `y ≤ 0`, not
+    /// `g`'s −0; and the unit is too cheap to skip).
+    Compute,
+}
+
 /// `dz = g a'(y)` in place of `g`, and the column sums of `dz`, block by block.
 fn backward_kernel(
     output: FlexTensor,
     grad: FlexTensor,
     unit_f32: fn(&[f32], &mut [f32]),
     unit_f64: fn(f64, f64) -> f64,
+    zero_rows: ZeroRows,
 ) -> (FlexTensor, FlexTensor) {
     use rayon::prelude::*;
     let shape = output.shape();
@@ -319,11 +343,14 @@ fn backward_kernel(
                 .par_chunks_mut(width)
                 .zip(y.par_chunks(width))
                 .map(|(g, y)| {
-                    unit_f32(y, g);
                     let mut sums = vec![0f64; h];
-                    for row in g.chunks_exact(h) {
-                        for (s, v) in sums.iter_mut().zip(row) {
-                            *s += *v as f64;
+                    for rows in row_runs(g, h, zero_rows) {
+                        let (g, y) = (&mut g[rows.clone()], &y[rows]);
+                        unit_f32(y, g);
+                        for row in g.chunks_exact(h) {
+                            for (s, v) in sums.iter_mut().zip(row) {
+                                *s += *v as f64;
+                            }
                         }
                     }
                     sums
@@ -353,6 +380,25 @@ fn backward_kernel(
         }
         dtype => panic!("fused units: unsupported dtype {dtype:?}"),
     }
+}
+
+/// The element ranges of `g`'s runs of consecutive rows (`h` wide) to compute: all of
+/// `g` at once, or with [`ZeroRows::Skip`] the runs between its zero rows.
+fn row_runs(g: &[f32], h: usize, zero_rows: ZeroRows) -> Vec<std::ops::Range<usize>> {
+    if zero_rows == ZeroRows::Compute || h == 0 {
+        return std::iter::once(0..g.len()).collect();
+    }
+    let mut runs: Vec<std::ops::Range<usize>> = Vec::new();
+    for (r, row) in g.chunks_exact(h).enumerate() {
+        if super::matmul::zero_rows::is_zero(row) {
+            continue;
+        }
+        match runs.last_mut() {
+            Some(run) if run.end == r * h => run.end += h,
+            _ => runs.push(r * h..(r + 1) * h),
+        }
+    }
+    runs
 }
 
 /// `exp`, `log1p` and `expm1` for f32 without branches, so that loops over them
@@ -519,6 +565,8 @@ pub(crate) mod simd {
 #[cfg(test)]
 mod tests {
     use burn::tensor::{DType, Device, Tensor, TensorData};
+
+    use burn_flex::FlexTensor;
 
     use super::{bias_activation, composed, simd};
     use crate::policy::Activation;
@@ -698,6 +746,69 @@ mod tests {
         }
         // f32 rounding of the argument alone is up to 6e-8 relative; allow a few ulp.
         assert!(worst.iter().all(|&w| w < 1e-6), "relative errors {worst:?}");
+    }
+
+    /// [`ZeroRows::Skip`]'s premise: `σ(−s) = −expm1(y)` is positive and finite for every
+    /// output `y = log σ(s)`, so that `dz = 0 · σ(−s)` is `g`'s zero with its sign.
+    #[test]
+    fn the_softplus_derivative_is_positive_for_every_output() {
+        let swept = (0..=u32::MAX).step_by(4099).map(f32::from_bits);
+        let odd = [0.0, -0.0, 87.0, 88.0, 1e30, f32::MAX, f32::INFINITY, -1e30];
+        for s in swept.chain(odd).filter(|s| !s.is_nan()) {
+            let y = simd::log_sigmoid(s);
+            let d = -simd::exp_m1_nonpositive(y);
+            assert!(
+                y < 0.0 && d > 0.0 && d.is_finite(),
+                "s = {s:e}: y = {y:e}, σ(−s) = {d:e}"
+            );
+        }
+    }
+
+    /// The backward kernel over a gradient most of whose rows are zero (of both signs),
+    /// those rows skipped, against the same kernel computing every row: the same bits.
+    #[test]
+    fn the_softplus_backward_pass_skips_zero_rows_without_changing_a_bit() {
+        use burn::tensor::TensorData;
+        let (rows, h) = (2000, 50);
+        let value = |k: usize, scale: f64| scale * crate::policy::tests::noise(k);
+        let y: Vec<f32> = (0..rows * h)
+            .map(|k| simd::log_sigmoid(value(k, 25.0) as f32))
+            .collect();
+        let g: Vec<f32> = (0..rows * h)
+            .map(|k| match (k / h) % 7 {
+                0 | 3 => value(k + 1_000_003, 1.0) as f32,
+                1 => -0.0,
+                _ => 0.0,
+            })
+            .collect();
+        let run = |zero_rows| {
+            let t = |v: &Vec<f32>| FlexTensor::from_data(TensorData::new(v.clone(), [rows, h]));
+            let (dz, db) = super::backward_kernel(
+                t(&y),
+                t(&g),
+                simd::log_sigmoid_grad_in_place,
+                |y, g| -g * y.exp_m1(),
+                zero_rows,
+            );
+            let bits = |t: FlexTensor| -> Vec<u32> {
+                let v: Vec<f32> = t.into_data().convert::<f32>().try_into_vec().unwrap();
+                v.iter().map(|x| x.to_bits()).collect()
+            };
+            (bits(dz), bits(db))
+        };
+        // Only rows 0 and 3 of every 7 are computed.
+        let computed_rows: usize = super::row_runs(&g, h, super::ZeroRows::Skip)
+            .iter()
+            .map(|r| r.len() / h)
+            .sum();
+        assert_eq!(
+            computed_rows,
+            (0..rows).filter(|r| r % 7 == 0 || r % 7 == 3).count()
+        );
+        let (skipped, computed) = (run(super::ZeroRows::Skip), run(super::ZeroRows::Compute));
+        assert!(skipped.0 == computed.0, "∂/∂z differs");
+        assert!(skipped.1 == computed.1, "∂/∂b differs");
+        assert!(computed.1.iter().all(|b| f32::from_bits(*b) != 0.0));
     }
 
     #[test]
