@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """make-queues.py [BASELINE_GRID VARIANT_GRID]: writes runs/queue-0.txt and runs/queue-1.txt,
 the cells the two grids (default paper-rerun.toml and future-work.toml) have left, one
 queue per worker. They go in (network, seed) trios kept on one worker: the baseline cell,
