@@ -239,6 +239,28 @@ trait Scalar:
     fn relu_grad_in_place(y: &[Self], g: &mut [Self]);
     fn to_f64(self) -> f64;
     fn from_f64(v: f64) -> Self;
+    /// Or-folds the bits, which vectorizes where a search for the first nonzero would not.
+    fn zeros_in(row: &[Self]) -> Zeros;
+    /// [`live_rows_weight_gradient`] where this type and the CPU have it, else false.
+    fn live_rows_weight_gradient(
+        du: &mut [Self],
+        s: &[Self],
+        dz: &[Self],
+        h: usize,
+        rows: usize,
+        live: &dyn Fn(usize) -> bool,
+    ) -> bool;
+}
+
+/// [`Scalar::zeros_in`] from the or of a row's bits.
+fn zeros_of_bits(any: u64, sign: u64) -> Zeros {
+    if any == 0 {
+        Zeros::Positive
+    } else if any == sign {
+        Zeros::Signed
+    } else {
+        Zeros::No
+    }
 }
 
 impl Scalar for f32 {
@@ -259,6 +281,20 @@ impl Scalar for f32 {
     }
     fn from_f64(v: f64) -> f32 {
         v as f32
+    }
+    fn zeros_in(row: &[f32]) -> Zeros {
+        let any = row.iter().fold(0u32, |any, v| any | v.to_bits());
+        zeros_of_bits(any as u64, 1 << 31)
+    }
+    fn live_rows_weight_gradient(
+        du: &mut [f32],
+        s: &[f32],
+        dz: &[f32],
+        h: usize,
+        rows: usize,
+        live: &dyn Fn(usize) -> bool,
+    ) -> bool {
+        live_rows_weight_gradient(du, s, dz, h, rows, live)
     }
 }
 
@@ -288,6 +324,19 @@ impl Scalar for f64 {
     }
     fn from_f64(v: f64) -> f64 {
         v
+    }
+    fn zeros_in(row: &[f64]) -> Zeros {
+        zeros_of_bits(row.iter().fold(0u64, |any, v| any | v.to_bits()), 1 << 63)
+    }
+    fn live_rows_weight_gradient(
+        du: &mut [f64],
+        s: &[f64],
+        dz: &[f64],
+        h: usize,
+        rows: usize,
+        live: &dyn Fn(usize) -> bool,
+    ) -> bool {
+        live_rows_weight_gradient(du, s, dz, h, rows, live)
     }
 }
 
@@ -487,43 +536,38 @@ fn backward_loop<T: Scalar>(
     let (t_len, n, h) = (shape[0], shape[1], shape[2]);
     let (s, u, h0) = (values::<T>(states), values::<T>(u), values::<T>(h0));
     let step = n * h;
-    // dz_t in place of g_t (in its own buffer when no one else holds it), from the last
-    // step back.
+    // dz_t in place of g_t (in its own buffer when no one else holds it).
     let mut dz_tensor = super::units::owned_contiguous(grad);
     let dz: &mut [T] = dz_tensor.storage_mut::<T>();
-    let mut carry = vec![T::zero(); step];
-    for t in (0..t_len).rev() {
-        let dz_t = &mut dz[t * step..(t + 1) * step];
-        dz_t.iter_mut().zip(&carry).for_each(|(g, c)| *g = *g + *c);
-        let y = &s[t * step..(t + 1) * step];
-        match unit {
-            FlexUnit::LogSigmoid => T::log_sigmoid_grad_in_place(y, dz_t),
-            FlexUnit::Relu => T::relu_grad_in_place(y, dz_t),
-        }
-        // dh_{t-1} = dz_t Uᵀ.
-        gemm_into(&mut carry, false, dz_t, false, &u, true, n, h, h);
-    }
-    // Column sums in f64, in row order: the same bits whatever the threads.
-    let column_sums = |rows: &[T]| -> Vec<f64> {
+    let (carry, live) = through_time(dz, &s, &u, (t_len, n, h), unit);
+    // Column sums in f64, in row order, over the rows that can be other than +0 (a sum
+    // from +0 is never −0, so adding +0 leaves it as it is): the same bits whatever the
+    // threads, and whatever rows are skipped.
+    let column_sums = |rows: &[T], steps: std::ops::Range<usize>| -> Vec<f64> {
         let mut sums = vec![0f64; h];
-        for row in rows.chunks_exact(h) {
-            sums.iter_mut()
-                .zip(row)
-                .for_each(|(a, v)| *a += Scalar::to_f64(*v));
+        for t in steps {
+            for (i, &live) in live.iter().enumerate() {
+                if t < live {
+                    sums.iter_mut()
+                        .zip(&rows[(t * n + i) * h..][..h])
+                        .for_each(|(a, v)| *a += Scalar::to_f64(*v));
+                }
+            }
         }
         sums
     };
-    let db: Vec<T> = column_sums(dz)
-        .into_iter()
-        .map(<T as Scalar>::from_f64)
-        .collect();
-    let dh0: Vec<T> = column_sums(&carry)
-        .into_iter()
-        .map(<T as Scalar>::from_f64)
-        .collect();
+    let to_t =
+        |sums: Vec<f64>| -> Vec<T> { sums.into_iter().map(<T as Scalar>::from_f64).collect() };
+    let db = to_t(column_sums(dz, 0..t_len));
+    let dh0 = to_t(carry.chunks_exact(h).fold(vec![0f64; h], |mut sums, row| {
+        sums.iter_mut()
+            .zip(row)
+            .for_each(|(a, v)| *a += Scalar::to_f64(*v));
+        sums
+    }));
     // dU = Σ_t h_{t-1}ᵀ dz_t: h_0 against dz_1's column sums, then one product over
     // the other steps.
-    let first = column_sums(&dz[..step]);
+    let first = column_sums(dz, 0..1.min(t_len));
     let mut du: Vec<T> = h0
         .iter()
         .flat_map(|&a| {
@@ -534,17 +578,12 @@ fn backward_loop<T: Scalar>(
         .collect();
     if t_len > 1 {
         let rows = (t_len - 1) * n;
-        gemm_into(
-            &mut du,
-            true,
-            &s[..rows * h],
-            true,
-            &dz[step..],
-            false,
-            h,
-            rows,
-            h,
-        );
+        let (s, dz) = (&s[..rows * h], &dz[step..]);
+        // Row r of these is step r / n + 2's, sample r % n's.
+        let live_row = |r: usize| r / n + 1 < live[r % n];
+        if !T::live_rows_weight_gradient(&mut du, s, dz, h, rows, &live_row) {
+            gemm_into(&mut du, true, s, true, dz, false, h, rows, h);
+        }
     }
     (
         dz_tensor,
@@ -552,6 +591,177 @@ fn backward_loop<T: Scalar>(
         tensor(db, Shape::new([h])),
         tensor(dh0, Shape::new([h])),
     )
+}
+
+/// gemm takes another kernel, which rounds otherwise, for a product of at most this many
+/// elements (gemm-common's "horizontal" kernel), for one row or one column (its gemv),
+/// and for an inner dimension of at most 2; above 512 its blocks of the inner dimension
+/// depend on the row count. Between these bounds every row of `a Uᵀ` gets the same bits
+/// whatever the other rows: the test `the_skipping_loop_is_the_dense_loop_bit_for_bit`
+/// holds this to the gemm in `Cargo.lock`.
+const GEMM_SMALL_PRODUCT: usize = 256;
+
+/// Backpropagates through time in place of `dz` (`g_t` in, `dz_t` out, `[T, n, H]`),
+/// from the last step back: `dz_t = (g_t + dz_{t+1} Uᵀ) a'(y_t)`. Returns `dz_1 Uᵀ`
+/// (`[n, H]`, each sample's gradient of `h_0`) and each sample's live steps: its rows
+/// `(t, i)` with `t ≥ live[i]` are +0.
+///
+/// A sample is dead from the step on which its gradient `g` is zero at this step and at
+/// every later one, as where the importance weights underflowed (80–90% of the rows in a
+/// training). The dense loop would write its rows as +0: the carried `+0 Uᵀ` is +0 (gemm
+/// sums from +0), `±0 + +0 = +0` and `+0 a'(y) = +0`. So they are written +0 and take no
+/// part in the step: its product runs on the live samples' rows packed together (at
+/// least enough rows for gemm's general kernel, the rest zeros), and each live row gets
+/// the bits it would get among all `n`. A NaN output would have made a dead row NaN,
+/// where here it stays +0: such a Φ is NaN all the same.
+fn through_time<T: Scalar>(
+    dz: &mut [T],
+    s: &[T],
+    u: &[T],
+    (t_len, n, h): (usize, usize, usize),
+    unit: FlexUnit,
+) -> (Vec<T>, Vec<usize>) {
+    let step = n * h;
+    let unit_grad = |y: &[T], g: &mut [T]| match unit {
+        FlexUnit::LogSigmoid => T::log_sigmoid_grad_in_place(y, g),
+        FlexUnit::Relu => T::relu_grad_in_place(y, g),
+    };
+    let min_rows = (GEMM_SMALL_PRODUCT / h.max(1) + 1).max(2);
+    let skips = h > 2 && h <= 512 && n > min_rows;
+    // The live samples in ascending order, and their carried gradient packed in that
+    // order: once all are live, the packed rows are the dense ones.
+    let mut live_rows: Vec<usize> = Vec::with_capacity(n);
+    let mut live = vec![if skips { 0 } else { t_len }; n];
+    if !skips {
+        live_rows.extend(0..n);
+    }
+    let mut carry = vec![T::zero(); live_rows.len() * h];
+    let mut packed: Vec<T> = Vec::new();
+    for t in (0..t_len).rev() {
+        let dz_t = &mut dz[t * step..(t + 1) * step];
+        let y = &s[t * step..(t + 1) * step];
+        if live_rows.len() < n {
+            for i in 0..n {
+                if live[i] > 0 {
+                    continue;
+                }
+                let row = &mut dz_t[i * h..(i + 1) * h];
+                match T::zeros_in(row) {
+                    Zeros::Positive => {}
+                    Zeros::Signed => row.fill(T::zero()),
+                    Zeros::No => {
+                        live[i] = t + 1;
+                        let at = live_rows.partition_point(|&j| j < i);
+                        live_rows.insert(at, i);
+                        carry.splice(at * h..at * h, std::iter::repeat_n(T::zero(), h));
+                    }
+                }
+            }
+        }
+        if live_rows.len() == n {
+            dz_t.iter_mut().zip(&carry).for_each(|(g, c)| *g = *g + *c);
+            unit_grad(y, dz_t);
+            // dh_{t-1} = dz_t Uᵀ.
+            gemm_into(&mut carry, false, dz_t, false, u, true, n, h, h);
+        } else if !live_rows.is_empty() {
+            let rows = live_rows.len().max(min_rows);
+            packed.resize(rows * h, T::zero());
+            for (k, &i) in live_rows.iter().enumerate() {
+                let row = &mut dz_t[i * h..(i + 1) * h];
+                row.iter_mut()
+                    .zip(&carry[k * h..(k + 1) * h])
+                    .for_each(|(g, c)| *g = *g + *c);
+                unit_grad(&y[i * h..(i + 1) * h], row);
+                packed[k * h..(k + 1) * h].copy_from_slice(row);
+            }
+            carry.resize(rows * h, T::zero());
+            gemm_into(&mut carry, false, &packed, false, u, true, rows, h, h);
+            carry.truncate(live_rows.len() * h);
+        }
+    }
+    let mut dense = vec![T::zero(); step];
+    for (k, &i) in live_rows.iter().enumerate() {
+        dense[i * h..(i + 1) * h].copy_from_slice(&carry[k * h..(k + 1) * h]);
+    }
+    (dense, live)
+}
+
+/// What zeros a row holds.
+enum Zeros {
+    /// Only +0.
+    Positive,
+    /// Only zeros, some −0.
+    Signed,
+    /// An element other than ±0 (NaN included).
+    No,
+}
+
+/// gemm sums the inner dimension of a product no larger than this on a side in blocks of
+/// [`GEMM_BLOCK`] rows, each from +0 by one chain of FMAs, added to the result in turn.
+const GEMM_SMALL_SIDE: usize = 64;
+const GEMM_BLOCK: usize = 512;
+
+/// `dU += sᵀ dz` (`s`, `dz` `[rows, H]`) as gemm computes it, over the rows `live` keeps:
+/// a dead row's `dz` is +0 and would leave each block's chain as it is (`fma(a, ±0, c) =
+/// c` for a chain from +0, which is never −0). Returns false, leaving `dU` alone, where
+/// this is not gemm's order: no FMA, `H` up to 16 (gemm's small kernel), or above 64.
+fn live_rows_weight_gradient<T: Scalar>(
+    du: &mut [T],
+    s: &[T],
+    dz: &[T],
+    h: usize,
+    rows: usize,
+    live: &dyn Fn(usize) -> bool,
+) -> bool {
+    if h * h <= GEMM_SMALL_PRODUCT || h > GEMM_SMALL_SIDE || rows < 3 {
+        return false;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("fma") {
+            #[target_feature(enable = "avx2,fma")]
+            fn with_fma<T: Scalar>(
+                du: &mut [T],
+                s: &[T],
+                dz: &[T],
+                h: usize,
+                rows: usize,
+                live: &dyn Fn(usize) -> bool,
+            ) {
+                blocks(du, s, dz, h, rows, live)
+            }
+            // SAFETY: the CPU has the features the function was compiled for.
+            unsafe { with_fma(du, s, dz, h, rows, live) };
+            return true;
+        }
+    }
+    false
+}
+
+/// [`live_rows_weight_gradient`]'s blocks, inlined into its FMA build.
+#[inline(always)]
+fn blocks<T: Scalar>(
+    du: &mut [T],
+    s: &[T],
+    dz: &[T],
+    h: usize,
+    rows: usize,
+    live: &dyn Fn(usize) -> bool,
+) {
+    let mut acc = vec![T::zero(); h * h];
+    for start in (0..rows).step_by(GEMM_BLOCK) {
+        acc.fill(T::zero());
+        for r in (start..rows.min(start + GEMM_BLOCK)).filter(|&r| live(r)) {
+            let g = &dz[r * h..(r + 1) * h];
+            for (a, acc_row) in s[r * h..(r + 1) * h].iter().zip(acc.chunks_exact_mut(h)) {
+                acc_row
+                    .iter_mut()
+                    .zip(g)
+                    .for_each(|(c, g)| *c = a.mul_add(*g, *c));
+            }
+        }
+        du.iter_mut().zip(&acc).for_each(|(d, a)| *d = *d + *a);
+    }
 }
 
 #[cfg(test)]
@@ -712,6 +922,158 @@ mod tests {
                     "input {which}[{k}]: {analytic} vs central differences {numeric}"
                 );
             }
+        }
+    }
+
+    /// The loop as first written, every row of every step computed: the reference for
+    /// the one that skips dead samples.
+    fn dense_backward_loop<T: super::Scalar>(
+        s: &[T],
+        mut dz: Vec<T>,
+        u: &[T],
+        h0: &[T],
+        (t_len, n, h): (usize, usize, usize),
+        unit: super::FlexUnit,
+    ) -> [Vec<T>; 4] {
+        use super::{FlexUnit, Scalar, gemm_into};
+        let step = n * h;
+        let mut carry = vec![T::zero(); step];
+        for t in (0..t_len).rev() {
+            let dz_t = &mut dz[t * step..(t + 1) * step];
+            dz_t.iter_mut().zip(&carry).for_each(|(g, c)| *g = *g + *c);
+            let y = &s[t * step..(t + 1) * step];
+            match unit {
+                FlexUnit::LogSigmoid => T::log_sigmoid_grad_in_place(y, dz_t),
+                FlexUnit::Relu => T::relu_grad_in_place(y, dz_t),
+            }
+            gemm_into(&mut carry, false, dz_t, false, u, true, n, h, h);
+        }
+        let column_sums = |rows: &[T]| -> Vec<f64> {
+            let mut sums = vec![0f64; h];
+            for row in rows.chunks_exact(h) {
+                sums.iter_mut()
+                    .zip(row)
+                    .for_each(|(a, v)| *a += Scalar::to_f64(*v));
+            }
+            sums
+        };
+        let to_t = |v: Vec<f64>| -> Vec<T> { v.into_iter().map(<T as Scalar>::from_f64).collect() };
+        let (db, dh0) = (to_t(column_sums(&dz)), to_t(column_sums(&carry)));
+        let first = column_sums(&dz[..step]);
+        let mut du: Vec<T> = h0
+            .iter()
+            .flat_map(|&a| {
+                first
+                    .iter()
+                    .map(move |&g| <T as Scalar>::from_f64(Scalar::to_f64(a) * Scalar::to_f64(g)))
+            })
+            .collect();
+        let rows = (t_len - 1) * n;
+        gemm_into(
+            &mut du,
+            true,
+            &s[..rows * h],
+            true,
+            &dz[step..],
+            false,
+            h,
+            rows,
+            h,
+        );
+        [dz, du, db, dh0]
+    }
+
+    /// Forward states of random inputs, and a gradient whose samples die (go to ±0 for
+    /// good) at random steps, some at once, some never, with zero rows among live ones;
+    /// through the skipping loop and the dense one, in f32 and f64, for both units.
+    #[test]
+    fn the_skipping_loop_is_the_dense_loop_bit_for_bit() {
+        fn check<T: super::Scalar>(shape: (usize, usize, usize), all_live: bool) {
+            use super::{FlexUnit, forward_loop, tensor, through_time, values};
+            use burn::tensor::Shape;
+            let (t_len, n, h) = shape;
+            let len = t_len * n * h;
+            let v = |k: usize, scale: f64| T::from_f64(scale * noise(k));
+            let xw: Vec<T> = (0..len).map(|k| v(k, 2.0)).collect();
+            let u: Vec<T> = (0..h * h)
+                .map(|k| v(k + 7_000_001, 1.5 / (h as f64).sqrt()))
+                .collect();
+            let (b, h0): (Vec<T>, Vec<T>) = (
+                (0..h).map(|k| v(k + 5_000_011, 0.5)).collect(),
+                (0..h).map(|k| v(k + 3_000_017, 1.0)).collect(),
+            );
+            // Sample i dies at step `death(i)`: never, at once, or anywhere between.
+            let death = |i: usize| match i % 9 {
+                0 => t_len,
+                4 if !all_live => 0,
+                _ => ((noise(i + 11) * 0.5 + 0.5) * t_len as f64) as usize,
+            };
+            let g: Vec<T> = (0..len)
+                .map(|k| {
+                    let (t, i) = (k / (n * h), (k / h) % n);
+                    match () {
+                        _ if t >= death(i) || (t + i) % 13 == 0 => {
+                            if k % 3 == 0 {
+                                -T::zero()
+                            } else {
+                                T::zero()
+                            }
+                        }
+                        _ => v(k + 1_000_003, 1.0),
+                    }
+                })
+                .collect();
+            for unit in [FlexUnit::LogSigmoid, FlexUnit::Relu] {
+                let (t3, t1, t2) = (
+                    |v: &[T]| tensor(v.to_vec(), Shape::new([t_len, n, h])),
+                    |v: &[T]| tensor(v.to_vec(), Shape::new([h])),
+                    |v: &[T]| tensor(v.to_vec(), Shape::new([h, h])),
+                );
+                let states = forward_loop::<T>(t3(&xw), &t2(&u), &t1(&b), &t1(&h0), unit);
+                let s = values::<T>(&states).to_vec();
+                let want = dense_backward_loop(&s, g.clone(), &u, &h0, shape, unit);
+                let (dz, du, db, dh0) =
+                    super::backward_loop::<T>(&states, t3(&g), &t2(&u), &t1(&h0), unit);
+                let got = [dz, du, db, dh0].map(|t| values::<T>(&t).to_vec());
+                for (name, (got, want)) in
+                    ["dz", "dU", "db", "dh_0"].iter().zip(got.iter().zip(&want))
+                {
+                    let bits = |v: &[T]| {
+                        v.iter()
+                            .map(|x| Scalar::to_f64(*x).to_bits())
+                            .collect::<Vec<_>>()
+                    };
+                    assert!(
+                        bits(got) == bits(want),
+                        "{name} differs for {shape:?}, all live {all_live}"
+                    );
+                }
+                // Which loop ran: dead samples skipped where there are enough rows.
+                let (_, live) = through_time(&mut g.clone(), &s, &u, shape, unit);
+                let skipped = live.iter().any(|&l| l < t_len);
+                assert_eq!(
+                    skipped,
+                    n > (super::GEMM_SMALL_PRODUCT / h + 1).max(2),
+                    "{shape:?}"
+                );
+                // …and the weight gradient its own blocks, where gemm's order is known.
+                let fma = cfg!(target_arch = "x86_64") && std::is_x86_feature_detected!("fma");
+                let mut du = vec![T::zero(); h * h];
+                let took = T::live_rows_weight_gradient(&mut du, &s, &g, h, n, &|_| true);
+                let known = h * h > super::GEMM_SMALL_PRODUCT && h <= super::GEMM_SMALL_SIDE;
+                assert_eq!(took, fma && known, "{shape:?}");
+            }
+        }
+        use super::Scalar;
+        for (shape, all_live) in [
+            ((50, 90, 20), false),
+            ((50, 90, 20), true),
+            ((30, 40, 20), false),
+            ((20, 300, 50), false),
+            ((12, 7, 5), false),
+        ] {
+            check::<f32>(shape, all_live);
+            check::<f64>(shape, all_live);
         }
     }
 }
