@@ -362,6 +362,12 @@ pub(crate) mod zero_rows {
         row.iter().fold(0u32, |any, v| any | (v.to_bits() << 1)) == 0
     }
 
+    /// Whether every element is +0.
+    #[inline]
+    pub(crate) fn is_positive_zero(row: &[f32]) -> bool {
+        row.iter().fold(0u32, |any, v| any | v.to_bits()) == 0
+    }
+
     /// The rows `kept` of `a` (`cols` wide), packed in order.
     fn gather(a: &[f32], cols: usize, kept: &[usize]) -> Vec<f32> {
         let mut out = Vec::with_capacity(kept.len() * cols);

@@ -213,7 +213,7 @@ impl FusedUnits for Flex {
             grad,
             simd::relu_grad_in_place,
             relu_grad_f64,
-            ZeroRows::Compute,
+            ZeroRows::SkipPositive,
         )
     }
 }
@@ -313,8 +313,12 @@ enum ZeroRows {
     /// and finite for every output (softplus: `σ(−s) > 0`). They add nothing to the
     /// column sums, which start from +0.
     Skip,
-    /// Computes them like any other row (ReLU: `g [y > 0]` writes +0 where `y ≤ 0`, not
-    /// `g`'s −0; and the unit is too cheap to skip).
+    /// Leaves the rows of +0 alone, and computes those with a −0 (ReLU: `g [y > 0]` is
+    /// +0 for `g = +0` whatever `y`, but writes +0 over a −0 where `y ≤ 0`). The data
+    /// gradients of [`super::matmul`] write their zero rows as +0.
+    SkipPositive,
+    /// Computes them like any other row: the reference in tests.
+    #[cfg(test)]
     Compute,
 }
 
@@ -383,14 +387,19 @@ fn backward_kernel(
 }
 
 /// The element ranges of `g`'s runs of consecutive rows (`h` wide) to compute: all of
-/// `g` at once, or with [`ZeroRows::Skip`] the runs between its zero rows.
+/// `g` at once, or the runs between the rows that [`ZeroRows`] skips.
 fn row_runs(g: &[f32], h: usize, zero_rows: ZeroRows) -> Vec<std::ops::Range<usize>> {
-    if zero_rows == ZeroRows::Compute || h == 0 {
-        return std::iter::once(0..g.len()).collect();
-    }
+    use super::matmul::zero_rows::{is_positive_zero, is_zero};
+    let skips: fn(&[f32]) -> bool = match zero_rows {
+        _ if h == 0 => return std::iter::once(0..g.len()).collect(),
+        #[cfg(test)]
+        ZeroRows::Compute => return std::iter::once(0..g.len()).collect(),
+        ZeroRows::Skip => is_zero,
+        ZeroRows::SkipPositive => is_positive_zero,
+    };
     let mut runs: Vec<std::ops::Range<usize>> = Vec::new();
     for (r, row) in g.chunks_exact(h).enumerate() {
-        if super::matmul::zero_rows::is_zero(row) {
+        if skips(row) {
             continue;
         }
         match runs.last_mut() {
@@ -809,6 +818,58 @@ mod tests {
         assert!(skipped.0 == computed.0, "∂/∂z differs");
         assert!(skipped.1 == computed.1, "∂/∂b differs");
         assert!(computed.1.iter().all(|b| f32::from_bits(*b) != 0.0));
+    }
+
+    /// The same for ReLU, whose +0 rows alone are skipped: rows of values, of +0, of
+    /// −0 and of both, against outputs of every sign, zeros and NaNs.
+    #[test]
+    fn the_relu_backward_pass_skips_positive_zero_rows_without_changing_a_bit() {
+        use burn::tensor::TensorData;
+        let (rows, h) = (2000, 50);
+        let value = |k: usize, scale: f64| scale * crate::policy::tests::noise(k);
+        let y: Vec<f32> = (0..rows * h)
+            .map(|k| match k % 11 {
+                0 => f32::NAN,
+                1 => 0.0,
+                _ => (value(k, 3.0) as f32).max(0.0),
+            })
+            .collect();
+        let g: Vec<f32> = (0..rows * h)
+            .map(|k| match (k / h) % 7 {
+                0 | 3 => value(k + 1_000_003, 1.0) as f32,
+                1 => -0.0,
+                2 if k % 2 == 0 => -0.0,
+                _ => 0.0,
+            })
+            .collect();
+        let run = |zero_rows| {
+            let t = |v: &Vec<f32>| FlexTensor::from_data(TensorData::new(v.clone(), [rows, h]));
+            let (dz, db) = super::backward_kernel(
+                t(&y),
+                t(&g),
+                simd::relu_grad_in_place,
+                super::relu_grad_f64,
+                zero_rows,
+            );
+            let bits = |t: FlexTensor| -> Vec<u32> {
+                let v: Vec<f32> = t.into_data().convert::<f32>().try_into_vec().unwrap();
+                v.iter().map(|x| x.to_bits()).collect()
+            };
+            (bits(dz), bits(db))
+        };
+        // Rows 4, 5 and 6 of every 7 (+0 only) are skipped.
+        let computed_rows: usize = super::row_runs(&g, h, super::ZeroRows::SkipPositive)
+            .iter()
+            .map(|r| r.len() / h)
+            .sum();
+        assert_eq!(computed_rows, (0..rows).filter(|r| r % 7 < 4).count());
+        let skipped = run(super::ZeroRows::SkipPositive);
+        let computed = run(super::ZeroRows::Compute);
+        assert!(skipped.0 == computed.0, "∂/∂z differs");
+        assert!(skipped.1 == computed.1, "∂/∂b differs");
+        // The −0 rows came out +0 where y ≤ 0 and −0 where y > 0: both kinds were there.
+        let row1 = &computed.0[h..2 * h];
+        assert!(row1.contains(&0) && row1.contains(&(-0.0f32).to_bits()));
     }
 
     #[test]
