@@ -241,15 +241,6 @@ trait Scalar:
     fn from_f64(v: f64) -> Self;
     /// Or-folds the bits, which vectorizes where a search for the first nonzero would not.
     fn zeros_in(row: &[Self]) -> Zeros;
-    /// [`live_rows_weight_gradient`] where this type and the CPU have it, else false.
-    fn live_rows_weight_gradient(
-        du: &mut [Self],
-        s: &[Self],
-        dz: &[Self],
-        h: usize,
-        rows: usize,
-        live: &dyn Fn(usize) -> bool,
-    ) -> bool;
 }
 
 /// [`Scalar::zeros_in`] from the or of a row's bits.
@@ -286,16 +277,6 @@ impl Scalar for f32 {
         let any = row.iter().fold(0u32, |any, v| any | v.to_bits());
         zeros_of_bits(any as u64, 1 << 31)
     }
-    fn live_rows_weight_gradient(
-        du: &mut [f32],
-        s: &[f32],
-        dz: &[f32],
-        h: usize,
-        rows: usize,
-        live: &dyn Fn(usize) -> bool,
-    ) -> bool {
-        live_rows_weight_gradient(du, s, dz, h, rows, live)
-    }
 }
 
 impl Scalar for f64 {
@@ -327,16 +308,6 @@ impl Scalar for f64 {
     }
     fn zeros_in(row: &[f64]) -> Zeros {
         zeros_of_bits(row.iter().fold(0u64, |any, v| any | v.to_bits()), 1 << 63)
-    }
-    fn live_rows_weight_gradient(
-        du: &mut [f64],
-        s: &[f64],
-        dz: &[f64],
-        h: usize,
-        rows: usize,
-        live: &dyn Fn(usize) -> bool,
-    ) -> bool {
-        live_rows_weight_gradient(du, s, dz, h, rows, live)
     }
 }
 
@@ -581,7 +552,7 @@ fn backward_loop<T: Scalar>(
         let (s, dz) = (&s[..rows * h], &dz[step..]);
         // Row r of these is step r / n + 2's, sample r % n's.
         let live_row = |r: usize| r / n + 1 < live[r % n];
-        if !T::live_rows_weight_gradient(&mut du, s, dz, h, rows, &live_row) {
+        if !live_rows_weight_gradient(&mut du, s, dz, h, rows, &live_row) {
             gemm_into(&mut du, true, s, true, dz, false, h, rows, h);
         }
     }
@@ -989,7 +960,9 @@ mod tests {
     #[test]
     fn the_skipping_loop_is_the_dense_loop_bit_for_bit() {
         fn check<T: super::Scalar>(shape: (usize, usize, usize), all_live: bool) {
-            use super::{FlexUnit, forward_loop, tensor, through_time, values};
+            use super::{
+                FlexUnit, forward_loop, live_rows_weight_gradient, tensor, through_time, values,
+            };
             use burn::tensor::Shape;
             let (t_len, n, h) = shape;
             let len = t_len * n * h;
@@ -1059,7 +1032,7 @@ mod tests {
                 // …and the weight gradient its own blocks, where gemm's order is known.
                 let fma = cfg!(target_arch = "x86_64") && std::is_x86_feature_detected!("fma");
                 let mut du = vec![T::zero(); h * h];
-                let took = T::live_rows_weight_gradient(&mut du, &s, &g, h, n, &|_| true);
+                let took = live_rows_weight_gradient::<T>(&mut du, &s, &g, h, n, &|_| true);
                 let known = h * h > super::GEMM_SMALL_PRODUCT && h <= super::GEMM_SMALL_SIDE;
                 assert_eq!(took, fma && known, "{shape:?}");
             }

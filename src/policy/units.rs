@@ -773,11 +773,30 @@ mod tests {
         }
     }
 
+    /// The bits of `∂/∂z` and `∂/∂b` from the backward kernel over `[rows, h]` outputs `y`
+    /// and gradient `g`.
+    fn backward_bits(
+        y: &[f32],
+        g: &[f32],
+        h: usize,
+        unit_f32: fn(&[f32], &mut [f32]),
+        unit_f64: fn(f64, f64) -> f64,
+        zero_rows: super::ZeroRows,
+    ) -> (Vec<u32>, Vec<u32>) {
+        use burn::tensor::TensorData;
+        let t = |v: &[f32]| FlexTensor::from_data(TensorData::new(v.to_vec(), [v.len() / h, h]));
+        let (dz, db) = super::backward_kernel(t(y), t(g), unit_f32, unit_f64, zero_rows);
+        let bits = |t: FlexTensor| -> Vec<u32> {
+            let v: Vec<f32> = t.into_data().convert::<f32>().try_into_vec().unwrap();
+            v.iter().map(|x| x.to_bits()).collect()
+        };
+        (bits(dz), bits(db))
+    }
+
     /// The backward kernel over a gradient most of whose rows are zero (of both signs),
     /// those rows skipped, against the same kernel computing every row: the same bits.
     #[test]
     fn the_softplus_backward_pass_skips_zero_rows_without_changing_a_bit() {
-        use burn::tensor::TensorData;
         let (rows, h) = (2000, 50);
         let value = |k: usize, scale: f64| scale * crate::policy::tests::noise(k);
         let y: Vec<f32> = (0..rows * h)
@@ -791,19 +810,14 @@ mod tests {
             })
             .collect();
         let run = |zero_rows| {
-            let t = |v: &Vec<f32>| FlexTensor::from_data(TensorData::new(v.clone(), [rows, h]));
-            let (dz, db) = super::backward_kernel(
-                t(&y),
-                t(&g),
+            backward_bits(
+                &y,
+                &g,
+                h,
                 simd::log_sigmoid_grad_in_place,
                 |y, g| -g * y.exp_m1(),
                 zero_rows,
-            );
-            let bits = |t: FlexTensor| -> Vec<u32> {
-                let v: Vec<f32> = t.into_data().convert::<f32>().try_into_vec().unwrap();
-                v.iter().map(|x| x.to_bits()).collect()
-            };
-            (bits(dz), bits(db))
+            )
         };
         // Only rows 0 and 3 of every 7 are computed.
         let computed_rows: usize = super::row_runs(&g, h, super::ZeroRows::Skip)
@@ -824,7 +838,6 @@ mod tests {
     /// −0 and of both, against outputs of every sign, zeros and NaNs.
     #[test]
     fn the_relu_backward_pass_skips_positive_zero_rows_without_changing_a_bit() {
-        use burn::tensor::TensorData;
         let (rows, h) = (2000, 50);
         let value = |k: usize, scale: f64| scale * crate::policy::tests::noise(k);
         let y: Vec<f32> = (0..rows * h)
@@ -843,19 +856,14 @@ mod tests {
             })
             .collect();
         let run = |zero_rows| {
-            let t = |v: &Vec<f32>| FlexTensor::from_data(TensorData::new(v.clone(), [rows, h]));
-            let (dz, db) = super::backward_kernel(
-                t(&y),
-                t(&g),
+            backward_bits(
+                &y,
+                &g,
+                h,
                 simd::relu_grad_in_place,
                 super::relu_grad_f64,
                 zero_rows,
-            );
-            let bits = |t: FlexTensor| -> Vec<u32> {
-                let v: Vec<f32> = t.into_data().convert::<f32>().try_into_vec().unwrap();
-                v.iter().map(|x| x.to_bits()).collect()
-            };
-            (bits(dz), bits(db))
+            )
         };
         // Rows 4, 5 and 6 of every 7 (+0 only) are skipped.
         let computed_rows: usize = super::row_runs(&g, h, super::ZeroRows::SkipPositive)
