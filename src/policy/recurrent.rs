@@ -599,19 +599,17 @@ fn through_time<T: Scalar>(
     };
     let min_rows = (GEMM_SMALL_PRODUCT / h.max(1) + 1).max(2);
     let skips = h > 2 && h <= 512 && n > min_rows;
-    // The live samples in ascending order, and their carried gradient packed in that
-    // order: once all are live, the packed rows are the dense ones.
-    let mut live_rows: Vec<usize> = Vec::with_capacity(n);
+    // The live samples in the order they came alive, their carried gradient packed in
+    // that order; once all are, the carry in sample order and the dense step.
+    let mut order: Vec<usize> = Vec::with_capacity(n);
     let mut live = vec![if skips { 0 } else { t_len }; n];
-    if !skips {
-        live_rows.extend(0..n);
-    }
-    let mut carry = vec![T::zero(); live_rows.len() * h];
+    let mut dense = !skips;
+    let mut carry = vec![T::zero(); if dense { step } else { 0 }];
     let mut packed: Vec<T> = Vec::new();
     for t in (0..t_len).rev() {
         let dz_t = &mut dz[t * step..(t + 1) * step];
         let y = &s[t * step..(t + 1) * step];
-        if live_rows.len() < n {
+        if !dense {
             for i in 0..n {
                 if live[i] > 0 {
                     continue;
@@ -622,22 +620,25 @@ fn through_time<T: Scalar>(
                     Zeros::Signed => row.fill(T::zero()),
                     Zeros::No => {
                         live[i] = t + 1;
-                        let at = live_rows.partition_point(|&j| j < i);
-                        live_rows.insert(at, i);
-                        carry.splice(at * h..at * h, std::iter::repeat_n(T::zero(), h));
+                        order.push(i);
+                        carry.extend(std::iter::repeat_n(T::zero(), h));
                     }
                 }
             }
+            if order.len() == n {
+                carry = in_sample_order(&carry, &order, n, h);
+                dense = true;
+            }
         }
-        if live_rows.len() == n {
+        if dense {
             dz_t.iter_mut().zip(&carry).for_each(|(g, c)| *g = *g + *c);
             unit_grad(y, dz_t);
             // dh_{t-1} = dz_t Uᵀ.
             gemm_into(&mut carry, false, dz_t, false, u, true, n, h, h);
-        } else if !live_rows.is_empty() {
-            let rows = live_rows.len().max(min_rows);
+        } else if !order.is_empty() {
+            let rows = order.len().max(min_rows);
             packed.resize(rows * h, T::zero());
-            for (k, &i) in live_rows.iter().enumerate() {
+            for (k, &i) in order.iter().enumerate() {
                 let row = &mut dz_t[i * h..(i + 1) * h];
                 row.iter_mut()
                     .zip(&carry[k * h..(k + 1) * h])
@@ -647,14 +648,23 @@ fn through_time<T: Scalar>(
             }
             carry.resize(rows * h, T::zero());
             gemm_into(&mut carry, false, &packed, false, u, true, rows, h, h);
-            carry.truncate(live_rows.len() * h);
+            carry.truncate(order.len() * h);
         }
     }
-    let mut dense = vec![T::zero(); step];
-    for (k, &i) in live_rows.iter().enumerate() {
-        dense[i * h..(i + 1) * h].copy_from_slice(&carry[k * h..(k + 1) * h]);
+    if !dense {
+        carry = in_sample_order(&carry, &order, n, h);
     }
-    (dense, live)
+    (carry, live)
+}
+
+/// `[n, H]` rows in sample order from `packed`, whose row k is sample `order[k]`'s; the
+/// samples not in `order` get +0.
+fn in_sample_order<T: Scalar>(packed: &[T], order: &[usize], n: usize, h: usize) -> Vec<T> {
+    let mut rows = vec![T::zero(); n * h];
+    for (k, &i) in order.iter().enumerate() {
+        rows[i * h..(i + 1) * h].copy_from_slice(&packed[k * h..(k + 1) * h]);
+    }
+    rows
 }
 
 /// What zeros a row holds.
