@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # commit-cell.sh GRIDFILE INDEX: reports the grid (`grid report`) and commits its record,
-# the finished cell's success in the message; and reports again, in the same commit, each
-# grid whose `baseline` that record is, since their pairs read it. Serialized by
+# the finished cell's success and the build that trained it in the message; and reports
+# again, in the same commit, each grid whose `baseline` that record is, since their pairs
+# read it. Serialized by
 # /tmp/git.lock, which any other commit made while workers run should take too
 # (flock /tmp/git.lock git commit ...).
 set -euo pipefail
@@ -31,6 +32,8 @@ f=lambda x: f"{x:.2f}"
 print(f"{sys.argv[2]}: {r['id']}, {f(r['train_success'])}/{f(r['val_success'])}/{f(r['test_success'])} (θ⁰ {f(i['train'])}/{f(i['val'])}/{f(i['test'])}); {sys.argv[3]} cells")
 PY
 )
+# The build that trained it (setup.sh's record), so a cell's numbers name their code.
+if [[ -s runs/bin-acc/COMMIT ]]; then msg="$msg; build $(cat runs/bin-acc/COMMIT)"; fi
 git add -- "${paths[@]}"
 git commit -q -m "$msg" -- "${paths[@]}"
 echo "committed: $msg"
