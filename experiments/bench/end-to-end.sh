@@ -27,7 +27,8 @@ warm=e2e-warm-$(date -u +%Y%m%dT%H%M%S)
     || { echo "the untimed run that fills the cache failed: runs/$warm.log" >&2; tail -n 5 "runs/$warm.log" >&2; exit 1; }
 
 pause=experiments/grids/workers/pause.sh
-resume() { [[ -x $pause ]] && $pause CONT; }
+fresh=
+resume() { [[ -n $fresh ]] && rm -rf "$fresh"; [[ -x $pause ]] && $pause CONT; }
 trap resume EXIT
 [[ -x $pause ]] && $pause STOP
 
@@ -42,7 +43,6 @@ find "$cache" -maxdepth 1 -name '*.json' -exec ln {} "$fresh/" \;
 timing=runs/$run.time
 /usr/bin/time -v -o "$timing" "$TRAIN" --config "$config" --out "$run" --cache-dir "$fresh" > "runs/$run.log" 2>&1
 after=$(sim)
-rm -rf "$fresh"
 python3 - "$timing" "runs/$run.log" "$before" "$after" "$config" <<'PY'
 import json, re, sys
 timing, log, before, after, config = sys.argv[1:]
