@@ -763,6 +763,18 @@ fn three_committed_cells_of_the_paper_rerun_walk_exactly_their_recorded_test_tri
     three_recorded_cells_reproduce(&repo().join("experiments/results/paper-rerun"));
 }
 
+/// The importance-weight remedy's cells (the own-success acceptance rule).
+#[test]
+fn three_committed_cells_of_the_own_success_grid_walk_exactly_their_recorded_test_trials() {
+    three_recorded_cells_reproduce(&repo().join("experiments/results/own-success"));
+}
+
+/// Deep 50 trained on DDP distributions linearized by one-sided differences.
+#[test]
+fn the_committed_cells_of_the_ddp_forward_grid_walk_exactly_their_recorded_test_trials() {
+    three_recorded_cells_reproduce(&repo().join("experiments/results/ddp-forward"));
+}
+
 /// The future work's first cells, archived when the grid started again on today's build
 /// (their checkpoints still evaluate as recorded: evaluation does not run Φ's kernels).
 #[test]
