@@ -410,9 +410,32 @@ fn a_fresh_clone_picks_up_the_grid_where_its_committed_record_stopped() {
         assert_eq!(p["method"], "wr2");
     }
     assert_eq!(report["comparison"][0]["overall"]["pairs"], 2, "{report}");
+    // The gaps and the spread, from the pairs' own numbers.
+    let rate = |p: &serde_json::Value, side: &str, k: usize| p[side][k].as_f64().unwrap();
+    let gap = |p: &serde_json::Value| {
+        (rate(p, "variant", 0) - rate(p, "variant", 2))
+            - (rate(p, "baseline", 0) - rate(p, "baseline", 2))
+    };
+    let mean_gap = (gap(&paired[0]) + gap(&paired[1])) / 2.0;
+    let recorded = &report["comparison"][0]["gap"]["train_minus_test"]["mean"];
+    assert!(
+        (recorded.as_f64().unwrap() - mean_gap).abs() < 1e-12,
+        "{report}"
+    );
+    // Two seeds: each side's spread is |a − b| / √2.
+    let sd =
+        |side: &str| (rate(&paired[0], side, 1) - rate(&paired[1], side, 1)).abs() / 2f64.sqrt();
+    let spread = &report["comparison"][0]["spread"];
+    assert_eq!(spread["networks"], 1, "{report}");
+    let recorded = spread["difference"]["val"]["mean"].as_f64().unwrap();
+    assert!(
+        (recorded - (sd("variant") - sd("baseline"))).abs() < 1e-12,
+        "{report}"
+    );
     assert_eq!(report["cells"][0]["variant"]["base"], "smoke");
     let table = std::fs::read_to_string(vout.join("comparison.md")).unwrap();
     assert!(table.contains("| wr2 | 1 | all | 2 |"), "{table}");
+    assert!(table.contains("| wr2 | 1 | 1 | 2 |"), "{table}");
     assert!(vout.join("comparison.svg").is_file());
 }
 

@@ -5,7 +5,10 @@
 //! unit type and overall, with their mean and 95% interval (Student's t over the
 //! pairs). The baseline is read from its record, never trained again. Each method and
 //! its baseline are also measured against their supervised start θ⁰ (GPS's own gain):
-//! θ\* − θ⁰ of every pair whose cells recorded θ⁰.
+//! θ\* − θ⁰ of every pair whose cells recorded θ⁰. The paper's future work asks two
+//! more things of a method: whether it narrows the gap between training and held-out
+//! success (the same pairs' gaps, differenced), and the seed-to-seed spread (each
+//! network's standard deviation over its seeds, differenced network by network).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -93,6 +96,91 @@ impl Difference {
     }
 }
 
+/// The generalization gap, training success minus validation and minus test success,
+/// in the baseline's cells and as the paired difference (the method's gap minus the
+/// baseline's: below 0 where the method narrows it).
+#[derive(Debug, Clone, Serialize)]
+pub struct GapDifference {
+    pub pairs: usize,
+    pub baseline_train_minus_val: Interval,
+    pub baseline_train_minus_test: Interval,
+    pub train_minus_val: Interval,
+    pub train_minus_test: Interval,
+}
+
+impl GapDifference {
+    fn of(pairs: &[&Pair]) -> Option<Self> {
+        if pairs.is_empty() {
+            return None;
+        }
+        let gap = |r: &Rates, k: usize| r[0] - r[k];
+        let over = |f: &dyn Fn(&Pair) -> f64| {
+            let v: Vec<f64> = pairs.iter().map(|p| f(p)).collect();
+            Interval::of(&v, false)
+        };
+        Some(Self {
+            pairs: pairs.len(),
+            baseline_train_minus_val: over(&|p| gap(&p.baseline, 1)),
+            baseline_train_minus_test: over(&|p| gap(&p.baseline, 2)),
+            train_minus_val: over(&|p| gap(&p.variant, 1) - gap(&p.baseline, 1)),
+            train_minus_test: over(&|p| gap(&p.variant, 2) - gap(&p.baseline, 2)),
+        })
+    }
+}
+
+/// The seed-to-seed spread: for each network with at least two paired seeds, the
+/// standard deviation over those seeds of each success, in the baseline's cells and as
+/// the method's minus the baseline's; summarized over the networks.
+#[derive(Debug, Clone, Serialize)]
+pub struct SpreadDifference {
+    /// Networks (config and terrain count) with two or more paired seeds.
+    pub networks: usize,
+    pub seeds_per_network: Vec<usize>,
+    pub baseline: [Interval; 3],
+    /// Method's spread − baseline's, for training, validation and test success.
+    pub difference: Difference,
+}
+
+impl SpreadDifference {
+    fn of(pairs: &[&Pair]) -> Option<Self> {
+        let mut by_network: BTreeMap<(&str, usize), Vec<&Pair>> = BTreeMap::new();
+        for p in pairs {
+            by_network
+                .entry((p.config.as_str(), p.train_terrains))
+                .or_default()
+                .push(p);
+        }
+        let networks: Vec<&Vec<&Pair>> = by_network.values().filter(|ps| ps.len() >= 2).collect();
+        if networks.is_empty() {
+            return None;
+        }
+        let sd = |ps: &[&Pair], side: fn(&Pair) -> Rates| -> Rates {
+            std::array::from_fn(|k| standard_deviation(ps.iter().map(|p| side(p)[k])))
+        };
+        let sds: Vec<(Rates, Rates)> = networks
+            .iter()
+            .map(|ps| (sd(ps, |p| p.variant), sd(ps, |p| p.baseline)))
+            .collect();
+        let baseline = std::array::from_fn(|k| {
+            let v: Vec<f64> = sds.iter().map(|(_, b)| b[k]).collect();
+            Interval::of(&v, false)
+        });
+        Some(Self {
+            networks: networks.len(),
+            seeds_per_network: networks.iter().map(|ps| ps.len()).collect(),
+            baseline,
+            difference: Difference::between(sds)?,
+        })
+    }
+}
+
+/// The sample standard deviation (n − 1), as the seeds' intervals use.
+fn standard_deviation(values: impl Iterator<Item = f64> + Clone) -> f64 {
+    let n = values.clone().count() as f64;
+    let mean = values.clone().sum::<f64>() / n;
+    (values.map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+}
+
 /// One method (a label) against the baseline, at one number of training terrains.
 #[derive(Debug, Clone, Serialize)]
 pub struct MethodComparison {
@@ -105,6 +193,12 @@ pub struct MethodComparison {
     /// baseline's cells of the same pairs.
     pub method_over_initial: Option<Difference>,
     pub baseline_over_initial: Option<Difference>,
+    /// The gap between training and held-out success, overall and per unit type.
+    pub gap: Option<GapDifference>,
+    pub soft_units_gap: Option<GapDifference>,
+    pub hard_units_gap: Option<GapDifference>,
+    /// The seed-to-seed spread over the networks with two or more paired seeds.
+    pub spread: Option<SpreadDifference>,
     /// Labelled cells with no baseline cell of the same config, terrains and seed.
     pub unpaired: Vec<String>,
 }
@@ -160,14 +254,15 @@ pub fn compare(
     let comparisons = methods
         .into_iter()
         .map(|(method, k)| {
-            let of = |units: Option<&str>| {
-                let chosen: Vec<&Pair> = pairs
+            let chosen = |units: Option<&str>| -> Vec<&Pair> {
+                pairs
                     .iter()
                     .filter(|p| p.method == method && p.train_terrains == k)
                     .filter(|p| units.is_none_or(|u| p.units == u))
-                    .collect();
-                Difference::of(&chosen)
+                    .collect()
             };
+            let of = |units: Option<&str>| Difference::of(&chosen(units));
+            let gap = |units: Option<&str>| GapDifference::of(&chosen(units));
             let with_initial: Vec<&Pair> = pairs
                 .iter()
                 .filter(|p| p.method == method && p.train_terrains == k)
@@ -182,6 +277,10 @@ pub fn compare(
                 overall: of(None),
                 soft_units: of(Some("softplus")),
                 hard_units: of(Some("relu")),
+                gap: gap(None),
+                soft_units_gap: gap(Some("softplus")),
+                hard_units_gap: gap(Some("relu")),
+                spread: SpreadDifference::of(&chosen(None)),
                 unpaired: unpaired.remove(&(method.clone(), k)).unwrap_or_default(),
                 method,
                 train_terrains: k,
@@ -193,7 +292,8 @@ pub fn compare(
 
 /// The comparison as a markdown table: one row per method, terrain count and unit
 /// type, each success's paired difference with its interval; then, where θ⁰ was
-/// recorded, each method's and its baseline's gain over θ⁰.
+/// recorded, each method's and its baseline's gain over θ⁰; then the gap between
+/// training and held-out success, and the seed-to-seed spread.
 pub fn markdown(comparisons: &[MethodComparison]) -> String {
     // One row: the leading cells, then the pairs and the three differences.
     let row = |lead: String, d: &Difference| {
@@ -231,6 +331,59 @@ pub fn markdown(comparisons: &[MethodComparison]) -> String {
                     s += &row(format!("{} | {} | {cells}", c.method, c.train_terrains), d);
                 }
             }
+        }
+    }
+    if comparisons.iter().any(|c| c.gap.is_some()) {
+        s += "\nThe gap between training and held-out success over the same pairs: the baseline's, and the method's minus the baseline's (below 0 where the method narrows it):\n\n| method | training terrains | units | pairs | baseline train − validation | baseline train − test | Δ (train − validation) | Δ (train − test) |\n|---|---|---|---|---|---|---|---|\n";
+        for c in comparisons {
+            for (units, g) in [
+                ("all", &c.gap),
+                ("soft", &c.soft_units_gap),
+                ("hard", &c.hard_units_gap),
+            ] {
+                if let Some(g) = g {
+                    let fmt = |i: &Interval| i.show(g.pairs, 3, true);
+                    s += &format!(
+                        "| {} | {} | {units} | {} | {} | {} | {} | {} |\n",
+                        c.method,
+                        c.train_terrains,
+                        g.pairs,
+                        fmt(&g.baseline_train_minus_val),
+                        fmt(&g.baseline_train_minus_test),
+                        fmt(&g.train_minus_val),
+                        fmt(&g.train_minus_test)
+                    );
+                }
+            }
+        }
+    }
+    if comparisons.iter().any(|c| c.spread.is_some()) {
+        s += "\nThe seed-to-seed spread: each network's standard deviation of success over its paired seeds, the baseline's (mean over the networks) and the method's minus the baseline's:\n\n| method | training terrains | networks | seeds | baseline SD train / validation / test | Δ SD train | Δ SD validation | Δ SD test |\n|---|---|---|---|---|---|---|---|\n";
+        for c in comparisons {
+            let Some(sp) = &c.spread else { continue };
+            let d = &sp.difference;
+            let fmt = |i: &Interval| i.show(sp.networks, 3, true);
+            let (least, most) = (
+                sp.seeds_per_network.iter().min().unwrap_or(&0),
+                sp.seeds_per_network.iter().max().unwrap_or(&0),
+            );
+            let seeds = if least == most {
+                least.to_string()
+            } else {
+                format!("{least}–{most}")
+            };
+            s += &format!(
+                "| {} | {} | {} | {seeds} | {:.3} / {:.3} / {:.3} | {} | {} | {} |\n",
+                c.method,
+                c.train_terrains,
+                sp.networks,
+                sp.baseline[0].mean,
+                sp.baseline[1].mean,
+                sp.baseline[2].mean,
+                fmt(&d.train),
+                fmt(&d.val),
+                fmt(&d.test)
+            );
         }
     }
     s
@@ -501,5 +654,64 @@ mod tests {
         let svg = std::fs::read_to_string(dir.join("c.svg")).unwrap();
         assert!(svg.contains("deep50 relu (10)") && svg.contains("dropout"));
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn gaps_and_spreads_are_the_pairs_differenced_by_hand() {
+        let baseline = vec![
+            cell("deep50", None, 0, [0.9, 0.7, 0.6]),
+            cell("deep50", None, 1, [0.8, 0.8, 0.5]),
+            cell("deep50", None, 2, [1.0, 0.6, 0.4]),
+            cell("deep50-relu", None, 0, [0.5, 0.5, 0.5]),
+        ];
+        let results = vec![
+            cell("deep50", Some("dropout"), 0, [0.8, 0.7, 0.7]),
+            cell("deep50", Some("dropout"), 1, [0.8, 0.8, 0.6]),
+            cell("deep50", Some("dropout"), 2, [0.8, 0.6, 0.5]),
+            cell("deep50-relu", Some("dropout"), 0, [0.6, 0.4, 0.5]),
+        ];
+        let (_, comparisons) = compare(&results, &baseline);
+        let c = &comparisons[0];
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        // Train − test: the baseline's 0.3, 0.3, 0.6, 0.0; the method's 0.1, 0.2, 0.3, 0.1.
+        let gap = c.gap.as_ref().unwrap();
+        assert_eq!(gap.pairs, 4);
+        assert!(close(gap.baseline_train_minus_test.mean, 0.3), "{gap:?}");
+        assert!(close(gap.train_minus_test.mean, -0.125), "{gap:?}");
+        // Train − validation: the baseline's 0.2, 0.0, 0.4, 0.0; the method's 0.1, 0.0, 0.2, 0.2.
+        assert!(close(gap.baseline_train_minus_val.mean, 0.15), "{gap:?}");
+        assert!(close(gap.train_minus_val.mean, -0.025), "{gap:?}");
+        let soft = c.soft_units_gap.as_ref().unwrap();
+        assert_eq!(soft.pairs, 3);
+        assert!(close(soft.train_minus_test.mean, -0.2), "{soft:?}");
+        // Differences −0.2, −0.1, −0.3: sd 0.1, t(2) = 4.303.
+        let half = 4.303 * 0.1 / 3f64.sqrt();
+        assert!((soft.train_minus_test.low - (-0.2 - half)).abs() < 1e-9);
+        let hard = c.hard_units_gap.as_ref().unwrap();
+        assert!(hard.pairs == 1 && close(hard.train_minus_test.mean, 0.1));
+        // Only deep 50 has two or more seeds. Its training success spreads 0.1 in the
+        // baseline (0.9, 0.8, 1.0) and 0 with the method; its test success 0.1 in both.
+        let spread = c.spread.as_ref().unwrap();
+        assert_eq!(
+            (spread.networks, spread.seeds_per_network.clone()),
+            (1, vec![3])
+        );
+        assert!(close(spread.baseline[0].mean, 0.1) && close(spread.baseline[2].mean, 0.1));
+        assert!(close(spread.difference.train.mean, -0.1), "{spread:?}");
+        assert!(spread.difference.test.mean.abs() < 1e-12, "{spread:?}");
+        assert!(spread.difference.val.mean.abs() < 1e-12, "{spread:?}");
+        let table = markdown(&comparisons);
+        assert!(
+            table.contains("| dropout | 10 | all | 4 | +0.150 ["),
+            "{table}"
+        );
+        assert!(
+            table.contains("| dropout | 10 | 1 | 3 | 0.100 / 0.100 / 0.100 | -0.100 |"),
+            "{table}"
+        );
+        // One seed per network: no spread to compare.
+        let (_, comparisons) = compare(&results[3..], &baseline);
+        assert!(comparisons[0].spread.is_none() && comparisons[0].gap.is_some());
+        assert!(!markdown(&comparisons).contains("seed-to-seed"));
     }
 }

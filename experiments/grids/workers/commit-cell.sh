@@ -11,17 +11,21 @@ file=$1 idx=$2
 exec 9>/tmp/git.lock
 flock 9
 g=runs/bin-acc/grid
+# Reports read only the records, so a newer build may write them while the cells keep the
+# build that trains them: runs/bin-report/grid where present (copied there by hand).
+r=$g
+[[ -x runs/bin-report/grid ]] && r=runs/bin-report/grid
 record=$(python3 -c "import tomllib,sys; print(tomllib.load(open(sys.argv[1],'rb'))['record'])" "$file")
 name=$(python3 -c "import tomllib,sys; print(tomllib.load(open(sys.argv[1],'rb'))['name'])" "$file")
 id=$($g list "$file" | awk -v i="$idx" '$1==i {print $2; exit}')
 [[ -n "$id" ]] || { echo "no cell $idx in $file"; exit 1; }
 [[ -e "$record/cells/$id/result.json" ]] && git diff --quiet HEAD -- "$record/cells/$id" && git ls-files --error-unmatch "$record/cells/$id/result.json" >/dev/null 2>&1 && { echo "$id already committed"; exit 0; }
-$g report "$file" > /dev/null
+$r report "$file" > /dev/null
 paths=("$record")
 for other in experiments/grids/*.toml; do
   [[ "$other" -ef "$file" ]] && continue
   uses=$(python3 -c "import tomllib,sys; g=tomllib.load(open(sys.argv[1],'rb')); print(g.get('record','')) if g.get('baseline','').rstrip('/')==sys.argv[2].rstrip('/') else None" "$other" "$record" 2>/dev/null | grep -v '^None$' || true)
-  if [[ -n "$uses" && -d "$uses" ]]; then $g report "$other" > /dev/null && paths+=("$uses"); fi
+  if [[ -n "$uses" && -d "$uses" ]]; then $r report "$other" > /dev/null && paths+=("$uses"); fi
 done
 summary=$($g list "$file" | tail -1)
 done_of=$(echo "$summary" | grep -oE '^[0-9]+ of [0-9]+|all [0-9]+' | head -1)
