@@ -31,6 +31,11 @@ pub struct CellDiagnosis {
     pub own_success_logged: bool,
     /// The largest such fall in the fraction of own samples walking (0 if none).
     pub largest_fall: f64,
+    /// At that fall, the candidate's own samples' mean return minus θ*'s own
+    /// (`gps/own_return − gps/best_own_return`), where the cell logged both: above 0
+    /// where the paper's return itself preferred the policy that walks less, so that no
+    /// estimate, however many samples carried it, would have refused it.
+    pub return_rise_at_largest_fall: Option<f64>,
     /// Means over the iterations: the effective samples per terrain, and the shares of
     /// the new policy's importance weight on its own samples, on earlier policies' and
     /// on the guiding samples.
@@ -75,7 +80,8 @@ impl CellDiagnosis {
         let logged = iterations
             .iter()
             .any(|v| v.get("gps/own_success").is_some());
-        let (mut accepted, mut falls) = (0, Vec::new());
+        // (fall in the fraction walking, own return − θ*'s own return)
+        let (mut accepted, mut falls) = (0, Vec::<(f64, Option<f64>)>::new());
         let mut best_fresh: Option<f64> = None;
         for v in &iterations {
             if num(v, "gps/accepted") != Some(1.0) {
@@ -90,7 +96,11 @@ impl CellDiagnosis {
             if let (Some(own), Some(best)) = (own, best)
                 && best - own > 1e-9
             {
-                falls.push(best - own);
+                let rise = num(v, "gps/own_return")
+                    .zip(num(v, "gps/best_own_return"))
+                    .filter(|_| logged)
+                    .map(|(own, best)| own - best);
+                falls.push((best - own, rise));
             }
             if !logged {
                 best_fresh = own;
@@ -102,7 +112,11 @@ impl CellDiagnosis {
             accepted,
             accepted_walking_less: falls.len(),
             own_success_logged: logged,
-            largest_fall: falls.iter().copied().fold(0.0, f64::max),
+            largest_fall: falls.iter().map(|f| f.0).fold(0.0, f64::max),
+            return_rise_at_largest_fall: falls
+                .iter()
+                .max_by(|a, b| a.0.total_cmp(&b.0))
+                .and_then(|f| f.1),
             effective_samples: mean("gps/effective_samples"),
             newest_share: mean("weights/newest"),
             earlier_share: mean("weights/earlier"),
@@ -131,7 +145,7 @@ pub const LARGE_FALL: f64 = 0.10;
 /// accepted candidates walked less only by less than that, and in the others.
 pub fn markdown(cells: &[CellDiagnosis]) -> String {
     let mut s = String::from(
-        "| cell | iterations | accepted | accepted walking less (largest fall) | effective samples per terrain | weight on own / earlier / guiding samples | θ\\* − θ⁰ (train / val / test) |\n|---|---|---|---|---|---|---|\n",
+        "| cell | iterations | accepted | accepted walking less (largest fall) | there, its own return − θ\\*'s | effective samples per terrain | weight on own / earlier / guiding samples | θ\\* − θ⁰ (train / val / test) |\n|---|---|---|---|---|---|---|---|\n",
     );
     for c in cells {
         let gain = c.gain.map_or_else(
@@ -146,9 +160,12 @@ pub fn markdown(cells: &[CellDiagnosis]) -> String {
         if !c.own_success_logged {
             less += "\\*";
         }
+        let rise = c
+            .return_rise_at_largest_fall
+            .map_or_else(|| "–".to_string(), |r| format!("{r:+.0}"));
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {less} | {:.1} | {:.3} / {:.3} / {:.5} | {gain} |",
+            "| {} | {} | {} | {less} | {rise} | {:.1} | {:.3} / {:.3} / {:.5} | {gain} |",
             c.id,
             c.iterations,
             c.accepted,
@@ -199,6 +216,21 @@ pub fn markdown(cells: &[CellDiagnosis]) -> String {
             at(2)
         );
     }
+    let large: Vec<f64> = cells
+        .iter()
+        .filter(|c| c.largest_fall >= LARGE_FALL - 1e-9)
+        .filter_map(|c| c.return_rise_at_largest_fall)
+        .collect();
+    if !large.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nOf the {} cells that accepted a candidate walking 0.10 or more less and logged both returns, {} accepted it with its own samples' return above θ\\*'s own (by {:+.0} to {:+.0}): there the paper's return itself ranked the policy that walks less higher.",
+            large.len(),
+            large.iter().filter(|r| **r > 0.0).count(),
+            large.iter().copied().fold(f64::INFINITY, f64::min),
+            large.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        );
+    }
     s
 }
 
@@ -225,7 +257,7 @@ mod tests {
     const METRICS: &str = r#"{"step":0,"gps/samples":800}
 {"step":1,"gps/accepted":1.0,"gps/own_success":0.8,"gps/best_own_success":0.8,"gps/effective_samples":10.0,"weights/newest":0.9,"weights/earlier":0.1,"weights/guiding":0.0}
 {"step":2,"gps/accepted":0.0,"gps/own_success":0.1,"gps/best_own_success":0.8,"gps/effective_samples":99.0,"weights/newest":0.0,"weights/earlier":0.0,"weights/guiding":1.0}
-{"step":2,"gps/accepted":1.0,"gps/own_success":0.5,"gps/best_own_success":0.8,"gps/effective_samples":14.0,"weights/newest":0.8,"weights/earlier":0.2,"weights/guiding":0.0}
+{"step":2,"gps/accepted":1.0,"gps/own_success":0.5,"gps/best_own_success":0.8,"gps/own_return":-900.0,"gps/best_own_return":-1000.0,"gps/effective_samples":14.0,"weights/newest":0.8,"weights/earlier":0.2,"weights/guiding":0.0}
 
 {"step":3,"gps/accepted":0.0,"gps/own_success":0.0,"gps/best_own_success":0.5,"gps/effective_samples":12.0,"weights/newest":0.7,"weights/earlier":0.28,"weights/guiding":0.02}
 "#;
@@ -243,6 +275,14 @@ mod tests {
             (3, 2, 1)
         );
         assert!((d.largest_fall - 0.3).abs() < 1e-12);
+        // There the candidate's own return was −900 against θ*'s −1000.
+        assert_eq!(d.return_rise_at_largest_fall, Some(100.0));
+        let md = markdown(std::slice::from_ref(&d));
+        assert!(md.contains("| 1 (0.30) | +100 |"), "{md}");
+        assert!(
+            md.contains("Of the 1 cells that accepted a candidate walking 0.10 or more less and logged both returns, 1 accepted it"),
+            "{md}"
+        );
         assert!((d.effective_samples - 12.0).abs() < 1e-12);
         assert!((d.newest_share - 0.8).abs() < 1e-12);
         assert!((d.earlier_share - 0.58 / 3.0).abs() < 1e-12);
@@ -278,8 +318,10 @@ mod tests {
             (4, 3, 1)
         );
         assert!((d.largest_fall - 0.2).abs() < 1e-12);
+        assert_eq!(d.return_rise_at_largest_fall, None);
         let md = markdown(&[d]);
-        assert!(md.contains("| 1 (0.20)\\* |"), "{md}");
+        assert!(md.contains("| 1 (0.20)\\* | – |"), "{md}");
+        assert!(!md.contains("logged both returns"), "{md}");
     }
 
     #[test]
@@ -291,6 +333,7 @@ mod tests {
             accepted_walking_less: less,
             own_success_logged: true,
             largest_fall: if less > 0 { 0.2 } else { 0.0 },
+            return_rise_at_largest_fall: None,
             effective_samples: 10.0,
             newest_share: 0.9,
             earlier_share: 0.1,
