@@ -62,6 +62,9 @@ pub struct Pair {
     /// the method leaves the initialization alone), if both recorded it.
     pub baseline_initial: Option<Rates>,
     pub variant_initial: Option<Rates>,
+    /// The on-policy samples each cell drew, if it counted them.
+    pub baseline_samples: Option<usize>,
+    pub variant_samples: Option<usize>,
 }
 
 /// The paired differences (variant − baseline) over a set of pairs.
@@ -174,6 +177,39 @@ impl SpreadDifference {
     }
 }
 
+/// The on-policy samples drawn, over the pairs whose cells both counted them: each
+/// side's mean and the paired difference. Both sides run the same iterations with the
+/// same draw per iteration; a rejected step samples θ\* again, so the counts differ by
+/// how often each side rejected.
+#[derive(Debug, Clone, Serialize)]
+pub struct SampleCount {
+    pub pairs: usize,
+    pub baseline: Interval,
+    pub method: Interval,
+    pub difference: Interval,
+}
+
+impl SampleCount {
+    fn of(pairs: &[&Pair]) -> Option<Self> {
+        let counted: Vec<(f64, f64)> = pairs
+            .iter()
+            .filter_map(|p| Some((p.variant_samples? as f64, p.baseline_samples? as f64)))
+            .collect();
+        if counted.is_empty() {
+            return None;
+        }
+        let over = |f: fn(&(f64, f64)) -> f64| {
+            Interval::of(&counted.iter().map(f).collect::<Vec<_>>(), false)
+        };
+        Some(Self {
+            pairs: counted.len(),
+            baseline: over(|(_, b)| *b),
+            method: over(|(m, _)| *m),
+            difference: over(|(m, b)| m - b),
+        })
+    }
+}
+
 /// The sample standard deviation (n − 1), as the seeds' intervals use.
 fn standard_deviation(values: impl Iterator<Item = f64> + Clone) -> f64 {
     let n = values.clone().count() as f64;
@@ -199,6 +235,8 @@ pub struct MethodComparison {
     pub hard_units_gap: Option<GapDifference>,
     /// The seed-to-seed spread over the networks with two or more paired seeds.
     pub spread: Option<SpreadDifference>,
+    /// The on-policy samples drawn by the method's and the baseline's cells.
+    pub samples: Option<SampleCount>,
     /// Labelled cells with no baseline cell of the same config, terrains and seed.
     pub unpaired: Vec<String>,
 }
@@ -246,6 +284,8 @@ pub fn compare(
                     variant: success(r),
                     baseline_initial: initial(b),
                     variant_initial: initial(r),
+                    baseline_samples: b.on_policy_samples,
+                    variant_samples: r.on_policy_samples,
                 });
             }
             None => unpaired.entry(key).or_default().push(r.id.clone()),
@@ -281,6 +321,7 @@ pub fn compare(
                 soft_units_gap: gap(Some("softplus")),
                 hard_units_gap: gap(Some("relu")),
                 spread: SpreadDifference::of(&chosen(None)),
+                samples: SampleCount::of(&chosen(None)),
                 unpaired: unpaired.remove(&(method.clone(), k)).unwrap_or_default(),
                 method,
                 train_terrains: k,
@@ -293,7 +334,8 @@ pub fn compare(
 /// The comparison as a markdown table: one row per method, terrain count and unit
 /// type, each success's paired difference with its interval; then, where θ⁰ was
 /// recorded, each method's and its baseline's gain over θ⁰; then the gap between
-/// training and held-out success, and the seed-to-seed spread.
+/// training and held-out success, the seed-to-seed spread, and the on-policy samples
+/// drawn.
 pub fn markdown(comparisons: &[MethodComparison]) -> String {
     // One row: the leading cells, then the pairs and the three differences.
     let row = |lead: String, d: &Difference| {
@@ -383,6 +425,21 @@ pub fn markdown(comparisons: &[MethodComparison]) -> String {
                 fmt(&d.train),
                 fmt(&d.val),
                 fmt(&d.test)
+            );
+        }
+    }
+    if comparisons.iter().any(|c| c.samples.is_some()) {
+        s += "\nThe on-policy samples drawn, over the pairs whose cells both counted them (the same iterations and draw per iteration on both sides; each rejected step samples θ\\* again):\n\n| method | training terrains | pairs | baseline | method | Δ |\n|---|---|---|---|---|---|\n";
+        for c in comparisons {
+            let Some(n) = &c.samples else { continue };
+            s += &format!(
+                "| {} | {} | {} | {} | {} | {} |\n",
+                c.method,
+                c.train_terrains,
+                n.pairs,
+                n.baseline.show(n.pairs, 0, false),
+                n.method.show(n.pairs, 0, false),
+                n.difference.show(n.pairs, 0, true)
             );
         }
     }
@@ -713,5 +770,43 @@ mod tests {
         let (_, comparisons) = compare(&results[3..], &baseline);
         assert!(comparisons[0].spread.is_none() && comparisons[0].gap.is_some());
         assert!(!markdown(&comparisons).contains("seed-to-seed"));
+    }
+
+    #[test]
+    fn samples_are_counted_only_over_pairs_that_counted_both_sides() {
+        let counted = |mut c: CellResult, n: Option<usize>| {
+            c.on_policy_samples = n;
+            c
+        };
+        let baseline = vec![
+            counted(cell("deep50", None, 0, [0.9; 3]), Some(1000)),
+            counted(cell("deep50", None, 1, [0.9; 3]), Some(1200)),
+            counted(cell("deep50", None, 2, [0.9; 3]), None),
+        ];
+        let results = vec![
+            counted(cell("deep50", Some("dropout"), 0, [0.8; 3]), Some(1300)),
+            counted(cell("deep50", Some("dropout"), 1, [0.8; 3]), Some(1300)),
+            counted(cell("deep50", Some("dropout"), 2, [0.8; 3]), Some(5000)),
+        ];
+        let (_, comparisons) = compare(&results, &baseline);
+        // Seed 2's baseline did not count: the two other pairs, +300 and +100.
+        let n = comparisons[0].samples.as_ref().unwrap();
+        assert_eq!(n.pairs, 2);
+        assert_eq!((n.baseline.mean, n.method.mean), (1100.0, 1300.0));
+        assert_eq!(n.difference.mean, 200.0);
+        // Differences 300 and 100: sd 141.42, t(1) = 12.706, half-width 1270.6.
+        assert!(
+            (n.difference.high - (200.0 + 12.706 * 100.0)).abs() < 0.1,
+            "{n:?}"
+        );
+        let table = markdown(&comparisons);
+        assert!(
+            table.contains("| dropout | 10 | 2 | 1100 [")
+                && table.contains("| +200 [-1071, +1471] |"),
+            "{table}"
+        );
+        let (_, comparisons) = compare(&results[2..], &baseline);
+        assert!(comparisons[0].samples.is_none());
+        assert!(!markdown(&comparisons).contains("on-policy samples"));
     }
 }
