@@ -224,9 +224,10 @@ pub fn markdown(cells: &[CellDiagnosis]) -> String {
     if !large.is_empty() {
         let _ = writeln!(
             s,
-            "\nOf the {} cells that accepted a candidate walking 0.10 or more less and logged both returns, {} accepted it with its own samples' return above θ\\*'s own (by {:+.0} to {:+.0}): there the paper's return itself ranked the policy that walks less higher.",
+            "\nOf the {} cells that accepted a candidate walking 0.10 or more less and logged both returns, {} accepted it with its own samples' return above θ\\*'s own (the candidate's own return − θ\\*'s runs over all {} from {:+.0} to {:+.0}): there the paper's return itself ranked the policy that walks less higher.",
             large.len(),
             large.iter().filter(|r| **r > 0.0).count(),
+            large.len(),
             large.iter().copied().fold(f64::INFINITY, f64::min),
             large.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         );
@@ -342,7 +343,7 @@ mod tests {
         };
         let mut small = cell(1, 0.3);
         small.largest_fall = 0.05;
-        let md = markdown(&[cell(1, -0.2), cell(2, -0.4), cell(0, 0.1), small]);
+        let md = markdown(&[cell(1, -0.2), cell(2, -0.4), cell(0, 0.1), small.clone()]);
         // Mean −0.3 over two cells (sd 0.141, t 12.706: ±1.271); one cell of each other.
         assert!(
             md.contains(
@@ -364,5 +365,17 @@ mod tests {
         );
         assert!(md.contains("| c2-0.4 | 10 | 3 |"), "{md}");
         assert!(md.contains("| 2 (0.20) |"), "{md}");
+        assert!(!md.contains("logged both returns"), "{md}");
+        // Returns logged: of the two large falls one rose (+500) and one fell (−40); the
+        // small fall's +9000 stays out.
+        let (mut rose, mut fell, mut small) = (cell(1, -0.2), cell(2, -0.4), small);
+        rose.return_rise_at_largest_fall = Some(500.0);
+        fell.return_rise_at_largest_fall = Some(-40.0);
+        small.return_rise_at_largest_fall = Some(9000.0);
+        let md = markdown(&[rose, fell, small]);
+        assert!(
+            md.contains("Of the 2 cells that accepted a candidate walking 0.10 or more less and logged both returns, 1 accepted it with its own samples' return above θ\\*'s own (the candidate's own return − θ\\*'s runs over all 2 from -40 to +500)"),
+            "{md}"
+        );
     }
 }
