@@ -224,12 +224,11 @@ pub fn markdown(cells: &[CellDiagnosis]) -> String {
     if !large.is_empty() {
         let _ = writeln!(
             s,
-            "\nOf the {} cells that accepted a candidate walking 0.10 or more less and logged both returns, {} accepted it with its own samples' return above θ\\*'s own (the candidate's own return − θ\\*'s runs over all {} from {:+.0} to {:+.0}): there the paper's return itself ranked the policy that walks less higher.",
-            large.len(),
-            large.iter().filter(|r| **r > 0.0).count(),
-            large.len(),
-            large.iter().copied().fold(f64::INFINITY, f64::min),
-            large.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            "\nOf the {n} cells that accepted a candidate walking 0.10 or more less and logged both returns, {rose} accepted it with its own samples' return above θ\\*'s own (the candidate's own return − θ\\*'s runs over all {n} from {low:+.0} to {high:+.0}): there the paper's return itself ranked the policy that walks less higher.",
+            n = large.len(),
+            rose = large.iter().filter(|r| **r > 0.0).count(),
+            low = large.iter().copied().fold(f64::INFINITY, f64::min),
+            high = large.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         );
     }
     s
