@@ -55,6 +55,42 @@ impl DataDir {
     }
 }
 
+/// The return options of the commands that score trials outside a config (`bench
+/// reward`, `ddp`): the paper's return unless one is asked for.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct RewardArgs {
+    /// The failure-aware return: from the first failure, each remaining step costs
+    /// --failure-cost.
+    #[arg(long)]
+    pub failure_aware: bool,
+    /// The cost per step after a failure (default: a limp fall's).
+    #[arg(long)]
+    pub failure_cost: Option<f64>,
+    /// Penalize the torques clamped to the motors' limits, not as commanded.
+    #[arg(long)]
+    pub clamped_torque: bool,
+    /// The torque term's weight (default: the paper's 1e-4).
+    #[arg(long)]
+    pub torque_weight: Option<f64>,
+}
+
+impl RewardArgs {
+    pub fn config(&self) -> crate::task::RewardConfig {
+        let paper = crate::task::RewardConfig::default();
+        crate::task::RewardConfig {
+            failure_aware: self.failure_aware,
+            failure_cost: self.failure_cost.unwrap_or(paper.failure_cost),
+            torque: if self.clamped_torque {
+                crate::task::TorqueTerm::Clamped
+            } else {
+                crate::task::TorqueTerm::Commanded
+            },
+            torque_weight: self.torque_weight.unwrap_or(paper.torque_weight),
+            ..paper
+        }
+    }
+}
+
 /// The picture options `eval` and `demo` share.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct RenderArgs {

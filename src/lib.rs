@@ -61,6 +61,7 @@
 pub mod backend;
 pub mod bench;
 pub mod biped;
+pub mod breakdown;
 pub mod cli;
 pub mod data;
 pub mod ddp;

@@ -210,9 +210,14 @@ impl Episode {
     }
 
     /// Applies `action` for one control step and returns its reward (computed from the
-    /// state it acted in, as the paper's reward is).
+    /// state it acted in, as the paper's reward is; under the failure-aware return, the
+    /// fixed failure cost once the trial has failed).
     pub fn step(&mut self, sim: &mut Simulator, action: Action) -> Result<f64> {
-        let reward = task::reward(&self.config.reward, &self.state, &action, &self.terrain);
+        let own = task::reward(&self.config.reward, &self.state, &action, &self.terrain);
+        let reward = self
+            .config
+            .reward
+            .after(self.traj.outcome.failure.is_some(), own);
         let info = sim
             .step(&action)
             .with_context(|| format!("rollout on terrain '{}'", self.terrain.name))?;
@@ -339,6 +344,66 @@ mod tests {
                 task::features(&t.states[k], t.foot_contacts[k], &terrain())
             );
         }
+    }
+
+    #[test]
+    fn the_failure_aware_return_is_the_papers_until_the_failure_then_the_fixed_cost() {
+        // One trial under both returns, by hand: the same states (the return does not
+        // act on the body), the paper's reward at every step before the first failure,
+        // and exactly −cost at every step from it on.
+        let paper = RolloutConfig {
+            steps: 200,
+            ..RolloutConfig::default()
+        };
+        let aware = RolloutConfig {
+            reward: RewardConfig {
+                failure_aware: true,
+                failure_cost: 17.5,
+                ..RewardConfig::default()
+            },
+            ..paper
+        };
+        let a = run_trial(&terrain(), &SimConfig::default(), &mut Limp, &paper, 1).unwrap();
+        let b = run_trial(&terrain(), &SimConfig::default(), &mut Limp, &aware, 1).unwrap();
+        assert_eq!(a.states, b.states);
+        let (_, f) = b.outcome.failure.expect("the limp walker falls");
+        assert!(f > 0 && f < 200, "{f}");
+        assert_eq!(&a.rewards[..f], &b.rewards[..f]);
+        assert!(b.rewards[f..].iter().all(|&r| r == -17.5));
+        let by_hand: f64 = a.rewards[..f].iter().sum::<f64>() - 17.5 * (200 - f) as f64;
+        assert!((b.total_reward() - by_hand).abs() < 1e-9);
+        // The paper's return charged the limp body its own costs, different ones.
+        assert_ne!(&a.rewards[f..], &b.rewards[f..]);
+    }
+
+    #[test]
+    fn the_clamped_torque_term_charges_a_command_past_its_limit_only_to_the_limit() {
+        let (config, terrain) = (
+            RewardConfig {
+                torque: task::TorqueTerm::Clamped,
+                ..RewardConfig::default()
+            },
+            terrain(),
+        );
+        let state = task::initial_state(&terrain);
+        let within = [100.0, -50.0, 20.0, 0.0, 10.0, -5.0];
+        let past = [1e4, -50.0, 20.0, 0.0, 10.0, -900.0];
+        let at_limit = [400.0, -50.0, 20.0, 0.0, 10.0, -200.0];
+        let paper = RewardConfig::default();
+        // Within the limits the two terms agree bit for bit.
+        assert_eq!(
+            task::reward(&config, &state, &within, &terrain),
+            task::reward(&paper, &state, &within, &terrain)
+        );
+        // Past them, the command costs what the limit costs (hip 400, ankle 200 N·m).
+        assert_eq!(
+            task::reward(&config, &state, &past, &terrain),
+            task::reward(&paper, &state, &at_limit, &terrain)
+        );
+        assert!(
+            task::reward(&paper, &state, &past, &terrain)
+                < task::reward(&paper, &state, &at_limit, &terrain) - 9000.0
+        );
     }
 
     #[test]

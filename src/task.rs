@@ -106,7 +106,10 @@ pub fn features(state: &State, foot_contact: [bool; 2], terrain: &Terrain) -> Fe
     f
 }
 
-/// The reward's targets and weights (the paper's values by default).
+/// The reward's targets and weights, and the return built from it: the paper's by
+/// default, with two departures as options ([`TorqueTerm::Clamped`] and
+/// [`RewardConfig::failure_aware`]). A config that sets neither serializes exactly as
+/// before, so caches keyed by it stay valid.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
@@ -117,6 +120,48 @@ pub struct RewardConfig {
     pub torque_weight: f64,
     pub speed_weight: f64,
     pub height_weight: f64,
+    /// Which torque the torque term penalizes.
+    #[serde(skip_serializing_if = "TorqueTerm::is_commanded")]
+    pub torque: TorqueTerm,
+    /// The failure-aware return: from the success criterion's first failure (a fall, or
+    /// no progress) every remaining step costs [`Self::failure_cost`] instead of its own
+    /// reward, whatever the controller does after it. The paper's return charges a fallen
+    /// walker only its limp body's height error and what it commands, and a walker that
+    /// stops only the speed error: standing still outscores walking.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub failure_aware: bool,
+    /// The cost per step after a failure, with [`Self::failure_aware`]: by default what a
+    /// limp fallen body costs per step under the paper's reward (`bench reward`).
+    #[serde(skip_serializing_if = "is_default_failure_cost")]
+    pub failure_cost: f64,
+}
+
+/// The torque the reward penalizes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TorqueTerm {
+    /// The command, before the motors' limits (the paper's): a fallen network that
+    /// commands 10⁴ N·m is charged for all of it.
+    #[default]
+    Commanded,
+    /// The command clamped to the motors' limits ([`biped::TORQUE_LIMITS`]), what the
+    /// motors can apply and what SIMBICON's own commands already are.
+    Clamped,
+}
+
+impl TorqueTerm {
+    fn is_commanded(&self) -> bool {
+        *self == TorqueTerm::Commanded
+    }
+}
+
+/// [`RewardConfig::failure_cost`]'s default: what a limp fallen body costs per step under
+/// the paper's reward, 20.83 over the 50 trials of `bench reward --controller limp --set
+/// train` (no torque; experiments/results/README.md#reward-breakdown).
+pub const LIMP_FALL_COST: f64 = 20.8;
+
+fn is_default_failure_cost(c: &f64) -> bool {
+    *c == LIMP_FALL_COST
 }
 
 impl Default for RewardConfig {
@@ -127,7 +172,120 @@ impl Default for RewardConfig {
             torque_weight: 1e-4,
             speed_weight: 1.0,
             height_weight: 10.0,
+            torque: TorqueTerm::Commanded,
+            failure_aware: false,
+            failure_cost: LIMP_FALL_COST,
         }
+    }
+}
+
+impl RewardConfig {
+    /// Checks every value before any work.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        for (name, v) in [
+            ("target_speed", self.target_speed),
+            ("target_height", self.target_height),
+        ] {
+            anyhow::ensure!(v.is_finite(), "reward.{name} must be finite, got {v}");
+        }
+        for (name, v) in [
+            ("torque_weight", self.torque_weight),
+            ("speed_weight", self.speed_weight),
+            ("height_weight", self.height_weight),
+            ("failure_cost", self.failure_cost),
+        ] {
+            anyhow::ensure!(
+                v.is_finite() && v >= 0.0,
+                "reward.{name} must be finite and at least 0, got {v}"
+            );
+        }
+        Ok(())
+    }
+
+    /// Whether this is the paper's return exactly.
+    pub fn is_paper(&self) -> bool {
+        *self == RewardConfig::default()
+    }
+
+    /// A short name for logs and reports: `paper`, or the departures joined by `+`.
+    pub fn name(&self) -> String {
+        let mut parts = Vec::new();
+        if self.failure_aware {
+            parts.push(format!("failure-aware({})", self.failure_cost));
+        }
+        if self.torque == TorqueTerm::Clamped {
+            parts.push("clamped-torque".to_string());
+        }
+        let weights = RewardConfig {
+            torque: TorqueTerm::Commanded,
+            failure_aware: false,
+            failure_cost: LIMP_FALL_COST,
+            ..*self
+        };
+        if !weights.is_paper() {
+            parts.push("weights".to_string());
+        }
+        if parts.is_empty() {
+            "paper".to_string()
+        } else {
+            parts.join("+")
+        }
+    }
+
+    /// The penalized torque of joint `i` for command `u`.
+    pub fn penalized_torque(&self, i: usize, u: f64) -> f64 {
+        match self.torque {
+            TorqueTerm::Commanded => u,
+            TorqueTerm::Clamped => {
+                let limit = biped::torque_limit(i);
+                u.clamp(-limit, limit)
+            }
+        }
+    }
+
+    /// The step's reward once the trial has failed (`failed`): the fixed failure cost
+    /// under the failure-aware return, else `own`.
+    pub fn after(&self, failed: bool, own: f64) -> f64 {
+        if failed && self.failure_aware {
+            -self.failure_cost
+        } else {
+            own
+        }
+    }
+}
+
+/// The reward's three terms at one step, each as a cost (the reward is minus their sum).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct RewardTerms {
+    pub torque: f64,
+    pub speed: f64,
+    pub height: f64,
+}
+
+impl RewardTerms {
+    pub fn cost(&self) -> f64 {
+        self.torque + self.speed + self.height
+    }
+}
+
+/// The reward's terms at one step (before any failure's replacement).
+pub fn reward_terms(
+    config: &RewardConfig,
+    state: &State,
+    action: &Action,
+    terrain: &Terrain,
+) -> RewardTerms {
+    let torque_sq: f64 = action
+        .iter()
+        .enumerate()
+        .map(|(i, &u)| config.penalized_torque(i, u).powi(2))
+        .sum();
+    let vx = state[NQ + biped::X];
+    let py = head_height(state, terrain);
+    RewardTerms {
+        torque: config.torque_weight * torque_sq,
+        speed: config.speed_weight * (vx - config.target_speed).powi(2),
+        height: config.height_weight * (py - config.target_height).powi(2),
     }
 }
 
@@ -143,15 +301,13 @@ pub fn hip_height(state: &State, terrain: &Terrain) -> f64 {
     y - terrain.height(x)
 }
 
-/// `r(x, u) = −1e-4 |u|² − (v_x − 1.2)² − 10 (p_y − 1.5)²`, for the commanded torques,
-/// with `v_x` the trunk's forward velocity.
+/// `r(x, u) = −1e-4 |u|² − (v_x − 1.2)² − 10 (p_y − 1.5)²`, for the commanded torques
+/// (or the clamped ones, [`TorqueTerm::Clamped`]), with `v_x` the trunk's forward
+/// velocity.
 pub fn reward(config: &RewardConfig, state: &State, action: &Action, terrain: &Terrain) -> f64 {
-    let torque_sq: f64 = action.iter().map(|u| u * u).sum();
-    let vx = state[NQ + biped::X];
-    let py = head_height(state, terrain);
-    -config.torque_weight * torque_sq
-        - config.speed_weight * (vx - config.target_speed).powi(2)
-        - config.height_weight * (py - config.target_height).powi(2)
+    // `−(w·x)` is `(−w)·x` exactly, so this is the paper's formula bit for bit.
+    let t = reward_terms(config, state, action, terrain);
+    -t.torque - t.speed - t.height
 }
 
 /// Why a trial failed.

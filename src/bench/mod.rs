@@ -8,6 +8,7 @@ pub mod fit;
 pub mod gps;
 pub mod policy;
 pub mod products;
+pub mod reward;
 pub mod sim;
 
 use std::sync::Arc;

@@ -134,6 +134,29 @@ enum What {
         #[arg(long)]
         forward_differences: bool,
     },
+    /// The reward breakdown of a controller's noisy trials: each term's cost per step
+    /// before and after the first failure, the return per trial by how the trials ended
+    /// (walked, fell, stopped), and the fall rates at which walking stops paying against
+    /// standing still and against the controller's own stopped trials.
+    Reward {
+        /// `simbicon`, `limp` (no torque) or a checkpoint (models/<run>/best.bpk).
+        #[arg(long, default_value = "simbicon")]
+        controller: String,
+        /// Which fixed terrains (ignored when --terrain is given).
+        #[arg(long, value_enum, default_value = "train")]
+        set: gps_biped::terrain::TerrainSet,
+        /// A fixed terrain's name or a terrain file; may be repeated.
+        #[arg(long)]
+        terrain: Vec<String>,
+        /// Noisy trials per terrain.
+        #[arg(long, default_value_t = 5)]
+        trials: usize,
+        /// Base seed of the trials' motor noise (the evaluation's by default).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[command(flatten)]
+        reward: gps_biped::cli::RewardArgs,
+    },
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -231,6 +254,22 @@ fn main() -> ExitCode {
             test,
             window,
         } => bench::dynamics::dynamics(&terrain, train, test, window),
+        What::Reward {
+            controller,
+            set,
+            terrain,
+            trials,
+            seed,
+            reward,
+        } => gps_biped::terrain::select(&terrain, &[], set).and_then(|terrains| {
+            bench::reward::reward(
+                &bench::reward::Subject::parse(&controller),
+                &terrains,
+                trials,
+                reward.config(),
+                seed,
+            )
+        }),
     };
     gps_biped::cli::finish(result)
 }

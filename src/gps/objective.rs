@@ -82,6 +82,12 @@ pub struct ImportanceBatch {
     pub rewards: Tensor<2>,
     /// The samples (columns) of each terrain.
     pub groups: Vec<Range<usize>>,
+    /// `1` at the steps whose action a sample's return depends on, `0` after an
+    /// absorbing failure (the failure-aware return): there `log π` does not enter
+    /// `log ρ`, and `log q` holds its value at the failure, so the weight of a fallen
+    /// sample cannot be moved by what the policy would do on the ground. `None`: every
+    /// step is live (the paper's return), and Φ is computed as before, bit for bit.
+    pub live: Option<Tensor<2>>,
 }
 
 impl ImportanceBatch {
@@ -134,7 +140,26 @@ impl ImportanceBatch {
             log_q: to_tensor(log_q, steps, device)?,
             rewards: to_tensor(rewards, steps, device)?,
             groups,
+            live: None,
         })
+    }
+
+    /// The batch with sample `i`'s first `live_steps[i]` steps live and the rest
+    /// absorbed ([`Self::live`]). The caller freezes `log q` after them.
+    pub fn with_live_steps(mut self, live_steps: &[usize], device: &Device) -> Self {
+        let [steps, n] = self.log_q.dims();
+        assert_eq!(live_steps.len(), n, "one count of live steps per sample");
+        let mut v = vec![0f64; steps * n];
+        for (i, &live) in live_steps.iter().enumerate() {
+            for t in 0..live.min(steps) {
+                v[t * n + i] = 1.0;
+            }
+        }
+        self.live = Some(Tensor::from_data(
+            TensorData::new(v, [steps, n]),
+            (device, self.log_q.dtype()),
+        ));
+        self
     }
 
     /// The precision Φ is computed in on `device`: f64 on the CPU backends, f32 on wgpu
@@ -161,6 +186,10 @@ impl ImportanceBatch {
         ImportanceBatch {
             log_q: self.log_q.clone().slice([0..t_len, range.clone()]),
             rewards: self.rewards.clone().slice([0..t_len, range.clone()]),
+            live: self
+                .live
+                .as_ref()
+                .map(|m| m.clone().slice([0..t_len, range.clone()])),
             groups: std::iter::once(0..range.len()).collect(),
         }
     }
@@ -179,9 +208,14 @@ fn log_sum_exp(x: Tensor<2>, dim: usize) -> Tensor<2> {
 }
 
 /// `log ρ_t^i`: `[T, N]`, in `log q`'s precision (the cast is differentiable, so the
-/// gradient reaches `log π` in its own).
-fn log_ratios(log_pi: Tensor<2>, log_q: Tensor<2>) -> Tensor<2> {
-    log_pi.cast(log_q.dtype()).cumsum(0) - log_q
+/// gradient reaches `log π` in its own); only the live steps' `log π` count.
+fn log_ratios(log_pi: Tensor<2>, batch: &ImportanceBatch) -> Tensor<2> {
+    let log_pi = log_pi.cast(batch.log_q.dtype());
+    let log_pi = match &batch.live {
+        Some(live) => log_pi * live.clone(),
+        None => log_pi,
+    };
+    log_pi.cumsum(0) - batch.log_q.clone()
 }
 
 /// One terrain's normalized weights `w_t^i = ρ_t^i / Z_t` and `log Z_t`, from its
@@ -194,7 +228,7 @@ fn terrain_weights(log_rho: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
 /// The normalized weights `w_t^i` (`[T, N]`) the objective uses, summing to one over
 /// each terrain's samples at every step.
 pub fn normalized_weights(log_pi: Tensor<2>, batch: &ImportanceBatch) -> Tensor<2> {
-    let log_rho = log_ratios(log_pi, batch.log_q.clone());
+    let log_rho = log_ratios(log_pi, batch);
     let [t_len, _] = log_rho.dims();
     let parts = batch
         .groups
@@ -206,7 +240,7 @@ pub fn normalized_weights(log_pi: Tensor<2>, batch: &ImportanceBatch) -> Tensor<
 
 /// Φ with regularizer weight `w_r`, from the policy's `log π(u_t | x_{1:t})` (`[T, N]`).
 pub fn gps_objective(log_pi: Tensor<2>, batch: &ImportanceBatch, w_r: f64) -> Objective {
-    let log_rho = log_ratios(log_pi, batch.log_q.clone());
+    let log_rho = log_ratios(log_pi, batch);
     let [t_len, _] = log_rho.dims();
     let mut estimate: Option<Tensor<1>> = None;
     let mut regularizer: Option<Tensor<1>> = None;

@@ -131,6 +131,10 @@ pub struct SampleSet {
     /// [`super::curriculum`]): the working set, Φ, the estimates and new on-policy
     /// samples cover these.
     pub active: Vec<bool>,
+    /// Whether a failure absorbs (the failure-aware return): from a sample's first
+    /// failure on its rewards are the fixed failure cost, so its importance weight stops
+    /// there too ([`ImportanceBatch::live`]).
+    pub absorbing_failures: bool,
 }
 
 impl SampleSet {
@@ -164,7 +168,14 @@ impl SampleSet {
             policies: Vec::new(),
             steps,
             active,
+            absorbing_failures: false,
         }
+    }
+
+    /// The set with failures absorbing or not ([`Self::absorbing_failures`]).
+    pub fn with_absorbing_failures(mut self, absorbing: bool) -> Self {
+        self.absorbing_failures = absorbing;
+        self
     }
 
     /// Makes the terrains named in `names` the active ones (all others inactive).
@@ -362,20 +373,43 @@ impl SampleSet {
         let mut trajectories = Vec::new();
         let mut log_q = Vec::new();
         let mut rewards = Vec::new();
+        let mut live_steps = Vec::new();
         let mut groups: Vec<Range<usize>> = Vec::new();
         for (ts, chosen) in self.terrains.iter().zip(selection) {
             let start = trajectories.len();
             for &i in chosen {
-                trajectories.push(&ts.samples[i]);
-                log_q.push(ts.log_q(i));
-                rewards.push(ts.samples[i].rewards.as_slice());
+                let sample = &ts.samples[i];
+                let mut row = ts.log_q(i);
+                let live = self.live_steps(sample);
+                // After an absorbing failure the sample's density stops growing: the
+                // actions taken in the absorbing state do not change its return.
+                if live < row.len() {
+                    let frozen = row[live - 1];
+                    row[live..].fill(frozen);
+                }
+                trajectories.push(sample);
+                log_q.push(row);
+                rewards.push(sample.rewards.as_slice());
+                live_steps.push(live);
             }
             if trajectories.len() > start {
                 groups.push(start..trajectories.len());
             }
         }
-        let importance = ImportanceBatch::new(&log_q, &rewards, self.steps, groups, device)?;
+        let mut importance = ImportanceBatch::new(&log_q, &rewards, self.steps, groups, device)?;
+        if self.absorbing_failures {
+            importance = importance.with_live_steps(&live_steps, device);
+        }
         Ok((trajectories, importance))
+    }
+
+    /// The steps of `sample` whose actions its return depends on: up to and including
+    /// the one that led to its first failure when failures absorb, else all of them.
+    pub fn live_steps(&self, sample: &Trajectory) -> usize {
+        match sample.outcome.failure {
+            Some((_, step)) if self.absorbing_failures => step.clamp(1, self.steps),
+            _ => self.steps,
+        }
     }
 
     /// [`Self::importance`] with the samples as one network batch.

@@ -36,7 +36,8 @@ pub fn guiding_set(setup: &Setup) -> Result<SampleSet> {
     }
     progress.finish();
     let out = out.into_iter().map(|g| g.expect("every terrain")).collect();
-    Ok(SampleSet::new(out, setup.config.steps))
+    Ok(SampleSet::new(out, setup.config.steps)
+        .with_absorbing_failures(setup.rollout.reward.failure_aware))
 }
 
 /// DDP's distribution on `terrain` (cached, or computed here, or, with `wait`, waited

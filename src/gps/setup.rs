@@ -66,6 +66,7 @@ impl Setup {
         };
         let rollout = RolloutConfig {
             steps: config.steps,
+            reward: config.reward,
             ..RolloutConfig::default()
         };
         let load = |names: &[String]| -> Result<Vec<Arc<Terrain>>> {

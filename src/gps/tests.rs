@@ -113,6 +113,46 @@ fn with_one_sample_per_terrain_and_no_regularizer_phi_is_the_sum_of_rewards() {
     );
 }
 
+#[test]
+fn an_absorbed_samples_weight_ignores_the_policy_after_its_failure() {
+    // Sample 1 of 4 (one terrain) fails at step 12 of 30: with its last 18 steps absorbed,
+    // any change of log π there leaves the weights and the estimate as they were, while
+    // a change before the failure moves them. Every step live is the unmasked batch,
+    // bit for bit.
+    let device = Device::flex();
+    let (n, steps, failure) = (4, 30, 12);
+    let batch = || importance(n, steps, 1, 0.0, &device);
+    let all_live = batch().with_live_steps(&[steps; 4], &device);
+    let read = |t: Tensor<2>| t.into_data().convert::<f64>().to_vec::<f64>().unwrap();
+    let plain = read(normalized_weights(log_pi(n, steps, &device), &batch()));
+    assert_eq!(
+        plain,
+        read(normalized_weights(log_pi(n, steps, &device), &all_live))
+    );
+    let absorbed = batch().with_live_steps(&[steps, failure, steps, steps], &device);
+    let bump = |from: usize| {
+        let mut v = read(log_pi(n, steps, &device).cast(DType::F64));
+        for t in from..steps {
+            v[t * n + 1] -= 3.0;
+        }
+        Tensor::<2>::from_data(
+            burn::tensor::TensorData::new(v, [steps, n]),
+            (&device, DType::F64),
+        )
+    };
+    let estimate = |lp: Tensor<2>| gps_objective(lp, &absorbed, 0.0).estimate.into_scalar::<f64>();
+    let base = estimate(log_pi(n, steps, &device));
+    assert_eq!(
+        read(normalized_weights(bump(failure), &absorbed)),
+        read(normalized_weights(log_pi(n, steps, &device).cast(DType::F64), &absorbed))
+    );
+    assert!((estimate(bump(failure)) - base).abs() < 1e-9 * base.abs());
+    assert!((estimate(bump(failure - 1)) - base).abs() > 1e-6 * base.abs());
+    // The unmasked batch's estimate moves with the post-failure change.
+    let unmasked = |lp: Tensor<2>| gps_objective(lp, &batch(), 0.0).estimate.into_scalar::<f64>();
+    assert!((unmasked(bump(failure)) - unmasked(log_pi(n, steps, &device))).abs() > 1e-6);
+}
+
 /// Burn's gradient of `loss` against central differences on a spread of coordinates.
 fn check_gradient(
     config: PolicyConfig,

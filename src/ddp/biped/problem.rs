@@ -448,8 +448,15 @@ impl Problem for BipedProblem {
                     - 2.0 * w.height_weight * py_err * &grad_py;
                 let rxx = -2.0 * w.speed_weight * &e_vx * e_vx.transpose()
                     - 2.0 * w.height_weight * &grad_py * grad_py.transpose();
-                let ru = -2.0 * w.torque_weight * u;
-                let ruu = Matrix::identity(ACTION_DIM, ACTION_DIM) * (-2.0 * w.torque_weight);
+                let mut ru = -2.0 * w.torque_weight * u;
+                let mut ruu = Matrix::identity(ACTION_DIM, ACTION_DIM) * (-2.0 * w.torque_weight);
+                // A clamped torque term is flat in a torque past its limit.
+                for i in 0..ACTION_DIM {
+                    if w.penalized_torque(i, u[i]) != u[i] {
+                        ru[i] = 0.0;
+                        ruu[(i, i)] = 0.0;
+                    }
+                }
                 match &base_gains {
                     // Chain rule through u = v + S(x) (or its linearization K^s).
                     Some(gains) => {

@@ -13,6 +13,7 @@ use super::optimizer::OptimizerConfig;
 use crate::backend::Backend;
 use crate::ddp::biped::DdpSettings;
 use crate::policy::PolicyConfig;
+use crate::task::RewardConfig;
 
 /// Which terrains to train on: the first `n` fixed training terrains, or a list of
 /// names or files.
@@ -204,6 +205,11 @@ pub struct TrainConfig {
     pub motor_noise: f64,
     #[serde(default)]
     pub ddp: DdpSettings,
+    /// The return every consumer optimizes and reports: Φ and its estimates, the
+    /// acceptance test, DDP's cost and noisy scoring, the logged returns (absent: the
+    /// paper's).
+    #[serde(default, skip_serializing_if = "RewardConfig::is_paper")]
+    pub reward: RewardConfig,
     /// Policy inputs the network never sees, as indices of `task::FEATURE_NAMES`
     /// (e.g. `[29]`, the lowest sole's height above the ground: terrain information
     /// beyond the paper's list); their standardized inputs are held at 0.

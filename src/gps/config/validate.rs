@@ -34,6 +34,7 @@ impl TrainConfig {
             "the run name 'reference' is reserved: models/reference/ holds the trained models that ship with the repository"
         );
         self.policy.validate().context("in [policy]")?;
+        self.reward.validate().context("in [reward]")?;
         self.train_terrains.names()?;
         ensure!(!self.val_terrains.is_empty(), "val_terrains is empty");
         ensure!(!self.test_terrains.is_empty(), "test_terrains is empty");
