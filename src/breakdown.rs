@@ -241,7 +241,12 @@ pub fn break_even_fall_rate(walked: f64, failed: f64, reference: f64) -> Option<
 /// return under `config`, from its one repeated state (speed 0, the start's head
 /// height). Under the failure-aware return, standing is a stop after one progress
 /// window. Torque held at 0, so a lower bound on standing's cost.
-pub fn standing_still(config: &RewardConfig, terrain: &Terrain, steps: usize, dt: f64) -> (RewardTerms, f64) {
+pub fn standing_still(
+    config: &RewardConfig,
+    terrain: &Terrain,
+    steps: usize,
+    dt: f64,
+) -> (RewardTerms, f64) {
     let mut state = task::initial_state(terrain);
     state[crate::biped::NQ..STATE_DIM].fill(0.0);
     let terms = task::reward_terms(config, &state, &task::ZERO_ACTION, terrain);

@@ -7,7 +7,13 @@ rollout's under the same seed, step for step); the physics runs with the GIL rel
   float64, unnormalized. The paper's configs hide feature 29 from their nets.
 - **Action**: the 6 joint torques in N·m, bounded by the motors' limits (400, 400, 200
   per leg); motor noise (``motor_noise`` N·m, Gaussian) is added by the simulator.
-- **Reward**: the paper's, per step (``experiments/README.md`` and ``gps_biped::task``).
+- **Reward**: the paper's, per step (``src/task.rs``, ``gps_biped::task``), unless
+  ``reward="failure-aware"``: from the first failure every remaining step costs
+  ``failure_cost`` (default a limp fall's, 20.8), whatever the policy does; an episode
+  that terminates at its failure gets the remaining steps' cost in its last reward, so
+  its return is the whole trial's. ``clamped_torque=True`` penalizes the torques as the
+  motors apply them (clamped to their limits). Both are the Rust configs' ``[reward]``
+  keys.
 - **Termination**: ``terminated`` at the first failure of the project's success
   criterion (a body part on the ground, trunk tilt, hip too low, no progress), unless
   ``terminate_on_failure=False``; ``truncated`` after ``max_steps`` (700) steps.
@@ -44,7 +50,19 @@ class GpsBipedEnv(gymnasium.Env):
         max_steps=700,
         terminate_on_failure=True,
         render_mode=None,
+        reward="paper",
+        failure_cost=None,
+        clamped_torque=False,
     ):
+        if reward not in ("paper", "failure-aware"):
+            raise ValueError(f"reward must be 'paper' or 'failure-aware', got {reward!r}")
+        if failure_cost is not None and reward != "failure-aware":
+            raise ValueError("failure_cost is the failure-aware return's: give reward='failure-aware'")
+        self.reward_options = {
+            "failure_aware": reward == "failure-aware",
+            "failure_cost": None if failure_cost is None else float(failure_cost),
+            "clamped_torque": bool(clamped_torque),
+        }
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if terrain_order not in ("cycle", "sample"):
@@ -87,9 +105,14 @@ class GpsBipedEnv(gymnasium.Env):
                 noise_seed=noise_seed,
                 motor_noise=self.motor_noise,
                 steps=self.max_steps,
+                **self.reward_options,
             )
         return _core.Trial(
-            name, noise_seed=noise_seed, motor_noise=self.motor_noise, steps=self.max_steps
+            name,
+            noise_seed=noise_seed,
+            motor_noise=self.motor_noise,
+            steps=self.max_steps,
+            **self.reward_options,
         )
 
     def _next_terrain(self, options):
@@ -119,6 +142,8 @@ class GpsBipedEnv(gymnasium.Env):
         reward = self._trial.step(action)
         failure = self._trial.failure()
         terminated = failure is not None and self.terminate_on_failure
+        if terminated:
+            reward += self._trial.absorbed_tail()
         truncated = not terminated and self._trial.steps_taken >= self.max_steps
         info = {
             "terrain": self._trial.terrain,

@@ -81,6 +81,28 @@ fn rollout_config(steps: usize) -> Result<RolloutConfig> {
     })
 }
 
+/// The return a trial's rewards sum to: the paper's unless a departure is asked for
+/// (`gps_biped::task::RewardConfig`).
+fn reward_config(
+    failure_aware: bool,
+    failure_cost: Option<f64>,
+    clamped_torque: bool,
+) -> Result<task::RewardConfig> {
+    let paper = task::RewardConfig::default();
+    let config = task::RewardConfig {
+        failure_aware,
+        failure_cost: failure_cost.unwrap_or(paper.failure_cost),
+        torque: if clamped_torque {
+            task::TorqueTerm::Clamped
+        } else {
+            task::TorqueTerm::Commanded
+        },
+        ..paper
+    };
+    config.validate()?;
+    Ok(config)
+}
+
 fn action_of(values: &[f64]) -> Result<Action> {
     if values.len() != ACTION_DIM {
         bail!(
@@ -109,31 +131,53 @@ struct Trial {
     sim: Simulator,
     episode: Episode,
     steps: usize,
+    reward: task::RewardConfig,
 }
 
 #[pymethods]
 impl Trial {
     #[new]
-    #[pyo3(signature = (terrain=None, *, terrain_seed=None, noise_seed=0, motor_noise=10.0, steps=700))]
+    #[pyo3(signature = (terrain=None, *, terrain_seed=None, noise_seed=0, motor_noise=10.0, steps=700, failure_aware=false, failure_cost=None, clamped_torque=false))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         terrain: Option<&str>,
         terrain_seed: Option<u64>,
         noise_seed: u64,
         motor_noise: f64,
         steps: usize,
+        failure_aware: bool,
+        failure_cost: Option<f64>,
+        clamped_torque: bool,
     ) -> PyResult<Self> {
         let start = || -> Result<Self> {
             let terrain = terrain_of(terrain, terrain_seed)?;
             let mut sim = Simulator::new(terrain.clone(), sim_config(motor_noise)?, noise_seed)?;
             sim.set_state(&task::initial_state(&terrain));
-            let episode = Episode::start(&sim, &rollout_config(steps)?);
+            let config = RolloutConfig {
+                reward: reward_config(failure_aware, failure_cost, clamped_torque)?,
+                ..rollout_config(steps)?
+            };
+            let episode = Episode::start(&sim, &config);
             Ok(Self {
                 sim,
                 episode,
                 steps,
+                reward: config.reward,
             })
         };
         start().map_err(value_error)
+    }
+
+    /// Under the failure-aware return, once the trial has failed: the fixed cost of every
+    /// step it has left (what a trial that stops at its failure must add to keep the
+    /// whole trial's return); else 0.
+    fn absorbed_tail(&self) -> f64 {
+        match self.episode.failure() {
+            Some(_) if self.reward.failure_aware => {
+                -self.reward.failure_cost * (self.steps - self.episode.steps()) as f64
+            }
+            _ => 0.0,
+        }
     }
 
     /// The policy's features of the state the next action acts in.

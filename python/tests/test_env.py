@@ -72,6 +72,37 @@ def test_failure_terminates_and_the_rust_rollout_fails_at_the_same_step():
     assert len(actions) == 700 and last["failure"] == failure[0] and not last["success"]
 
 
+def test_the_failure_aware_reward_is_the_papers_until_the_failure_then_its_cost():
+    # The limp walker under both returns, by hand: the paper's reward before the
+    # failure; terminated, the last reward carries the cost of every step left; run on,
+    # every step after the failure costs exactly failure_cost.
+    limp = lambda obs: np.zeros(6)
+    paper = gymnasium.make("GpsBiped-v0", terrain="train-00", terminate_on_failure=False)
+    _, _, paper_rewards, _ = drive(paper, limp, seed=3)
+    aware = gymnasium.make(
+        "GpsBiped-v0", terrain="train-00", reward="failure-aware", failure_cost=17.5
+    )
+    _, actions, rewards, last = drive(aware, limp, seed=3)
+    f = last["failure_step"]
+    assert len(actions) == f < 700
+    np.testing.assert_array_equal(rewards[:-1], paper_rewards[: f - 1])
+    assert rewards[-1] == pytest.approx(paper_rewards[f - 1] - 17.5 * (700 - f), abs=1e-9)
+    untermin = gymnasium.make(
+        "GpsBiped-v0",
+        terrain="train-00",
+        reward="failure-aware",
+        failure_cost=17.5,
+        terminate_on_failure=False,
+    )
+    _, _, full, _ = drive(untermin, limp, seed=3)
+    assert len(full) == 700 and np.all(full[f:] == -17.5)
+    assert full.sum() == pytest.approx(rewards.sum(), rel=1e-12)
+    with pytest.raises(ValueError, match="reward"):
+        gymnasium.make("GpsBiped-v0", reward="aware")
+    with pytest.raises(ValueError, match="failure_cost"):
+        gymnasium.make("GpsBiped-v0", failure_cost=3.0)
+
+
 def test_reset_with_a_seed_repeats_the_terrains_and_the_noise():
     env = gymnasium.make("GpsBiped-v0", terrains="train", terrain_order="sample")
     runs = []

@@ -72,21 +72,14 @@ impl Controller for Any<'_> {
     }
 }
 
-/// Runs the breakdown and prints its table and, last, its JSON.
-pub fn reward(
+/// The trials of `subject` on every terrain, in `evaluate`'s order.
+fn trials_of(
     subject: &Subject,
     terrains: &[Arc<Terrain>],
     trials: usize,
-    reward: RewardConfig,
+    rollout: &RolloutConfig,
     seed: u64,
-) -> Result<()> {
-    check_trials(trials)?;
-    reward.validate()?;
-    let sim = SimConfig::default();
-    let rollout = RolloutConfig {
-        reward,
-        ..RolloutConfig::default()
-    };
+) -> Result<Vec<crate::rollout::Trajectory>> {
     let gait = Gait::committed()?;
     let device = crate::backend::Backend::DEFAULT.device()?;
     let inference = match subject {
@@ -107,19 +100,53 @@ pub fn reward(
             (Subject::Checkpoint(_), None) => unreachable!("loaded above"),
         },
         trials,
-        &sim,
-        &rollout,
+        &SimConfig::default(),
+        rollout,
         seed,
     )?;
+    Ok(trajectories)
+}
+
+/// Runs the breakdown and prints its table and, last, its JSON; with `against`, also
+/// the break-even fall rate against that controller's mean return on the same trials.
+pub fn reward(
+    subject: &Subject,
+    against: Option<&Subject>,
+    terrains: &[Arc<Terrain>],
+    trials: usize,
+    reward: RewardConfig,
+    seed: u64,
+) -> Result<()> {
+    check_trials(trials)?;
+    reward.validate()?;
+    let sim = SimConfig::default();
+    let rollout = RolloutConfig {
+        reward,
+        ..RolloutConfig::default()
+    };
+    let trajectories = trials_of(subject, terrains, trials, &rollout, seed)?;
     let terrain_of: Vec<usize> = (0..trajectories.len()).map(|k| k / trials).collect();
     let b = Breakdown::new(&reward, &trajectories, terrains, &terrain_of);
+    let other = match against {
+        Some(s) => {
+            let t = trials_of(s, terrains, trials, &rollout, seed)?;
+            Some((
+                s.name(),
+                t.iter().map(|x| x.total_reward()).sum::<f64>() / t.len() as f64,
+            ))
+        }
+        None => None,
+    };
     let standing: Vec<f64> = terrains
         .iter()
         .map(|t| standing_still(&reward, t, rollout.steps, sim.control_dt).1)
         .collect();
     let standing_return = standing.iter().sum::<f64>() / standing.len() as f64;
     let (standing_terms, _) = standing_still(&reward, &terrains[0], rollout.steps, sim.control_dt);
-    print!("{}", table(&subject.name(), &b, standing_terms, standing_return));
+    print!(
+        "{}",
+        table(&subject.name(), &b, standing_terms, standing_return)
+    );
     let walked = b.walked.mean_return();
     let failed = b.failed_mean_return();
     let stopped = b.stopped.mean_return();
@@ -130,12 +157,19 @@ pub fn reward(
     };
     let vs_standing = against(Some(standing_return));
     let vs_stopped = against(stopped);
+    let vs_other = against(other.as_ref().map(|o| o.1));
     let say = |p: Option<f64>| p.map_or("n/a".to_string(), |p| format!("{:.1}%", 100.0 * p));
     println!(
         "break-even fall rate: against standing still {}, against its own stopped trials {}",
         say(vs_standing),
         say(vs_stopped)
     );
+    if let Some((name, r)) = &other {
+        println!(
+            "against {name} (mean return {r:.0} on the same trials): {}",
+            say(vs_other)
+        );
+    }
     let group = |g: &Group| {
         serde_json::json!({
             "trials": g.trials,
@@ -180,6 +214,11 @@ pub fn reward(
             "break_even_fall_rate": {
                 "against_standing": vs_standing,
                 "against_own_stopped": vs_stopped,
+                "against": other.as_ref().map(|o| serde_json::json!({
+                    "controller": o.0,
+                    "mean_return": o.1,
+                    "fall_rate": vs_other,
+                })),
             },
         })
     );
@@ -221,7 +260,8 @@ fn table(
             cell(per_step(g.before.cost(), g.before.steps)),
             g.after.steps,
             cell(per_step(g.after.cost(), g.after.steps)),
-            g.mean_return().map_or("–".to_string(), |v| format!("{v:.0}")),
+            g.mean_return()
+                .map_or("–".to_string(), |v| format!("{v:.0}")),
         ));
     }
     out.push_str(&format!(

@@ -142,6 +142,10 @@ enum What {
         /// `simbicon`, `limp` (no torque) or a checkpoint (models/<run>/best.bpk).
         #[arg(long, default_value = "simbicon")]
         controller: String,
+        /// Also the break-even fall rate against this controller's mean return on the
+        /// same trials (`simbicon`, `limp` or a checkpoint, e.g. one that stops).
+        #[arg(long)]
+        against: Option<String>,
         /// Which fixed terrains (ignored when --terrain is given).
         #[arg(long, value_enum, default_value = "train")]
         set: gps_biped::terrain::TerrainSet,
@@ -256,6 +260,7 @@ fn main() -> ExitCode {
         } => bench::dynamics::dynamics(&terrain, train, test, window),
         What::Reward {
             controller,
+            against,
             set,
             terrain,
             trials,
@@ -264,6 +269,10 @@ fn main() -> ExitCode {
         } => gps_biped::terrain::select(&terrain, &[], set).and_then(|terrains| {
             bench::reward::reward(
                 &bench::reward::Subject::parse(&controller),
+                against
+                    .as_deref()
+                    .map(bench::reward::Subject::parse)
+                    .as_ref(),
                 &terrains,
                 trials,
                 reward.config(),

@@ -92,6 +92,23 @@ struct Args {
     /// Noisy trials scoring the adaptive step's line-search candidates.
     #[arg(long, default_value_t = GpsSettings::default().adaptive_robust_trials)]
     adapt_robust_trials: usize,
+    /// What the line-search step α moves: the offsets alone with the new feedback at
+    /// full strength (`full-feedback`, the default), or the whole law (`interpolated`:
+    /// α → 0 returns to the incumbent law).
+    #[arg(long, value_enum, default_value = "full-feedback")]
+    line_search: LineSearchArg,
+    /// Print every line-search candidate (μ, α, predicted and actual change, noisy change,
+    /// successes lost) and add them to the JSON; DDP runs without the cache.
+    #[arg(long)]
+    candidates: bool,
+    #[command(flatten)]
+    reward: gps_biped::cli::RewardArgs,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum LineSearchArg {
+    FullFeedback,
+    Interpolated,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -129,9 +146,15 @@ fn run(args: Args) -> Result<()> {
     let sim = SimConfig::default();
     let rollout = RolloutConfig {
         steps: args.steps,
+        reward: args.reward.config(),
         ..RolloutConfig::default()
     };
+    rollout.reward.validate()?;
     let mut settings = DdpSettings::default();
+    settings.solver.line_search = match args.line_search {
+        LineSearchArg::FullFeedback => gps_biped::ddp::LineSearch::FullFeedback,
+        LineSearchArg::Interpolated => gps_biped::ddp::LineSearch::Interpolated,
+    };
     settings.solver.iterations = args.iterations;
     settings.temperature = args.temperature;
     settings.robust_trials = args.robust_trials;
@@ -169,7 +192,8 @@ fn run(args: Args) -> Result<()> {
             it.seconds
         );
     };
-    let (mut dist, demo_return, cached) = if args.no_cache {
+    let mut candidates = Vec::new();
+    let (mut dist, demo_return, cached) = if args.no_cache || args.candidates {
         let result = optimize(
             &terrain,
             gait,
@@ -179,6 +203,10 @@ fn run(args: Args) -> Result<()> {
             &settings,
             &mut report,
         )?;
+        if args.candidates {
+            print_candidates(&result.candidates);
+        }
+        candidates = result.candidates;
         (result.dist, Some(result.demo_return), false)
     } else {
         let dir = args.cache_dir.clone().unwrap_or_else(cache::default_dir);
@@ -310,9 +338,31 @@ fn run(args: Args) -> Result<()> {
         "base": settings.base,
         "policy_distance_before": toward.map(|t| t.0),
         "policy_distance_after": toward.map(|t| t.1),
+        "return": rollout.reward.name(),
+        "line_search": settings.solver.line_search,
+        "accepted_steps": history.iter().filter(|i| i.alpha > 0.0).count(),
+        "candidates": args.candidates.then_some(&candidates),
     });
     println!("{summary}");
     Ok(())
+}
+
+/// One line per line-search candidate.
+fn print_candidates(candidates: &[gps_biped::ddp::Candidate]) {
+    let opt = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.1}"));
+    for c in candidates {
+        println!(
+            "candidate: iteration {:>2}  mu {:.2e}  alpha {:.4}  predicted {:>9.1}  actual {:>9}  noisy change {:>9}  successes lost {:>3}  {}",
+            c.iteration,
+            c.mu,
+            c.alpha,
+            c.predicted,
+            opt(c.actual),
+            opt(c.noisy_change),
+            c.successes_lost.map_or("–".to_string(), |l| l.to_string()),
+            if c.accepted { "accepted" } else { "rejected" }
+        );
+    }
 }
 
 fn main() -> ExitCode {

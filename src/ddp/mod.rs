@@ -134,20 +134,34 @@ pub trait Problem: Sync {
         })
     }
 
-    /// The candidate's [`score`](Problem::score) if it improves on `to_beat`, else
-    /// `None`. A noisy problem may stop its trials once the candidate can no longer keep
-    /// `to_beat`'s successes: the decision is the full score's, and the score of a
-    /// rejected candidate is never used.
+    /// Whether the candidate's [`score`](Problem::score) improves on `to_beat`. A noisy
+    /// problem may stop its trials once the candidate can no longer keep `to_beat`'s
+    /// successes: the decision is the full score's, and a rejected candidate's partial
+    /// score only reports.
     fn score_if_better(
         &self,
         policy: &Feedback,
         rollout: &Rollout<Self::Aux>,
         round: usize,
         to_beat: &Score,
-    ) -> Result<Option<Score>> {
+    ) -> Result<Verdict> {
         let score = self.score(policy, rollout, round)?;
-        Ok(score.improves_on(to_beat).then_some(score))
+        Ok(Verdict {
+            better: score.improves_on(to_beat),
+            score,
+            complete: true,
+        })
     }
+}
+
+/// A candidate's score against the incumbent's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Verdict {
+    pub better: bool,
+    /// The score over the trials that ran.
+    pub score: Score,
+    /// Whether all of them ran (else they stopped once too many failed).
+    pub complete: bool,
 }
 
 /// A line-search score: a candidate is better if it keeps at least as many
@@ -192,6 +206,40 @@ pub struct DdpConfig {
     /// Least regularization of the final backward pass, whose gains and `Q_uu` make
     /// the distribution: larger values give gentler feedback and a narrower covariance.
     pub distribution_mu: f64,
+    /// What a line-search step α moves ([`LineSearch`]).
+    #[serde(skip_serializing_if = "LineSearch::is_full_feedback")]
+    pub line_search: LineSearch,
+}
+
+/// How the line search's candidate law depends on its step α.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LineSearch {
+    /// `u = û + α k + K_new (x − x̂)`: the new feedback at full strength whatever α is,
+    /// so that under noise no α returns to the incumbent law (the solver as first built).
+    #[default]
+    FullFeedback,
+    /// `u = û + α k + (K_cur + α (K_new − K_cur)) (x − x̂)`: the whole law moves with α,
+    /// and α → 0 is the incumbent law exactly.
+    Interpolated,
+}
+
+impl LineSearch {
+    fn is_full_feedback(&self) -> bool {
+        *self == LineSearch::FullFeedback
+    }
+
+    /// The candidate's feedback gains at step `alpha` from `current` toward `new`.
+    pub fn gains(self, current: &[Matrix], new: &[Matrix], alpha: f64) -> Vec<Matrix> {
+        match self {
+            LineSearch::FullFeedback => new.to_vec(),
+            LineSearch::Interpolated => current
+                .iter()
+                .zip(new)
+                .map(|(c, n)| c + alpha * (n - c))
+                .collect(),
+        }
+    }
 }
 
 impl Default for DdpConfig {
@@ -205,6 +253,7 @@ impl Default for DdpConfig {
             min_alpha: 1.0 / 64.0,
             tolerance: 1e-4,
             distribution_mu: 0.0,
+            line_search: LineSearch::FullFeedback,
         }
     }
 }
@@ -216,8 +265,10 @@ impl DdpConfig {
             "ddp.mu_init must be ≥ 0"
         );
         ensure!(
-            self.mu_min > 0.0 && self.mu_max > self.mu_min,
-            "ddp.mu_min must be > 0 and below mu_max"
+            self.mu_min > 0.0 && self.mu_max > self.mu_min && self.mu_max.is_finite(),
+            "ddp.mu_min must be > 0 and below mu_max, and mu_max finite (it ends the search for a step), got mu_min = {} and mu_max = {}",
+            self.mu_min,
+            self.mu_max
         );
         ensure!(self.mu_factor > 1.0, "ddp.mu_factor must be > 1");
         ensure!(
@@ -251,6 +302,26 @@ pub struct Iteration {
     pub seconds: f64,
 }
 
+/// One line-search candidate, accepted or not: what the model predicted and what the
+/// rollouts gave.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Candidate {
+    pub iteration: usize,
+    pub mu: f64,
+    pub alpha: f64,
+    /// The backward pass's predicted change of the return, `α d1 + α² d2`.
+    pub predicted: f64,
+    /// The noise-free rollout's change of the return (`None`: it blew up).
+    pub actual: Option<f64>,
+    /// The noisy score's change against the incumbent's (`None`: not scored, or its
+    /// trials stopped once it had lost too many successes).
+    pub noisy_change: Option<f64>,
+    /// Successes lost against the incumbent's noisy trials, as far as they ran (`None`:
+    /// not scored).
+    pub successes_lost: Option<i64>,
+    pub accepted: bool,
+}
+
 /// The backward pass's output around one nominal trajectory.
 #[derive(Debug, Clone)]
 pub struct Gains {
@@ -270,6 +341,8 @@ pub struct Solution<A> {
     pub rollout: Rollout<A>,
     pub gains: Gains,
     pub history: Vec<Iteration>,
+    /// Every line-search candidate, in order.
+    pub candidates: Vec<Candidate>,
 }
 
 /// Central finite differences of `f` at `x`: column j is `(f(x + ε e_j) − f(x − ε e_j)) / 2ε`.
@@ -434,6 +507,7 @@ pub fn solve_from<P: Problem>(
     );
     let mut mu = config.mu_init;
     let mut history = Vec::new();
+    let mut candidates = Vec::new();
     let mut last_gains: Option<Gains> = None;
     // The law before the last accepted step, kept so the step can be taken back.
     let mut previous: Option<PreviousLaw<P::Aux>> = None;
@@ -504,23 +578,48 @@ pub fn solve_from<P: Problem>(
             };
             let mut alpha = 1.0;
             while alpha >= config.min_alpha {
+                let step_gains = config
+                    .line_search
+                    .gains(&current_gains, &gains.gains, alpha);
                 let feedback = Feedback {
                     states: &nominal.states,
                     actions: &nominal.actions,
                     k: &gains.k,
-                    gains: &gains.gains,
+                    gains: &step_gains,
                     alpha,
+                };
+                let mut record = Candidate {
+                    iteration,
+                    mu,
+                    alpha,
+                    predicted: alpha * gains.d1 + alpha * alpha * gains.d2,
+                    actual: None,
+                    noisy_change: None,
+                    successes_lost: None,
+                    accepted: false,
                 };
                 // The noiseless return decides first: a step that lowers it is
                 // rejected whatever its noisy trials would say, so they are not run.
-                if let Ok(candidate) = problem.rollout(&feedback)
-                    && candidate.total_reward() > nominal.total_reward()
-                    && let Some(candidate_score) =
-                        problem.score_if_better(&feedback, &candidate, iteration, &score)?
-                {
-                    accepted = Some((candidate, alpha, candidate_score, gains.clone()));
-                    break;
+                if let Ok(candidate) = problem.rollout(&feedback) {
+                    record.actual = Some(candidate.total_reward() - nominal.total_reward());
+                    if candidate.total_reward() > nominal.total_reward() {
+                        let verdict =
+                            problem.score_if_better(&feedback, &candidate, iteration, &score)?;
+                        record.noisy_change =
+                            verdict.complete.then(|| verdict.score.value - score.value);
+                        record.successes_lost =
+                            Some(score.successes as i64 - verdict.score.successes as i64);
+                        if verdict.better {
+                            record.accepted = true;
+                            candidates.push(record);
+                            let mut gains = gains.clone();
+                            gains.gains = step_gains;
+                            accepted = Some((candidate, alpha, verdict.score, gains));
+                            break;
+                        }
+                    }
                 }
+                candidates.push(record);
                 alpha *= 0.5;
             }
             if accepted.is_none() {
@@ -597,6 +696,7 @@ pub fn solve_from<P: Problem>(
         rollout: nominal,
         gains,
         history,
+        candidates,
     })
 }
 

@@ -123,7 +123,7 @@ fn an_absorbed_samples_weight_ignores_the_policy_after_its_failure() {
     let (n, steps, failure) = (4, 30, 12);
     let batch = || importance(n, steps, 1, 0.0, &device);
     let all_live = batch().with_live_steps(&[steps; 4], &device);
-    let read = |t: Tensor<2>| t.into_data().convert::<f64>().to_vec::<f64>().unwrap();
+    let read = |t: Tensor<2>| t.into_data().convert::<f64>().try_to_vec::<f64>().unwrap();
     let plain = read(normalized_weights(log_pi(n, steps, &device), &batch()));
     assert_eq!(
         plain,
@@ -140,16 +140,27 @@ fn an_absorbed_samples_weight_ignores_the_policy_after_its_failure() {
             (&device, DType::F64),
         )
     };
-    let estimate = |lp: Tensor<2>| gps_objective(lp, &absorbed, 0.0).estimate.into_scalar::<f64>();
+    let estimate = |lp: Tensor<2>| {
+        gps_objective(lp, &absorbed, 0.0)
+            .estimate
+            .into_scalar::<f64>()
+    };
     let base = estimate(log_pi(n, steps, &device));
     assert_eq!(
         read(normalized_weights(bump(failure), &absorbed)),
-        read(normalized_weights(log_pi(n, steps, &device).cast(DType::F64), &absorbed))
+        read(normalized_weights(
+            log_pi(n, steps, &device).cast(DType::F64),
+            &absorbed
+        ))
     );
     assert!((estimate(bump(failure)) - base).abs() < 1e-9 * base.abs());
     assert!((estimate(bump(failure - 1)) - base).abs() > 1e-6 * base.abs());
     // The unmasked batch's estimate moves with the post-failure change.
-    let unmasked = |lp: Tensor<2>| gps_objective(lp, &batch(), 0.0).estimate.into_scalar::<f64>();
+    let unmasked = |lp: Tensor<2>| {
+        gps_objective(lp, &batch(), 0.0)
+            .estimate
+            .into_scalar::<f64>()
+    };
     assert!((unmasked(bump(failure)) - unmasked(log_pi(n, steps, &device))).abs() > 1e-6);
 }
 

@@ -238,6 +238,54 @@ mod tests {
     }
 
     #[test]
+    fn the_interpolated_line_search_at_alpha_zero_is_the_incumbent_law_under_noise() {
+        use crate::ddp::{Feedback, LineSearch, Problem, backward_pass};
+        // One backward pass around SIMBICON's first 60 steps, from the open-loop
+        // incumbent (solve's start): with the whole law interpolated, α = 0 gives the
+        // incumbent's noisy trials bit for bit; with the new feedback at full strength it
+        // does not, so a shrinking step never returns to the incumbent.
+        let (terrain, gait, settings) = short_problem();
+        let mut problem = BipedProblem::new(
+            terrain.clone(),
+            SimConfig::default(),
+            RewardConfig::default(),
+            HORIZON,
+        )
+        .with_settings(&settings);
+        let demo = problem
+            .demonstration(crate::simbicon::Simbicon::new(gait, terrain))
+            .unwrap();
+        let gains = backward_pass(
+            &problem.linearize(&demo).unwrap(),
+            &problem.quadratize(&demo),
+            1e-4,
+        )
+        .unwrap();
+        let incumbent = vec![Matrix::zeros(ACTION_DIM, STATE_DIM); HORIZON];
+        let no_step = vec![Vector::zeros(ACTION_DIM); HORIZON];
+        let trials = |g: &[Matrix], k: &[Vector]| {
+            let law = Feedback {
+                states: &demo.states,
+                actions: &demo.actions,
+                k,
+                gains: g,
+                alpha: 0.0,
+            };
+            problem.noisy_rollouts(&law, 3, 99).unwrap()
+        };
+        let before = trials(&incumbent, &no_step);
+        let at_zero = LineSearch::Interpolated.gains(&incumbent, &gains.gains, 0.0);
+        assert_eq!(trials(&at_zero, &gains.k), before);
+        let full = LineSearch::FullFeedback.gains(&incumbent, &gains.gains, 0.0);
+        assert_ne!(trials(&full, &gains.k)[0].states, before[0].states);
+        // At α = 1 the two agree: the new law itself.
+        assert_eq!(
+            LineSearch::Interpolated.gains(&incumbent, &gains.gains, 1.0),
+            gains.gains
+        );
+    }
+
+    #[test]
     fn a_candidates_score_stops_early_only_where_the_full_score_rejects_it() {
         use crate::ddp::{Feedback, Problem, Score};
         // The demonstration's law under the default motor noise walks 31 of its 32
@@ -255,7 +303,12 @@ mod tests {
         let full = problem.score(&law, &demo, 0).unwrap();
         let n = problem.robust_trials;
         assert!(0 < full.successes && full.successes < n, "{full:?}");
-        let early = |to_beat: Score| problem.score_if_better(&law, &demo, 0, &to_beat).unwrap();
+        let early = |to_beat: Score| {
+            let v = problem.score_if_better(&law, &demo, 0, &to_beat).unwrap();
+            // A rejection by failures alone stops early; an acceptance ran every trial.
+            assert!(v.complete || !v.better);
+            v.better.then_some(v.score)
+        };
         let below = |successes| Score {
             value: full.value - 1.0,
             successes,

@@ -110,6 +110,8 @@ pub struct Optimized {
     /// The return DDP started from: the demonstration's (or, adapting, the old law's).
     pub demo_return: f64,
     pub history: Vec<crate::ddp::Iteration>,
+    /// Every line-search candidate.
+    pub candidates: Vec<crate::ddp::Candidate>,
 }
 
 /// Runs DDP from the SIMBICON demonstration on `terrain` and returns the trajectory
@@ -133,6 +135,7 @@ pub fn optimize(
         dist,
         demo_return,
         history: solution.history,
+        candidates: solution.candidates,
     })
 }
 
@@ -191,6 +194,7 @@ pub fn adapt(
         dist,
         demo_return: start_return,
         history: solution.history,
+        candidates: solution.candidates,
     })
 }
 

@@ -395,10 +395,14 @@ impl Problem for BipedProblem {
         rollout: &Rollout<Steps>,
         round: usize,
         to_beat: &crate::ddp::Score,
-    ) -> Result<Option<crate::ddp::Score>> {
+    ) -> Result<crate::ddp::Verdict> {
+        let verdict = |score: crate::ddp::Score, complete: bool| crate::ddp::Verdict {
+            better: complete && score.improves_on(to_beat),
+            score,
+            complete,
+        };
         if self.robust_trials == 0 {
-            let score = self.score(policy, rollout, round)?;
-            return Ok(score.improves_on(to_beat).then_some(score));
+            return Ok(verdict(self.score(policy, rollout, round)?, true));
         }
         let allowed_failures = self.robust_trials.saturating_sub(to_beat.successes);
         let batch = rayon::current_num_threads().max(1);
@@ -410,11 +414,10 @@ impl Problem for BipedProblem {
             failures += done.iter().filter(|t| !t.1).count();
             trials.extend(done);
             if failures > allowed_failures {
-                return Ok(None);
+                return Ok(verdict(crate::ddp::Score::of_trials(&trials), false));
             }
         }
-        let score = crate::ddp::Score::of_trials(&trials);
-        Ok(score.improves_on(to_beat).then_some(score))
+        Ok(verdict(crate::ddp::Score::of_trials(&trials), true))
     }
 
     fn quadratize(&self, rollout: &Rollout<Steps>) -> Vec<QuadraticReward> {

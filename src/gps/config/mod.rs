@@ -328,6 +328,31 @@ mod tests {
     }
 
     #[test]
+    fn the_return_parses_stays_out_of_default_configs_and_is_checked() {
+        let (mut c, _) = TrainConfig::load("smoke").unwrap();
+        assert!(c.reward.is_paper());
+        // A config that does not set it serializes as before (caches and resumes hold).
+        assert!(!toml::to_string(&c).unwrap().contains("reward"));
+        let parsed: crate::task::RewardConfig =
+            toml::from_str("failure_aware = true\ntorque = \"clamped\"").unwrap();
+        assert!(parsed.failure_aware);
+        assert_eq!(parsed.torque, crate::task::TorqueTerm::Clamped);
+        assert_eq!(parsed.failure_cost, crate::task::LIMP_FALL_COST);
+        assert_eq!(parsed.name(), "failure-aware(20.8)+clamped-torque");
+        assert!(toml::from_str::<crate::task::RewardConfig>("torque = \"applied\"").is_err());
+        assert!(toml::from_str::<crate::task::RewardConfig>("failure = true").is_err());
+        c.reward = parsed;
+        c.validate().unwrap();
+        let written = toml::to_string(&c).unwrap();
+        assert!(written.contains("failure_aware = true"), "{written}");
+        c.reward.failure_cost = f64::NAN;
+        let e = format!("{:#}", c.validate().unwrap_err());
+        assert!(e.contains("reward.failure_cost"), "{e}");
+        c.reward.failure_cost = -1.0;
+        assert!(c.validate().is_err());
+    }
+
+    #[test]
     fn the_acceptance_rule_parses_stays_out_of_default_configs_and_needs_theta0s_samples() {
         let (mut c, _) = TrainConfig::load("smoke").unwrap();
         assert_eq!(c.gps.acceptance, Acceptance::Estimate);
