@@ -76,10 +76,13 @@ pub struct Report {
 }
 
 impl Report {
+    /// `trajectories` terrain-major, `trials` per terrain: trajectory `k` ran on
+    /// `terrains[k / trials]` (by index, as two terrains may share a name).
     fn new(
         per_terrain: Vec<TerrainReport>,
         trajectories: &[Trajectory],
         terrains: &[Arc<Terrain>],
+        trials_per_terrain: usize,
     ) -> Self {
         let trials = trajectories.len();
         let successes: Vec<&Trajectory> =
@@ -104,13 +107,12 @@ impl Report {
                 trials,
             ),
             mean_head_height: {
-                let heights: Vec<f64> = successes
+                let heights: Vec<f64> = trajectories
                     .iter()
-                    .flat_map(|t| {
-                        let terrain = terrains
-                            .iter()
-                            .find(|x| x.name == t.terrain)
-                            .expect("every trajectory's terrain is evaluated");
+                    .enumerate()
+                    .filter(|(_, t)| t.outcome.success)
+                    .flat_map(|(k, t)| {
+                        let terrain = &terrains[k / trials_per_terrain.max(1)];
                         t.states
                             .iter()
                             .map(|s| crate::task::head_height(s, terrain))
@@ -251,7 +253,7 @@ where
         })
         .collect();
     Ok((
-        Report::new(per_terrain, &trajectories, terrains),
+        Report::new(per_terrain, &trajectories, terrains, trials),
         trajectories,
     ))
 }
@@ -295,6 +297,46 @@ mod tests {
             .unwrap()
             .1
         })
+    }
+
+    #[test]
+    fn two_terrains_of_one_name_each_give_their_own_head_heights() {
+        // Two generated terrains, both named "same": the report's mean head height is
+        // each trial's own terrain's, by hand.
+        let terrains: Vec<Arc<Terrain>> = [21, 22]
+            .map(|s| Arc::new(Terrain::generate("same", s, TerrainSpec::default())))
+            .to_vec();
+        assert_ne!(terrains[0].height(2.5), terrains[1].height(2.5));
+        let gait = Gait::committed().unwrap();
+        // 3 s: past the flat run-up, where the two terrains differ.
+        let rollout = RolloutConfig {
+            steps: 300,
+            ..RolloutConfig::default()
+        };
+        let (report, trials) = evaluate(
+            &terrains,
+            |t| Simbicon::new(gait, t.clone()),
+            2,
+            &SimConfig::default(),
+            &rollout,
+            3,
+        )
+        .unwrap();
+        let heights: Vec<f64> = trials
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| t.outcome.success)
+            .flat_map(|(k, t)| {
+                let terrain = &terrains[k / 2];
+                t.states
+                    .iter()
+                    .map(|s| crate::task::head_height(s, terrain))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        assert!(trials[2..].iter().any(|t| t.outcome.success));
+        let want = heights.iter().sum::<f64>() / heights.len() as f64;
+        assert_eq!(report.mean_head_height, want);
     }
 
     #[test]

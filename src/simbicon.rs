@@ -195,6 +195,20 @@ impl Gait {
                 "gains.{name} must have finite, non-negative kp and kd"
             );
         }
+        for (i, st) in self.states.iter().enumerate() {
+            for (name, v) in [
+                ("cd", st.cd),
+                ("cv", st.cv),
+                ("torso", st.torso),
+                ("swing_hip", st.swing_hip),
+                ("swing_knee", st.swing_knee),
+                ("swing_ankle", st.swing_ankle),
+                ("stance_knee", st.stance_knee),
+                ("stance_ankle", st.stance_ankle),
+            ] {
+                ensure!(v.is_finite(), "states[{i}].{name} must be finite, got {v}");
+            }
+        }
         let first = &self.states[0];
         match (first.duration, first.hip_ahead) {
             (Some(d), None) => ensure!(
@@ -480,6 +494,14 @@ mod tests {
         assert!(g.validate().is_ok());
         g.states[1].hip_ahead = Some(0.2);
         assert!(g.validate().is_err(), "state 1 ends at touchdown");
+        g.states[1].hip_ahead = None;
+        // A state's targets must be finite.
+        for bad in [f64::NAN, f64::INFINITY] {
+            let mut h = g;
+            h.states[1].swing_knee = bad;
+            let e = format!("{:#}", h.validate().unwrap_err());
+            assert!(e.contains("states[1].swing_knee"), "{e}");
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 

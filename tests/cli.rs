@@ -44,8 +44,30 @@ fn demo_prints_a_table_then_a_json_summary_and_renders() {
     assert_eq!(json["feature_dim"], 30);
     assert_eq!(json["steps"], 150);
     assert_eq!(json["control_dt"], 0.01);
-    let rate = json["success_rate"].as_f64().unwrap();
-    assert!((0.0..=1.0).contains(&rate));
+    // The same two trials run here, one by one, through the library: the binary's
+    // success rate and mean return are theirs exactly.
+    let terrain = std::sync::Arc::new(gps_biped::terrain::resolve("train-00").unwrap());
+    let gait = gps_biped::simbicon::Gait::committed().unwrap();
+    let rollout = gps_biped::rollout::RolloutConfig {
+        steps: 150,
+        ..Default::default()
+    };
+    let trials: Vec<_> = (0..2)
+        .map(|k| {
+            gps_biped::rollout::run_trial(
+                &terrain,
+                &gps_biped::simulator::SimConfig::default(),
+                &mut gps_biped::simbicon::Simbicon::new(gait, terrain.clone()),
+                &rollout,
+                gps_biped::seeds::evaluation_trial(0, "train-00", k),
+            )
+            .unwrap()
+        })
+        .collect();
+    let walked = trials.iter().filter(|t| t.outcome.success).count();
+    assert_eq!(json["success_rate"].as_f64().unwrap(), walked as f64 / 2.0);
+    let mean_return = trials.iter().map(|t| t.total_reward()).sum::<f64>() / 2.0;
+    assert_eq!(json["mean_return"].as_f64().unwrap(), mean_return);
     let bytes = std::fs::read(&png).unwrap();
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
     std::fs::remove_dir_all(&dir).ok();

@@ -451,3 +451,57 @@ fn without_an_accepted_step_the_distribution_reuses_the_last_linearization() {
     assert!(sol.gains.gains.iter().all(|g| g.iter().all(|&v| v == 0.0)));
     assert!(sol.gains.k.iter().all(|k| k.iter().all(|&v| v == 0.0)));
 }
+
+/// The linear-quadratic problem with a non-finite linearization: every backward pass
+/// fails, whatever μ.
+struct Unlinearizable(LinearQuadratic);
+
+impl Problem for Unlinearizable {
+    type Aux = ();
+
+    fn horizon(&self) -> usize {
+        self.0.horizon
+    }
+
+    fn rollout(&self, policy: &Feedback) -> Result<Rollout<()>> {
+        self.0.rollout(policy)
+    }
+
+    fn linearize(&self, r: &Rollout<()>) -> Result<Vec<Linearization>> {
+        let mut lin = self.0.linearize(r)?;
+        lin[3].fu[(0, 0)] = f64::NAN;
+        Ok(lin)
+    }
+
+    fn quadratize(&self, r: &Rollout<()>) -> Vec<QuadraticReward> {
+        self.0.quadratize(r)
+    }
+}
+
+#[test]
+fn a_backward_pass_that_always_fails_ends_at_mu_max_and_an_infinite_mu_max_is_refused() {
+    let p = Unlinearizable(LinearQuadratic::new());
+    let initial = zero_rollout(&p, 3, 2);
+    let start = initial.total_reward();
+    let config = DdpConfig::default();
+    let mut seen = Vec::new();
+    // Without the exit this loops for ever: μ grows ×4 to past mu_max, and the search ends.
+    let Err(err) = solve(&p, initial, &config, |it| seen.push(*it)) else {
+        panic!("a backward pass that always fails cannot give a solution");
+    };
+    assert!(format!("{err:#}").contains("mu_max"), "{err:#}");
+    // The one iteration reported took no step, its μ past mu_max.
+    assert_eq!(seen.len(), 1);
+    assert_eq!((seen[0].alpha, seen[0].expected_return), (0.0, start));
+    assert!(seen[0].mu > config.mu_max, "{}", seen[0].mu);
+    for bad in [f64::INFINITY, f64::NAN] {
+        let c = DdpConfig {
+            mu_max: bad,
+            ..DdpConfig::default()
+        };
+        let e = format!("{:#}", c.validate().unwrap_err());
+        assert!(e.contains("mu_max"), "{e}");
+        let p = Unlinearizable(LinearQuadratic::new());
+        assert!(solve(&p, zero_rollout(&p, 3, 2), &c, |_| {}).is_err());
+    }
+}

@@ -445,24 +445,30 @@ mod weight_gradient {
     /// The strips' loop: `(x, g, k, m, n, first strip, its strips of dW)`.
     type Strips = fn(&[f32], &[f32], usize, usize, usize, usize, &mut [f32]);
 
-    /// The strips' loop compiled for the CPU's FMA, if it has one.
+    /// The strips' loop compiled for this thread's SIMD path, if it has FMA.
     fn kernel() -> Option<Strips> {
+        use super::super::simd::Path;
         #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
+        match super::super::simd::path() {
+            Path::Avx512 => {
                 return Some(|x, g, k, m, n, first, part| {
-                    // SAFETY: the CPU has the features the function was compiled for.
-                    unsafe { avx512(x, g, k, m, n, first, part) }
+                    Path::Avx512.enter(|| {
+                        // SAFETY: `enter` checked avx512f, avx2 and fma, all `avx512`
+                        // is compiled for; its slices carry their own bounds.
+                        unsafe { avx512(x, g, k, m, n, first, part) }
+                    })
                 });
             }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
+            Path::Avx2 => {
                 return Some(|x, g, k, m, n, first, part| {
-                    // SAFETY: as above.
-                    unsafe { avx2(x, g, k, m, n, first, part) }
+                    Path::Avx2.enter(|| {
+                        // SAFETY: `enter` checked avx2 and fma, all `avx2` is compiled
+                        // for; its slices carry their own bounds.
+                        unsafe { avx2(x, g, k, m, n, first, part) }
+                    })
                 });
             }
+            Path::Portable => {}
         }
         None
     }
@@ -730,8 +736,37 @@ mod tests {
     }
 
     #[test]
+    fn every_simd_path_this_cpu_supports_gives_the_portable_strips_bits() {
+        use crate::policy::simd::{Path, forced};
+        for (k, m, n) in [(300, 50, 50), (513, 7, 13), (777, 50, 6), (64, 1, 1)] {
+            let x = f32_values(matrix(k, m, 6, DType::F32, &Device::flex()));
+            let g = f32_values(matrix(k, n, 8, DType::F32, &Device::flex()));
+            // One fused chain per element, in plain code: what every path must give.
+            let want = weight_gradient_by_definition(&x, &g, k, m, n);
+            assert_eq!(
+                forced(Path::Portable, || super::weight_gradient::x_transposed_g(
+                    &x, &g, k, m, n
+                )),
+                None,
+                "the portable path leaves the product to gemm"
+            );
+            for path in Path::ALL
+                .into_iter()
+                .filter(|p| p.supported() && p.has_avx2_fma())
+            {
+                let got = forced(path, || {
+                    super::weight_gradient::x_transposed_g(&x, &g, k, m, n)
+                })
+                .expect("an FMA path has its kernel");
+                let bits = |v: &[f32]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "{path:?} [{k}, {m}, {n}]");
+            }
+        }
+    }
+
+    #[test]
     fn weight_gradients_over_many_rows_are_one_fma_chain_per_element() {
-        let fma = cfg!(target_arch = "x86_64") && std::is_x86_feature_detected!("fma");
+        let fma = crate::policy::simd::path().has_avx2_fma();
         // Layers' shapes: hidden to hidden, input to hidden, hidden to the 6 outputs
         // (computed transposed), edges in both sides, a 1 × 1 result, and one large
         // enough to split over threads.

@@ -37,6 +37,7 @@ pub mod inference;
 pub mod matmul;
 pub mod network;
 pub mod recurrent;
+pub mod simd;
 pub mod units;
 
 use std::ops::Range;

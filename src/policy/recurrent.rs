@@ -699,7 +699,8 @@ fn live_rows_weight_gradient<T: Scalar>(
     }
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("fma") {
+        let path = super::simd::path();
+        if path.has_avx2_fma() {
             #[target_feature(enable = "avx2,fma")]
             fn with_fma<T: Scalar>(
                 du: &mut [T],
@@ -711,8 +712,11 @@ fn live_rows_weight_gradient<T: Scalar>(
             ) {
                 blocks(du, s, dz, h, rows, live)
             }
-            // SAFETY: the CPU has the features the function was compiled for.
-            unsafe { with_fma(du, s, dz, h, rows, live) };
+            path.enter(|| {
+                // SAFETY: `enter` checked avx2 and fma (the AVX-512 path includes both),
+                // all `with_fma` is compiled for; its slices carry their own bounds.
+                unsafe { with_fma(du, s, dz, h, rows, live) }
+            });
             return true;
         }
     }
@@ -964,6 +968,48 @@ mod tests {
         [dz, du, db, dh0]
     }
 
+    #[test]
+    fn every_simd_path_this_cpu_supports_gives_the_portable_blocks_bits() {
+        use crate::policy::simd::{Path, forced};
+        fn check<T: super::Scalar>(h: usize, rows: usize) {
+            let v = |k: usize| T::from_f64(noise(k));
+            let s: Vec<T> = (0..rows * h).map(|k| v(k + 17)).collect();
+            let dz: Vec<T> = (0..rows * h).map(|k| v(k + 1_000_003)).collect();
+            let live = |r: usize| r % 5 != 3;
+            // The blocks' loop compiled without target features: the portable kernel.
+            let mut want = vec![T::zero(); h * h];
+            super::blocks(&mut want, &s, &dz, h, rows, &live);
+            assert!(!forced(Path::Portable, || {
+                super::live_rows_weight_gradient(
+                    &mut vec![T::zero(); h * h],
+                    &s,
+                    &dz,
+                    h,
+                    rows,
+                    &live,
+                )
+            }));
+            for path in Path::ALL
+                .into_iter()
+                .filter(|p| p.supported() && p.has_avx2_fma())
+            {
+                let mut got = vec![T::zero(); h * h];
+                assert!(forced(path, || {
+                    super::live_rows_weight_gradient(&mut got, &s, &dz, h, rows, &live)
+                }));
+                let bits = |x: &[T]| {
+                    x.iter()
+                        .map(|a| num_traits::ToPrimitive::to_f64(a).unwrap().to_bits())
+                        .collect::<Vec<_>>()
+                };
+                assert_eq!(bits(&got), bits(&want), "{path:?}, h {h}");
+            }
+        }
+        check::<f32>(20, 300);
+        check::<f64>(20, 300);
+        check::<f32>(50, 90);
+    }
+
     /// Forward states of random inputs, and a gradient whose samples die (go to ±0 for
     /// good) at random steps, some at once, some never, with zero rows among live ones;
     /// through the skipping loop and the dense one, in f32 and f64, for both units.
@@ -1040,7 +1086,7 @@ mod tests {
                     "{shape:?}"
                 );
                 // …and the weight gradient its own blocks, where gemm's order is known.
-                let fma = cfg!(target_arch = "x86_64") && std::is_x86_feature_detected!("fma");
+                let fma = crate::policy::simd::path().has_avx2_fma();
                 let mut du = vec![T::zero(); h * h];
                 let took = live_rows_weight_gradient::<T>(&mut du, &s, &g, h, n, &|_| true);
                 let known = h * h > super::GEMM_SMALL_PRODUCT && h <= super::GEMM_SMALL_SIDE;

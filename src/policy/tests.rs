@@ -66,9 +66,19 @@ pub(crate) fn random_policy(config: PolicyConfig, device: &Device, seed: usize) 
 #[test]
 fn parameter_counts_match_the_shapes_and_the_paper_minus_the_noise_model() {
     let device = Device::flex();
-    let expected = [1856, 3706, 1166, 4406, 1166, 4406];
+    // The paper's table, in the presets' order (shallow 50, 100; deep 20, 50; recurrent
+    // 20, 50).
     let paper = [1880, 3730, 1190, 4430, 1190, 4430];
-    for ((config, want), paper) in presets().into_iter().zip(expected).zip(paper) {
+    for (config, paper) in presets().into_iter().zip(paper) {
+        // By hand from the shapes: 30 inputs → H (→ H, the second layer or the recurrent
+        // weights) → 6 torques, each layer with its biases.
+        let h = config.hidden;
+        let second = if config.architecture == crate::policy::Architecture::Shallow {
+            0
+        } else {
+            h * h + h
+        };
+        let want = 30 * h + h + second + 6 * h + 6;
         let net = config.init_net(&device);
         assert_eq!(net.weights_and_biases(), want, "{config:?}");
         assert_eq!(config.weights_and_biases(), want);
@@ -77,7 +87,11 @@ fn parameter_counts_match_the_shapes_and_the_paper_minus_the_noise_model() {
             want + ACTION_DIM,
             "plus one log-std per torque"
         );
-        assert_eq!(paper - want, 24, "the paper's counts are 24 above ours");
+        assert_eq!(
+            paper - net.weights_and_biases(),
+            24,
+            "the paper's counts are 24 above ours"
+        );
     }
 }
 

@@ -518,15 +518,15 @@ pub(crate) mod simd {
                     fn avx512($($arg: $ty),*) { generic($($arg),*) }
                     #[target_feature(enable = "avx2,fma")]
                     fn avx2($($arg: $ty),*) { generic($($arg),*) }
-                    if std::arch::is_x86_feature_detected!("avx512f") {
-                        // SAFETY: the CPU has the features the function was compiled for.
-                        return unsafe { avx512($($arg),*) };
-                    }
-                    if std::arch::is_x86_feature_detected!("avx2")
-                        && std::arch::is_x86_feature_detected!("fma")
-                    {
-                        // SAFETY: as above.
-                        return unsafe { avx2($($arg),*) };
+                    use crate::policy::simd::Path;
+                    match crate::policy::simd::path() {
+                        // SAFETY: `enter` checked avx512f, avx2 and fma, all `avx512`
+                        // is compiled for.
+                        Path::Avx512 => return Path::Avx512.enter(|| unsafe { avx512($($arg),*) }),
+                        // SAFETY: `enter` checked avx2 and fma, all `avx2` is compiled
+                        // for.
+                        Path::Avx2 => return Path::Avx2.enter(|| unsafe { avx2($($arg),*) }),
+                        Path::Portable => {}
                     }
                 }
                 generic($($arg),*)
@@ -588,6 +588,34 @@ mod tests {
         let (rounded, e) = simd::exp_reduced(x);
         let n = rounded - simd::ROUND;
         e * f32::from_bits(((n as i32 + 127) << 23) as u32)
+    }
+
+    #[test]
+    fn every_simd_path_this_cpu_supports_gives_the_portable_units_bits() {
+        use crate::policy::simd::{Path, forced};
+        // Arguments across the branches: large of both signs, near 0, the clamp.
+        let xs: Vec<f32> = (0..4099)
+            .map(|k| (k as f32 - 2049.0) * 0.071 + if k % 7 == 0 { 1e-6 } else { 0.0 })
+            .chain([-100.0, 100.0, -0.0, 0.0, -87.5, 30.0])
+            .collect();
+        let run = |path: Path| {
+            forced(path, || {
+                let (mut a, mut b) = (xs.clone(), xs.clone());
+                simd::log_sigmoid_in_place(&mut a);
+                simd::relu_in_place(&mut b);
+                let (mut ga, mut gb) = (vec![0.37f32; xs.len()], vec![-1.25f32; xs.len()]);
+                simd::log_sigmoid_grad_in_place(&a, &mut ga);
+                simd::relu_grad_in_place(&b, &mut gb);
+                [a, b, ga, gb].map(|v| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>())
+            })
+        };
+        let portable = run(Path::Portable);
+        let mut checked = 0;
+        for path in Path::ALL.into_iter().filter(|p| p.supported()) {
+            assert_eq!(run(path), portable, "{path:?}");
+            checked += 1;
+        }
+        assert!(checked >= 1);
     }
 
     #[test]

@@ -578,7 +578,14 @@ fn a_full_disk_ends_the_run_with_a_clear_error_and_a_resume_finishes_it() {
     let reference = reference();
     let base = scratch("full-disk");
     let Some(disk) = Tmpfs::mount(&base.join("disk"), "16m") else {
-        println!("skipped: mounting a size-limited tmpfs needs root");
+        // CI runs as root and sets the variable, so there the test cannot be skipped.
+        assert!(
+            std::env::var_os("GPS_BIPED_REQUIRE_FULL_DISK_TEST").is_none(),
+            "GPS_BIPED_REQUIRE_FULL_DISK_TEST is set, but a size-limited tmpfs could not be mounted (root and mount(8) are needed)"
+        );
+        eprintln!(
+            "SKIPPED a_full_disk_ends_the_run_with_a_clear_error_and_a_resume_finishes_it: mounting a size-limited tmpfs needs root"
+        );
         return;
     };
     let args = config_and_cache(&smoke_config(&disk.0, ""), &reference.cache);
