@@ -26,13 +26,15 @@
 //! | the policies | [`policy`] | shallow, deep and recurrent Burn networks, their fast operations, checkpoints, and the copy rollouts use |
 //! | the GPS objective and loop | [`gps`] | Φ as a Burn loss, the optimizers, the sample set, and Algorithm 1 ([`gps::train()`]) in its parts |
 //! | the protocol | [`evaluation`] | noisy trials per terrain, success rate, the per-terrain report |
+//! | what the return ranks | [`breakdown`] | a controller's return by term and by how its trials ended (walked, fell, stopped), and the break-even fall rates |
 //! | many trainings | [`grid`] | grids of configs × terrains × seeds, resumable, and the Figure-2 report |
 //! | the paper's future work | [`gps::curriculum`], [`policy::dropout`] | incremental training over terrains, and dropout on the hidden units; [`grid::compare`] pairs them with the paper's grid |
 //!
 //! Around them: [`seeds`] derives every random stream from (run seed, purpose, index);
 //! [`data`] finds the committed data at run time; [`backend`] picks Burn's device;
 //! [`render`] and [`plot`] draw rollouts and learning curves, [`tensorboard`] writes
-//! TensorBoard's event files; [`io`], [`cli`], [`fpu`],
+//! TensorBoard's event files; [`bench`] holds the benchmarks `bench` prints (and the
+//! reward breakdown); [`io`], [`cli`], [`fpu`],
 //! [`memory`] and [`usage`] are the small tools every command shares.
 //!
 //! # Example

@@ -58,7 +58,7 @@ def evaluate(policy, set="test", *, terrains=None, trials=5, seed=0, motor_noise
     ``policy(observation) -> torques`` gets the 30 features (float64) and returns the 6
     torques in N·m. A policy with a ``reset()`` method carries a state (a recurrent
     net): its trials run one after another, each after ``reset()``. Without one it is
-    called from both cores' trials at once.
+    called from the trials of every CPU at once (one thread per CPU).
     """
     core = _need_core()
     report = core.evaluate(

@@ -1,4 +1,4 @@
-//! Step 3 of Algorithm 1: the supervised initialization θ* — maximum likelihood of the
+//! Step 3 of Algorithm 1: the supervised initialization θ⁰ (GPS's first θ*) — maximum likelihood of the
 //! guiding samples' actions (the paper's) — optionally followed by DAgger rounds with
 //! SIMBICON as the expert (`[dagger]`, beyond the paper). The fit is cached
 //! ([`super::init_cache`]): runs that share its inputs, and the build, share θ⁰.
@@ -33,7 +33,7 @@ pub struct Initialization {
     pub cached_fit_seconds: Option<f64>,
 }
 
-/// θ* before the first GPS iteration: normalization fitted to the imitated samples,
+/// θ⁰, the θ* before the first GPS iteration: normalization fitted to the imitated samples,
 /// maximum likelihood (or the same fit from the cache), DAgger rounds if configured,
 /// then the GPS noise if fixed.
 pub fn initialize(setup: &Setup, set: &SampleSet) -> Result<Initialization> {

@@ -15,10 +15,15 @@
 //! `runs/<name>/` holds the TensorBoard event file and `metrics.jsonl` (the
 //! same numbers as JSON lines): per iteration `gps/phi`, `gps/estimated_return`,
 //! `gps/best_estimated_return`, `gps/wr`, `gps/accepted`, `gps/samples`,
-//! `gps/on_policy_success`, `eval/train_success`, `eval/val_success`,
-//! `eval/test_success`, `init/supervised_loss`, and seconds per phase
-//! (`time/ddp_seconds`, `time/init_seconds`, `time/optimize_seconds`,
-//! `time/sample_seconds`, `time/eval_seconds`). `models/<name>/` holds `policy.json` (the
+//! `gps/on_policy_success`, `gps/effective_samples`, `gps/guiding_weight`, the own
+//! samples' `gps/own_return`, `gps/own_success`, `gps/best_own_return` and
+//! `gps/best_own_success`, `gps/adaptive_guiding_success` (adaptive guiding only),
+//! `eval/train_success`, `eval/val_success`, `eval/test_success`,
+//! `eval/guiding_success`, `init/supervised_loss`, where the importance weight lies
+//! (`weights/guiding`, `weights/earlier`, `weights/newest`, each also
+//! `weights/<share>_by_time/<tenth>`, and `weights/effective_samples/<terrain>`), and
+//! seconds per phase (`time/ddp_seconds`, `time/init_seconds`, `time/optimize_seconds`,
+//! `time/sample_seconds`, `time/eval_seconds`, `time/adaptive_seconds`). `models/<name>/` holds `policy.json` (the
 //! network's config, normalization, and the run's name, seed and training terrains),
 //! Burn records (`.bpk`) of the initialization and of every iteration's policy,
 //! `state.json`, `best.bpk` (a copy of θ*) and, when the run ends, `result.json` (the

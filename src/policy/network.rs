@@ -73,10 +73,6 @@ impl PolicyNet {
         units::bias_activation(z, bias, self.activation)
     }
 
-    pub fn is_recurrent(&self) -> bool {
-        self.recurrent.is_some()
-    }
-
     /// Mean torques (normalized) for a batch of trajectories laid out time-major:
     /// `x` is `[T, N, FEATURE_DIM]`, the result `[T, N, ACTION_DIM]`. The recurrent net
     /// runs its T steps for every trajectory at once (see [`super::recurrent`]).
