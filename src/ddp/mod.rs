@@ -605,8 +605,9 @@ pub fn solve_from<P: Problem>(
                     if candidate.total_reward() > nominal.total_reward() {
                         let verdict =
                             problem.score_if_better(&feedback, &candidate, iteration, &score)?;
-                        record.noisy_change =
-                            verdict.complete.then(|| verdict.score.value - score.value);
+                        record.noisy_change = verdict
+                            .complete
+                            .then_some(verdict.score.value - score.value);
                         record.successes_lost =
                             Some(score.successes as i64 - verdict.score.successes as i64);
                         if verdict.better {
