@@ -33,7 +33,7 @@
 //! Around them: [`seeds`] derives every random stream from (run seed, purpose, index);
 //! [`data`] finds the committed data at run time; [`backend`] picks Burn's device;
 //! [`render`] and [`plot`] draw rollouts and learning curves, [`tensorboard`] writes
-//! TensorBoard's event files; [`bench`] holds the benchmarks `bench` prints (and the
+//! TensorBoard's event files; [`bench`](mod@bench) holds the benchmarks `bench` prints (and the
 //! reward breakdown); [`io`], [`cli`], [`fpu`],
 //! [`memory`] and [`usage`] are the small tools every command shares.
 //!
