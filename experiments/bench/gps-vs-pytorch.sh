@@ -1,19 +1,20 @@
 #!/usr/bin/env bash
 # Φ + gradient at the paper's scale, Burn (`bench gps` as `train` runs it: terrain by
-# terrain, 2 chunks each, FTZ/DAZ) against the
-# PyTorch script in ../shared/anchors, one right after the other for each net, so that
-# the pair shares the machine's state. Prints one JSON line per net:
+# terrain, 2 chunks each, FTZ/DAZ) against PyTorch's (experiments/bench/torch_phi.py),
+# one right after the other for each net, so that the pair shares the machine's state.
+# Prints one JSON line per net:
 #   {"arch", "activation", "burn_min_s", "torch_min_s", "ratio"}
 # Usage: experiments/bench/gps-vs-pytorch.sh [PYTHON] [REPEATS]
-# PYTHON: the venv that ../shared/anchors/setup_venv.sh made (default ~/.cache/anchors-venv).
+# PYTHON: a Python with PyTorch (default the venv experiments/bench/setup-torch.sh makes,
+# ~/.cache/gps-biped-torch).
 set -eu
 cd "$(dirname "$0")/../.."
-PY=${1:-${XDG_CACHE_HOME:-$HOME/.cache}/anchors-venv/bin/python}
+PY=${1:-${XDG_CACHE_HOME:-$HOME/.cache}/gps-biped-torch/bin/python}
 REPEATS=${2:-5}
-TORCH=../shared/anchors/torch_gps_step.py
+TORCH=experiments/bench/torch_phi.py
 BENCH=target/release/bench
 [ -x "$BENCH" ] || cargo build --release --bin bench
-[ -x "$PY" ] || { echo "no PyTorch at $PY: run ../shared/anchors/setup_venv.sh" >&2; exit 2; }
+[ -x "$PY" ] || { echo "no PyTorch at $PY: run experiments/bench/setup-torch.sh" >&2; exit 2; }
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 for spec in shallow50:softplus shallow100:softplus deep20:softplus deep50:softplus rnn20:softplus rnn50:softplus deep50:relu; do

@@ -3,7 +3,7 @@
 # a virtual environment with PyTorch, Stable-Baselines3, sb3-contrib and this project's
 # Python package, in ${VENV:-runs/rl-venv}. PyPI carries only the CUDA build of torch for
 # linux x86_64; it runs on the CPU, and its CUDA runtime libraries are installed only so
-# that it imports (as ../shared/anchors/setup_venv.sh does; about 2.3 GB downloaded).
+# that it imports (about 2.3 GB downloaded).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 V=${VENV:-runs/rl-venv}
