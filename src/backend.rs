@@ -85,9 +85,74 @@ impl std::str::FromStr for Backend {
 }
 
 /// Flushes denormals to zero (FTZ/DAZ) on this thread and on every thread of rayon's
-/// global pool, where the CPU backends run their kernels.
+/// global pool, where the CPU backends run their kernels. For a whole process (the
+/// binaries' choice); a library call scopes it with [`FlushedDenormals`].
 pub fn flush_denormals_everywhere() -> bool {
     let here = crate::fpu::flush_denormals();
     rayon::broadcast(|_| crate::fpu::flush_denormals());
     here
+}
+
+/// Denormals flushed to zero on this thread and on every thread of the current rayon
+/// pool for as long as it lives; dropped, each thread's own setting comes back. Drop it
+/// on the thread that made it (it is not `Send`).
+pub struct FlushedDenormals {
+    here: Option<u32>,
+    pool: Vec<Option<u32>>,
+    _not_send: std::marker::PhantomData<*const ()>,
+}
+
+impl FlushedDenormals {
+    pub fn start() -> Self {
+        let here = crate::fpu::control();
+        let pool = rayon::broadcast(|_| {
+            let word = crate::fpu::control();
+            crate::fpu::flush_denormals();
+            word
+        });
+        crate::fpu::flush_denormals();
+        Self {
+            here,
+            pool,
+            _not_send: std::marker::PhantomData,
+        }
+    }
+}
+
+impl Drop for FlushedDenormals {
+    fn drop(&mut self) {
+        let pool = &self.pool;
+        rayon::broadcast(|ctx| crate::fpu::restore(pool[ctx.index()]));
+        crate::fpu::restore(self.here);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flushed_denormals_are_restored_on_every_thread_when_dropped() {
+        // On a pool of its own, so that no other test's threads change.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let quarter = || std::hint::black_box(f64::MIN_POSITIVE) / 4.0;
+            let everywhere = || rayon::broadcast(|_| quarter());
+            assert!(quarter() > 0.0 && everywhere().iter().all(|&q| q > 0.0));
+            let flushed = FlushedDenormals::start();
+            if crate::fpu::control().is_some() {
+                assert_eq!(quarter(), 0.0);
+                assert!(everywhere().iter().all(|&q| q == 0.0));
+            }
+            drop(flushed);
+            assert!(quarter() > 0.0, "this thread still flushes");
+            assert!(
+                everywhere().iter().all(|&q| q > 0.0),
+                "a pool thread still flushes"
+            );
+        });
+    }
 }

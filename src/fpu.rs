@@ -25,6 +25,36 @@ pub fn flush_denormals() -> bool {
     }
 }
 
+/// The calling thread's floating-point control word (MXCSR), to restore later with
+/// [`restore`] (x86-64 only; elsewhere none).
+pub fn control() -> Option<u32> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[allow(deprecated)]
+        // SAFETY: reading MXCSR has no effect.
+        Some(unsafe { std::arch::x86_64::_mm_getcsr() })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        None
+    }
+}
+
+/// Sets the calling thread's control word back to one [`control`] read.
+pub fn restore(word: Option<u32>) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(word) = word {
+        #[allow(deprecated)]
+        // SAFETY: `word` is a control word this CPU gave; writing it back only changes
+        // this thread's rounding and denormal handling.
+        unsafe {
+            std::arch::x86_64::_mm_setcsr(word)
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = word;
+}
+
 #[cfg(test)]
 mod tests {
     #[test]

@@ -25,7 +25,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Err(e) = std::fs::write(&tmp, bytes) {
         // A full disk leaves no partial file behind to fill it further.
         let _ = std::fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("cannot write {}", tmp.display()));
+        return Err(e).with_context(|| {
+            format!(
+                "cannot write {} (through {})",
+                path.display(),
+                tmp.display()
+            )
+        });
     }
     kill_point(&format!(
         "write {}: before the rename",
@@ -172,6 +178,42 @@ pub fn kill_point(label: &str) {
             std::thread::sleep(std::time::Duration::from_secs(3600));
         }
     }
+}
+
+/// FNV-1a, 64 bits, over bytes: the one hash behind the seeds' terrain streams and the
+/// caches' keys (stable across builds and machines, which `std`'s hashers are not).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// A cache key for any serializable settings: [`fnv1a`] over their JSON, so that every
+/// field that determines a cached result is in its key.
+pub fn settings_key(settings: &impl serde::Serialize) -> Result<u64> {
+    Ok(fnv1a(serde_json::to_string(settings)?.as_bytes()))
+}
+
+/// How many times [`wait_for`] has slept, process-wide (a test's proof that it waited).
+static WAITS: AtomicU64 = AtomicU64::new(0);
+
+/// Polls `poll` every 500 ms until it gives a value: for an entry another process is
+/// computing (a DDP distribution, a guiding sample set), whose lock it holds.
+pub fn wait_for<T>(mut poll: impl FnMut() -> Result<Option<T>>) -> Result<T> {
+    loop {
+        if let Some(value) = poll()? {
+            return Ok(value);
+        }
+        WAITS.fetch_add(1, Ordering::SeqCst);
+        std::thread::sleep(std::time::Duration::from_millis(500));
+    }
+}
+
+/// [`wait_for`]'s sleeps so far.
+pub fn waits() -> u64 {
+    WAITS.load(Ordering::SeqCst)
 }
 
 /// FNV-1a, 64 bits, eight bytes at a time (a guard against damaged files, not against

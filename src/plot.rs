@@ -134,8 +134,7 @@ const PANELS: [Panel; 6] = [
 /// The picture's size in pixels.
 pub const SIZE: (u32, u32) = (1200, 1600);
 
-/// Draws the runs' curves to `path` (`.png` or `.svg`), written to a temporary file
-/// and renamed.
+/// Draws the runs' curves to `path` (`.png` or `.svg`), written atomically.
 pub fn plot(path: &Path, runs: &[RunMetrics]) -> Result<()> {
     ensure!(!runs.is_empty(), "no runs to plot");
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
@@ -147,22 +146,7 @@ pub fn plot(path: &Path, runs: &[RunMetrics]) -> Result<()> {
     }
     crate::render::check_path(path)?;
     crate::render::register_fonts();
-    let tmp = path.with_file_name(format!(
-        ".{}.tmp-{}.{ext}",
-        path.file_name().unwrap_or_default().to_string_lossy(),
-        std::process::id()
-    ));
-    let drawn = if ext == "png" {
-        draw(BitMapBackend::new(&tmp, SIZE).into_drawing_area(), runs)
-    } else {
-        draw(SVGBackend::new(&tmp, SIZE).into_drawing_area(), runs)
-    };
-    if let Err(e) = drawn {
-        std::fs::remove_file(&tmp).ok();
-        return Err(e);
-    }
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+    crate::render::write_picture(path, SIZE, |root| draw(root, runs), |root| draw(root, runs))
 }
 
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, runs: &[RunMetrics]) -> Result<()>

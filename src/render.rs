@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -72,25 +72,55 @@ pub fn render(path: &Path, terrains: &[&Terrain], trajectories: &[&Trajectory]) 
         );
     }
     let layout = Layout::of(terrains, 1.0)?;
-    let size = layout.size;
-    match path.extension().and_then(|e| e.to_str()) {
-        Some("png") => draw(
-            BitMapBackend::new(path, size).into_drawing_area(),
-            terrains,
-            trajectories,
-            &layout,
-        ),
-        Some("svg") => draw(
-            SVGBackend::new(path, size).into_drawing_area(),
-            terrains,
-            trajectories,
-            &layout,
-        ),
+    write_picture(
+        path,
+        layout.size,
+        |root| draw(root, terrains, trajectories, &layout),
+        |root| draw(root, terrains, trajectories, &layout),
+    )
+}
+
+/// Writes a still picture to `path`, `.png` or `.svg` by its name: drawn in memory by
+/// `png` or `svg` (the same drawing on either backend), then written atomically by
+/// [`crate::io::write_atomic`], so that a kill or a full disk never leaves half a
+/// picture and an error names the file and the OS's reason. Every still picture the
+/// crate writes (renders, learning curves, the grid's charts) goes through here.
+pub fn write_picture(
+    path: &Path,
+    size: (u32, u32),
+    png: impl FnOnce(DrawingArea<BitMapBackend<'_>, Shift>) -> Result<()>,
+    svg: impl FnOnce(DrawingArea<SVGBackend<'_>, Shift>) -> Result<()>,
+) -> Result<()> {
+    let bytes = match path.extension().and_then(|e| e.to_str()) {
+        Some("png") => {
+            let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
+            png(BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area())?;
+            encode_png(&rgb, size.0, size.1)
+                .with_context(|| format!("cannot encode {} as PNG", path.display()))?
+        }
+        Some("svg") => {
+            let mut text = String::new();
+            svg(SVGBackend::with_string(&mut text, size).into_drawing_area())?;
+            text.into_bytes()
+        }
         _ => bail!(
-            "cannot render to {}: use a .png or .svg file name",
+            "cannot draw to {}: use a .png or .svg file name",
             path.display()
         ),
-    }
+    };
+    crate::io::write_atomic(path, &bytes)
+}
+
+/// 8-bit RGB pixels, row by row, as a PNG file's bytes.
+pub fn encode_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    let mut encoder = png::Encoder::new(&mut bytes, width, height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder
+        .write_header()
+        .and_then(|mut w| w.write_image_data(rgb))?;
+    Ok(bytes)
 }
 
 /// The still picture's geometry: one strip per terrain over x ∈ `x`, every strip

@@ -129,13 +129,9 @@ fn mix(a: u64, b: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// FNV-1a over a string's bytes.
+/// FNV-1a over a string's bytes ([`crate::io::fnv1a`]).
 fn fnv1a(text: &str) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in text.bytes() {
-        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-    }
-    h
+    crate::io::fnv1a(text.as_bytes())
 }
 
 #[cfg(test)]

@@ -2,8 +2,9 @@
 //! per stride, PD control toward per-state targets, balance feedback on the swing hip,
 //! and the torso held upright in the world frame through the stance hip.
 //!
-//! The gait parameters live in `experiments/simbicon.toml`; see
-//! `../shared/reference/simbicon.md` for the published gait this one was tuned from.
+//! The gait parameters live in `experiments/simbicon.toml`; they were tuned from the
+//! walking gait Yin, Loken and van de Panne (2007) published for this 2D model (four
+//! states, δt 0.3 s, c_d 0 / 2.2, c_v 0.2 / 0, k_p 300, k_d 30).
 //!
 //! One addition for rough terrain: the demonstrator sees the ground (the learned
 //! policies do not). The ground's slope angle a little ahead of the hip shifts the

@@ -69,16 +69,8 @@ impl EventWriter {
         width: u32,
         height: u32,
     ) -> Result<()> {
-        let mut png_bytes = Vec::new();
-        {
-            let mut encoder = png::Encoder::new(&mut png_bytes, width, height);
-            encoder.set_color(png::ColorType::Rgb);
-            encoder.set_depth(png::BitDepth::Eight);
-            encoder
-                .write_header()
-                .and_then(|mut w| w.write_image_data(rgb))
-                .with_context(|| format!("cannot encode the picture {tag} ({width}×{height})"))?;
-        }
+        let png_bytes = crate::render::encode_png(rgb, width, height)
+            .with_context(|| format!("cannot encode the picture {tag} ({width}×{height})"))?;
         let mut image = Vec::new();
         put_varint_field(&mut image, 1, u64::from(height));
         put_varint_field(&mut image, 2, u64::from(width));

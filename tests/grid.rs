@@ -524,23 +524,30 @@ fn a_listing_cut_short_by_its_reader_ends_quietly() {
     );
 }
 
-/// Waits until no process holds the `flock` on `path` (at most a minute).
+/// Waits until no process holds the `flock` on `path`: a blocking `flock`, which the
+/// kernel grants the moment the killed holder's descriptor closes (a guard of ten
+/// minutes only turns a hang into a failure).
 fn wait_for_lock(path: &Path) {
     use std::os::fd::AsRawFd;
     // A lock whose holder ended normally is gone with it.
     let Ok(file) = std::fs::File::open(path) else {
         return;
     };
-    let start = Instant::now();
-    // SAFETY: flock on a descriptor this test owns; closing the file releases it.
-    while unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "{} still locked a minute after its runner was killed",
-            path.display()
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        // SAFETY: flock on a descriptor this thread owns; closing the file releases it.
+        let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) };
+        tx.send(rc).ok();
+    });
+    let rc = rx
+        .recv_timeout(Duration::from_secs(600))
+        .unwrap_or_else(|_| {
+            panic!(
+                "{} still locked ten minutes after its runner was killed",
+                path.display()
+            )
+        });
+    assert_eq!(rc, 0, "flock {}", path.display());
 }
 
 /// results.json without what depends on timing or the machine (wall time, memory,

@@ -228,6 +228,17 @@ fn feet_rest_on_the_ground_and_motor_noise_is_seeded() {
 
 #[test]
 fn a_blow_up_is_an_error_not_a_nan() {
+    // A non-finite command is refused before it reaches the physics …
     let mut sim = Simulator::new(terrain(), SimConfig::default(), 0).unwrap();
-    assert!(sim.step(&[f64::NAN; ACTION_DIM]).is_err());
+    let err = sim.step(&[f64::NAN; ACTION_DIM]).unwrap_err();
+    assert!(!format!("{err:#}").contains("blew up"), "{err:#}");
+    // … and a state that leaves every physical range (the trunk at 10⁵ m/s, from finite
+    // inputs) is the simulator's own blow-up error after the step, not a NaN passed on.
+    let terrain = terrain();
+    let mut sim = Simulator::new(terrain.clone(), SimConfig::default(), 0).unwrap();
+    let mut state = task::initial_state(&terrain);
+    state[NQ] = 1e5;
+    sim.set_state(&state);
+    let err = sim.step(&[0.0; ACTION_DIM]).unwrap_err();
+    assert!(format!("{err:#}").contains("blew up at step 1"), "{err:#}");
 }

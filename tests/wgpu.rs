@@ -5,7 +5,7 @@
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use gps_biped::backend::Backend;
 use gps_biped::gps::{ImportanceBatch, gps_objective, supervised_loss};
-use gps_biped::policy::{InferencePolicy, PolicyConfig};
+use gps_biped::policy::PolicyConfig;
 
 #[test]
 fn wgpu_and_flex_give_the_same_losses() {
@@ -16,7 +16,7 @@ fn wgpu_and_flex_give_the_same_losses() {
     for name in ["deep50", "rnn20"] {
         let config = PolicyConfig::preset(name).unwrap();
         let reference = config.init_net(&flex);
-        let values = InferencePolicy::flat_parameters(&reference);
+        let values = reference.flat_parameters();
         let on = |device: &Device| {
             let net = config
                 .init_net(device)

@@ -45,10 +45,14 @@ import gps_biped
 #   GPS maximizes too (its samples run on after a fall). The paper's reward is negative
 #   at every step, so an episode that ends at its first fall scores higher the sooner
 #   it falls.
+# And the return: reward="paper" (the default) or "failure-aware", the environment's
+# option (from the first failure every step costs a limp fall's 20.8), the one GPS's
+# failure-aware recipe maximizes. Evaluation scores success either way.
 SETTINGS = {
     "ppo": dict(
         unit_actions=True,
         terminate_on_failure=False,
+        reward="paper",
         n_envs=16,
         normalize=True,
         n_steps=2048,
@@ -63,6 +67,7 @@ SETTINGS = {
     "tqc": dict(
         unit_actions=True,
         terminate_on_failure=False,
+        reward="paper",
         n_envs=1,
         normalize=False,
         learning_rate="lin_7.3e-4",
@@ -123,7 +128,8 @@ def make_env(settings, seed):
         n_envs=settings["n_envs"],
         seed=seed,
         env_kwargs=dict(terrains="train", terrain_order="sample",
-                        terminate_on_failure=settings["terminate_on_failure"]),
+                        terminate_on_failure=settings["terminate_on_failure"],
+                        reward=settings.get("reward", "paper")),
         wrapper_class=wrapper,
     )
     if settings["normalize"]:
@@ -138,7 +144,7 @@ def policy_kwargs(settings):
 
 
 def build(algo, settings, venv, seed):
-    env_keys = ("n_envs", "normalize", "terminate_on_failure", "unit_actions")
+    env_keys = ("n_envs", "normalize", "terminate_on_failure", "unit_actions", "reward")
     kwargs = {k: v for k, v in settings.items() if k not in env_keys}
     for key in ("learning_rate", "clip_range"):
         if key in kwargs:
@@ -165,24 +171,16 @@ def load(algo, path, venv):
 
 
 def deterministic_policy(model, venv, unit_actions):
-    """Observation → torques, through the run's observation normalization and, with
-    unit actions, their scaling to the torque limits."""
-    from stable_baselines3.common.vec_env import VecNormalize
+    """Observation → torques, through the run's observation normalization (the
+    ``VecNormalize`` in ``venv``, of any vector env) and, with unit actions, their
+    scaling to the torque limits: ``gps_biped.sb3_policy``, which refuses a
+    ``unit_actions`` that contradicts the model's action space."""
+    from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
-    norm = venv if isinstance(venv, VecNormalize) else None
-    torques = venv.unwrapped.envs[0].unwrapped.action_space
+    import gps_biped
 
-    def act(obs):
-        if norm is not None:
-            obs = norm.normalize_obs(np.asarray(obs, dtype=np.float64))
-        action, _ = model.predict(obs, deterministic=True)
-        action = np.asarray(action, dtype=np.float64)
-        if unit_actions:
-            a = np.clip(action, -1.0, 1.0)
-            action = torques.low + (a + 1.0) * 0.5 * (torques.high - torques.low)
-        return action
-
-    return act
+    return gps_biped.sb3_policy(model, unit_actions=unit_actions,
+                                normalize=unwrap_vec_normalize(venv))
 
 
 def _cpu_seconds():
@@ -226,7 +224,9 @@ def train(args):
     progress = run.progress()
     venv = make_env(settings, args.seed)
     if progress is not None:
-        if progress["algo"] != args.algo or progress["seed"] != args.seed or progress["settings"] != settings:
+        # Runs recorded before the return was a setting ran the paper's.
+        recorded = {"reward": "paper", **progress["settings"]}
+        if progress["algo"] != args.algo or progress["seed"] != args.seed or recorded != settings:
             raise SystemExit(
                 f"{run.out} holds a {progress['algo']} run with seed {progress['seed']} and other "
                 "settings: give another --out"

@@ -126,12 +126,15 @@ def baseline_rows(runs):
     for run in runs:
         r = run["result"]
         budget = r.get("budget", r["steps"])
-        groups.setdefault((r["algo"], budget), []).append(run)
+        # Runs recorded before the return was a setting ran the paper's.
+        reward = r.get("settings", {}).get("reward", "paper")
+        groups.setdefault((r["algo"], reward, budget), []).append(run)
     rows = []
-    for (algo, budget), group in sorted(groups.items()):
+    for (algo, reward, budget), group in sorted(groups.items(), key=lambda g: (g[0][0], g[0][1] != "paper", g[0][1], g[0][2])):
         res = [g["result"] for g in group]
         rows.append(dict(
             algo=algo,
+            reward=reward,
             budget=budget,
             steps=max(r["steps"] for r in res),
             seeds=sorted(r["seed"] for r in res),
@@ -171,17 +174,17 @@ def table(gps, rl, ddp_steps):
         f"{millions(low + ddp_steps)}–{millions(high + ddp_steps)}" if ddp_steps is not None else "not measured"
     )
     lines = [
-        "| method | network | units | seeds | environment steps rolled out | steps with DDP's | validation success | test success | median wall / CPU time (h) | peak memory (GB) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| method | return | network | units | seeds | environment steps rolled out | steps with DDP's | validation success | test success | median wall / CPU time (h) | peak memory (GB) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for g in gps:
         lines.append(
-            f"| GPS | {g['network']} | {g['units']} | {len(g['seeds'])} | {millions(low)}–{millions(high)} | {with_ddp} "
+            f"| GPS | paper | {g['network']} | {g['units']} | {len(g['seeds'])} | {millions(low)}–{millions(high)} | {with_ddp} "
             f"| {fmt(g['val_success'])} | {fmt(g['test_success'])} | [paper grid](../paper-grid/table.md) | |"
         )
     for r in rl:
         lines.append(
-            f"| {r['algo'].upper()} | {r['network']} | | {len(r['seeds'])} | {millions(r['steps'])} | {millions(r['steps'])} "
+            f"| {r['algo'].upper()} | {r['reward']} | {r['network']} | | {len(r['seeds'])} | {millions(r['steps'])} | {millions(r['steps'])} "
             f"| {fmt(r['val_success'])} | {fmt(r['test_success'])} | {r['wall_hours']:.2f} / {r['cpu_hours']:.2f} "
             f"| {r['peak_memory_gb']:.2f} |"
         )
@@ -210,12 +213,14 @@ def chart(gps, rl_runs, rl, ddp_steps, out):
     colors = {"ppo": "black", "tqc": "tab:red"}
     for run in rl_runs:
         algo = run["result"]["algo"]
+        paper = run["result"].get("settings", {}).get("reward", "paper") == "paper"
         xs = [p["steps"] for p in run["curve"]]
         ys = [p["val_success"] for p in run["curve"]]
-        ax.plot(xs, ys, "-", color=colors.get(algo, "gray"), alpha=0.6, lw=1)
+        ax.plot(xs, ys, "-" if paper else "--", color=colors.get(algo, "gray"), alpha=0.6, lw=1)
     for r in rl:
-        ax.plot([r["steps"]], [r["test_success"]["mean"]], "*", ms=14, color=colors.get(r["algo"], "gray"),
-                label=f"{r['algo'].upper()} at {millions(r['steps'])} ({len(r['seeds'])} seed(s))")
+        ax.plot([r["steps"]], [r["test_success"]["mean"]], "*" if r["reward"] == "paper" else "P", ms=14,
+                color=colors.get(r["algo"], "gray"),
+                label=f"{r['algo'].upper()}, {r['reward']} return, at {millions(r['steps'])} ({len(r['seeds'])} seed(s))")
     ax.set_xscale("log")
     ax.set_xlabel("environment steps (GPS: filled = rolled out, hollow = with DDP's simulator steps)")
     ax.set_ylabel("success rate (lines: baselines' validation curves)")

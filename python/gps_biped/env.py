@@ -67,6 +67,11 @@ class GpsBipedEnv(gymnasium.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if terrain_order not in ("cycle", "sample"):
             raise ValueError(f"terrain_order must be 'cycle' or 'sample', got {terrain_order!r}")
+        if terrain_seed is not None and (
+            isinstance(terrain_seed, bool) or not isinstance(terrain_seed, (int, np.integer))
+            or terrain_seed < 0
+        ):
+            raise ValueError(f"terrain_seed must be an integer ≥ 0, got {terrain_seed!r}")
         given = sum(x is not None for x in (terrain, terrains, terrain_seed))
         if given > 1:
             raise ValueError("give one of terrain, terrains and terrain_seed")

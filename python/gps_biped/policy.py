@@ -25,13 +25,25 @@ def read_safetensors(path):
     """The tensors (name → numpy array) and the metadata (str → str) of a file."""
     with open(path, "rb") as f:
         data = f.read()
+    fault = f"{path} is not a SafeTensors file (export writes one: ``export --model X.bpk --out X.safetensors``; a Burn checkpoint loads with ``gps_biped.Policy``)"
+    if len(data) < 8:
+        raise ValueError(fault)
     (header_len,) = struct.unpack("<Q", data[:8])
-    header = json.loads(data[8 : 8 + header_len])
+    if header_len > len(data) - 8:
+        raise ValueError(fault)
+    try:
+        header = json.loads(data[8 : 8 + header_len].decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise ValueError(fault) from None
+    if not isinstance(header, dict):
+        raise ValueError(fault)
     metadata = header.pop("__metadata__", {})
     body = data[8 + header_len :]
     tensors = {}
     for name, info in header.items():
         start, end = info["data_offsets"]
+        if info["dtype"] not in _DTYPES:
+            raise ValueError(f"{path}: tensor {name} has dtype {info['dtype']}, not F32 or F64")
         dtype = _DTYPES[info["dtype"]]
         tensors[name] = np.frombuffer(body[start:end], dtype=dtype).reshape(info["shape"])
     return tensors, metadata
@@ -74,7 +86,14 @@ class Policy:
         return x
 
     def act(self, features, state):
-        """The mean torques for one step's features, and the next recurrent state."""
+        """The mean torques for one step's features (30 values, or a batch of them in its
+        last axis), and the next recurrent state."""
+        features = np.asarray(features, dtype=np.float64)
+        if features.shape[-1:] != (self.tensors["normalization.feature_mean"].shape[0],):
+            raise ValueError(
+                f"features are {self.tensors['normalization.feature_mean'].shape[0]} values "
+                f"in the last axis, got an array of shape {features.shape}"
+            )
         t = self.tensors
         x = self.normalize(features)
         if self.architecture == "recurrent":
@@ -110,7 +129,13 @@ def load(path):
 
 def _torch_module(torch, policy):
     nn = torch.nn
-    unit = nn.Softplus() if policy.activation == "softplus" else nn.ReLU()
+    # softplus as log(1 + eˣ) everywhere, as the Rust net and the numpy export compute
+    # it: nn.Softplus's default threshold (20) switches to the identity above it.
+    if policy.activation == "softplus":
+        def unit(x):
+            return torch.logaddexp(x, torch.zeros_like(x))
+    else:
+        unit = nn.ReLU()
     t = {k: torch.tensor(v) for k, v in policy.tensors.items()}
 
     class Net(nn.Module):

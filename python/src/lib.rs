@@ -5,7 +5,7 @@
 //! Every step goes through the crate's own [`Episode`], the code every Rust controller
 //! rolls out through, so a trajectory driven from Python is the Rust rollout's, step
 //! for step. The physics runs with the GIL released, so threads step environments on
-//! both cores.
+//! every core.
 
 use std::sync::Arc;
 
@@ -412,7 +412,7 @@ impl Controller for PythonController {
 /// ones), `trials` noisy trials each with the motor-noise seeds `eval` uses for `seed`,
 /// the success criterion, and `eval`'s JSON report (as a string). A policy with a
 /// `reset` method carries a state: its trials run one at a time, each after `reset()`;
-/// a stateless one (no `reset`) is called from both cores' trials at once.
+/// a stateless one (no `reset`) is called from the trials of every CPU at once.
 #[pyfunction]
 #[pyo3(signature = (policy, set="test", *, terrains=None, trials=5, seed=0, motor_noise=10.0, steps=700))]
 #[allow(clippy::too_many_arguments)]

@@ -175,3 +175,102 @@ def test_a_policy_that_raises_fails_the_evaluation():
 
     with pytest.raises(RuntimeError, match="no torques today"):
         gps_biped.evaluate(broken, terrains=["train-00"], trials=1, steps=5)
+
+
+def test_every_python_error_names_its_parameter_or_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="missing.bpk"):
+        gps_biped.Policy(str(tmp_path / "missing.bpk"))
+    from gps_biped.policy import load
+
+    with pytest.raises(ValueError, match=r"best\.bpk is not a SafeTensors file"):
+        load(str(MODEL))
+    policy = lambda obs: np.zeros(6)
+    for name, value in (("trials", -1), ("trials", 0), ("seed", -3), ("steps", 0)):
+        with pytest.raises(ValueError, match=f"{name} must be at least"):
+            gps_biped.evaluate(policy, terrains=["train-00"], **{name: value})
+    with pytest.raises(TypeError, match="trials must be an integer"):
+        gps_biped.evaluate(policy, terrains=["train-00"], trials=1.5)
+    with pytest.raises(ValueError, match="terrain_seed must be an integer"):
+        gymnasium.make("GpsBiped-v0", terrain_seed=-1)
+    with pytest.raises(ValueError, match=r"shape \(6,\) or \(1, 6\); got an array of shape \(6, 1\)"):
+        gps_biped.evaluate(lambda obs: np.zeros((6, 1)), terrains=["train-00"], trials=1, steps=5)
+
+
+def test_policies_may_return_a_batch_of_one_a_list_or_a_tensor_like_array():
+    # The same torques in four forms score the same trials to the last digit.
+    limits = np.asarray(_core.torque_limits())
+    u = 0.05 * limits
+
+    class TensorLike:  # what a torch tensor offers: detach().cpu().numpy()
+        def __init__(self, a):
+            self.a = a
+
+        def detach(self):
+            return self
+
+        def cpu(self):
+            return self
+
+        def numpy(self):
+            return self.a
+
+    forms = [lambda obs: u, lambda obs: u[None, :], lambda obs: list(u),
+             lambda obs: TensorLike(u)]
+    reports = [gps_biped.evaluate(f, terrains=["train-00"], trials=2, steps=50) for f in forms]
+    for report in reports[1:]:
+        assert report["mean_return"] == reports[0]["mean_return"]
+        assert report["per_terrain"] == reports[0]["per_terrain"]
+
+
+def test_a_checkpoint_takes_lists_and_float32_as_the_float64_features():
+    policy = gps_biped.Policy(str(MODEL))
+    obs, _ = gymnasium.make("GpsBiped-v0", terrain="train-00").reset(seed=0)
+    expected = policy.fresh()(obs)
+    np.testing.assert_array_equal(policy.fresh()(list(obs)), expected)
+    x32 = obs.astype(np.float32)
+    np.testing.assert_array_equal(policy.fresh()(x32), policy.fresh()(x32.astype(np.float64)))
+    with pytest.raises(ValueError, match="30 features"):
+        policy(np.zeros(29))
+
+
+class FakeModel:
+    """Stable-Baselines3's interface: predict and action_space, and a VecNormalize."""
+
+    def __init__(self, space, action, normalizer=None):
+        self.action_space = space
+        self.action = np.asarray(action)
+        self.normalizer = normalizer
+        self.seen = []
+
+    def predict(self, obs, deterministic=False):
+        assert deterministic
+        self.seen.append(np.array(obs))
+        return self.action, None
+
+    def get_vec_normalize_env(self):
+        return self.normalizer
+
+
+def test_an_sb3_model_in_unit_actions_is_scaled_to_the_torque_limits_and_a_wrong_space_refused():
+    from gymnasium import spaces
+
+    limits = np.asarray(_core.torque_limits())
+    unit = FakeModel(spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32), np.full(6, 0.05))
+    newton = FakeModel(spaces.Box(-limits, limits, dtype=np.float64), 0.05 * limits)
+    direct = gps_biped.evaluate(lambda obs: 0.05 * limits, terrains=["train-00"], trials=2, steps=50)
+    for model in (unit, newton):
+        report = gps_biped.evaluate(model, terrains=["train-00"], trials=2, steps=50)
+        assert report["mean_return"] == direct["mean_return"]
+    with pytest.raises(ValueError, match="neither the torques in N·m"):
+        gps_biped.evaluate(FakeModel(spaces.Box(-5.0, 5.0, shape=(6,)), np.zeros(6)),
+                           terrains=["train-00"], trials=1, steps=5)
+    with pytest.raises(ValueError, match=r"unit_actions=False.*\[-1, 1\]"):
+        gps_biped.sb3_policy(unit, unit_actions=False)
+
+    class Normalizer:
+        def normalize_obs(self, obs):
+            return obs * 0.0 + 7.0
+
+    normalized = FakeModel(spaces.Box(-1.0, 1.0, shape=(6,)), np.zeros(6), Normalizer())
+    gps_biped.evaluate(normalized, terrains=["train-00"], trials=1, steps=3)
+    assert normalized.seen and all((x == 7.0).all() for x in normalized.seen)

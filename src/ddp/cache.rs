@@ -15,15 +15,7 @@ pub fn default_dir() -> PathBuf {
     Path::new("runs").join("cache").join("ddp")
 }
 
-/// A stable 64-bit key for any serializable settings (FNV-1a over their JSON).
-pub fn key(settings: &impl Serialize) -> Result<u64> {
-    let text = serde_json::to_string(settings)?;
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in text.bytes() {
-        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-    }
-    Ok(h)
-}
+use crate::io::settings_key as key;
 
 /// The cache file for a terrain and a key.
 pub fn path(dir: &Path, terrain: &str, key: u64) -> PathBuf {
@@ -41,14 +33,11 @@ pub fn get_or_compute(
     compute: impl FnOnce() -> Result<LinearGaussian>,
 ) -> Result<(LinearGaussian, bool)> {
     let mut compute = Some(compute);
-    loop {
+    // While another process computes this entry: wait for it, then read it.
+    crate::io::wait_for(|| {
         let once = || compute.take().expect("computed at most once")();
-        if let Some(got) = get_unless_busy(dir, terrain, settings, once)? {
-            return Ok(got);
-        }
-        // Another process is computing this entry: wait for it, then read it.
-        std::thread::sleep(std::time::Duration::from_millis(500));
-    }
+        get_unless_busy(dir, terrain, settings, once)
+    })
 }
 
 /// [`get_or_compute`], or none at once while another process is computing the entry
@@ -157,7 +146,13 @@ mod tests {
                 get_or_compute(&dir, "t", &"s", || panic!("computed twice")).unwrap()
             })
         };
-        std::thread::sleep(std::time::Duration::from_millis(200));
+        // The waiter is seen to sleep in the wait loop before the entry appears (no
+        // other test of this process waits on a lock), so the hit below is a wait's.
+        let before = crate::io::waits();
+        while crate::io::waits() == before {
+            assert!(!waiter.is_finished(), "the waiter returned without waiting");
+            std::thread::yield_now();
+        }
         dist(4.0).save(&file).unwrap();
         drop(held);
         let (d, hit) = waiter.join().unwrap();

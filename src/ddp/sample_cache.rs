@@ -33,7 +33,10 @@ pub fn get_or_draw(
     key: &impl Serialize,
     draw: impl FnOnce() -> Result<Vec<Trajectory>>,
 ) -> Result<(Vec<Trajectory>, bool)> {
-    let file = dir.join(format!("{terrain}-{:016x}.bin", super::cache::key(key)?));
+    let file = dir.join(format!(
+        "{terrain}-{:016x}.bin",
+        crate::io::settings_key(key)?
+    ));
     if file.exists() {
         match std::fs::read(&file)
             .map_err(anyhow::Error::from)

@@ -505,3 +505,88 @@ fn a_backward_pass_that_always_fails_ends_at_mu_max_and_an_infinite_mu_max_is_re
         assert!(solve(&p, zero_rollout(&p, 3, 2), &c, |_| {}).is_err());
     }
 }
+
+/// The pendulum, scored as if fresh noise from round `from` on made every law whose
+/// return is above `threshold` fail its noisy trials (and the others succeed).
+struct Fragile {
+    pendulum: Pendulum,
+    from: usize,
+    threshold: f64,
+}
+
+impl Problem for Fragile {
+    type Aux = ();
+
+    fn horizon(&self) -> usize {
+        self.pendulum.horizon()
+    }
+
+    fn rollout(&self, policy: &Feedback) -> Result<Rollout<()>> {
+        self.pendulum.rollout(policy)
+    }
+
+    fn linearize(&self, r: &Rollout<()>) -> Result<Vec<Linearization>> {
+        self.pendulum.linearize(r)
+    }
+
+    fn quadratize(&self, r: &Rollout<()>) -> Vec<QuadraticReward> {
+        self.pendulum.quadratize(r)
+    }
+
+    fn score(&self, _: &Feedback, rollout: &Rollout<()>, round: usize) -> Result<Score> {
+        let value = rollout.total_reward();
+        let fails = round >= self.from && value > self.threshold;
+        Ok(Score {
+            value,
+            successes: usize::from(!fails),
+        })
+    }
+}
+
+#[test]
+fn a_step_that_fresh_noise_shows_fragile_is_taken_back() {
+    // Unscored, DDP's first two steps reach returns r1 < r2. Then, from round 2, every
+    // law above (r1 + r2) / 2 fails its noisy trials: the law after the second step loses
+    // a success the one before it keeps, so DDP returns to r1's law and stops.
+    let config = DdpConfig {
+        iterations: 50,
+        ..DdpConfig::default()
+    };
+    let run = |from, threshold| {
+        let p = Fragile {
+            pendulum: Pendulum { horizon: 80 },
+            from,
+            threshold,
+        };
+        solve(&p, zero_rollout(&p, 2, 1), &config, |_| {}).unwrap()
+    };
+    let free = run(usize::MAX, f64::INFINITY);
+    assert!(free.history.len() > 3 && free.history[..2].iter().all(|it| it.alpha > 0.0));
+    let (r1, r2) = (
+        free.history[0].expected_return,
+        free.history[1].expected_return,
+    );
+    assert!(r2 > r1, "{r1} {r2}");
+    let taken_back = run(2, 0.5 * (r1 + r2));
+    assert_eq!(taken_back.history.len(), 3, "{:?}", taken_back.history);
+    let last = &taken_back.history[2];
+    assert_eq!(last.alpha, 0.0);
+    assert_eq!(last.successes, 1);
+    assert_eq!(last.expected_return, r1);
+    assert_eq!(last.improvement, r1 - r2);
+    assert_eq!(taken_back.rollout.total_reward(), r1);
+    assert_eq!(taken_back.rollout.actions, free_first_step_actions(&config));
+}
+
+/// The actions of the law after DDP's first step on the unscored pendulum.
+fn free_first_step_actions(config: &DdpConfig) -> Vec<Vector> {
+    let p = Pendulum { horizon: 80 };
+    let one = DdpConfig {
+        iterations: 1,
+        ..*config
+    };
+    solve(&p, zero_rollout(&p, 2, 1), &one, |_| {})
+        .unwrap()
+        .rollout
+        .actions
+}

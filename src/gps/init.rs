@@ -102,7 +102,9 @@ pub(super) struct FitInputs<'a> {
 
 impl<'a> FitInputs<'a> {
     pub(super) fn of(config: &'a TrainConfig, policy: &'a Policy, set: &SampleSet) -> Self {
-        let weights: Vec<u8> = InferencePolicy::flat_parameters(&policy.net)
+        let weights: Vec<u8> = policy
+            .net
+            .flat_parameters()
             .iter()
             .flat_map(|v| v.to_bits().to_le_bytes())
             .collect();

@@ -61,7 +61,7 @@ pub fn get_or_fit(
     };
     let file = dir.join(format!(
         "{:016x}.bin",
-        crate::ddp::cache::key(&(FORMAT, build, key))?
+        crate::io::settings_key(&(FORMAT, build, key))?
     ));
     if file.exists() {
         match std::fs::read(&file)
@@ -158,7 +158,6 @@ fn decode(initial: PolicyNet, bytes: Vec<u8>) -> Result<Fit> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policy::inference::InferencePolicy;
     use crate::policy::{Activation, Architecture, PolicyConfig};
 
     /// A recurrent net whose weights depend on `seed` alone (not on the device's
@@ -167,17 +166,14 @@ mod tests {
         let device = crate::backend::Backend::Flex.device().unwrap();
         let base =
             PolicyConfig::new(Architecture::Recurrent, 5, Activation::Softplus).init_net(&device);
-        let values: Vec<f64> = (0..InferencePolicy::flat_parameters(&base).len())
+        let values: Vec<f64> = (0..base.flat_parameters().len())
             .map(|i| ((seed as f64 + 1.0) * (i as f64 + 0.5)).sin() / 3.0)
             .collect();
         base.with_flat_parameters(&values, burn::tensor::DType::F32)
     }
 
     fn bits(net: &PolicyNet) -> Vec<u64> {
-        InferencePolicy::flat_parameters(net)
-            .iter()
-            .map(|v| v.to_bits())
-            .collect()
+        net.flat_parameters().iter().map(|v| v.to_bits()).collect()
     }
 
     fn report(k: usize) -> OptimizeReport {

@@ -64,11 +64,7 @@ pub fn gps_iteration(
     let (new_estimate, shares) = estimate_and_spread(&candidate, set, setup)?;
     let best_estimate = estimate(&best, set, setup)?;
     let own = OwnSamples::of(set, state);
-    let accepted = new_estimate > best_estimate
-        && match gps.acceptance {
-            Acceptance::Estimate => true,
-            Acceptance::OwnSuccess => own.success.is_none_or(|(new, best)| new >= best),
-        };
+    let accepted = accepts(gps.acceptance, new_estimate, best_estimate, own.success);
     let best = if accepted {
         state.best_iteration = k;
         state.best_checkpoint = name;
@@ -179,16 +175,43 @@ impl OwnSamples {
     }
 }
 
+/// Whether θ_k replaces θ*: its estimate must beat θ*'s, and under the own-success rule
+/// its own fresh samples (`own_success`: θ_k's walking fraction, then θ*'s own) must
+/// walk no less often than θ*'s. Without θ*'s own samples to compare (θ⁰ before it is
+/// sampled) the estimate decides alone.
+fn accepts(
+    acceptance: Acceptance,
+    new_estimate: f64,
+    best_estimate: f64,
+    own_success: Option<(f64, f64)>,
+) -> bool {
+    new_estimate > best_estimate
+        && match acceptance {
+            Acceptance::Estimate => true,
+            Acceptance::OwnSuccess => own_success.is_none_or(|(new, best)| new >= best),
+        }
+}
+
 /// The samples of each terrain in the working set S_k.
 fn working_set(setup: &Setup, set: &SampleSet, iteration: usize) -> Vec<Vec<usize>> {
-    let size = setup.config.gps.working_set;
-    let seed = setup.stream(Purpose::WorkingSet, iteration);
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
-    set.terrains
+    let terrains: Vec<(usize, bool)> = set
+        .terrains
         .iter()
         .zip(&set.active)
-        .map(|(t, &active)| {
-            let n = t.samples.len();
+        .map(|(t, &active)| (t.samples.len(), active))
+        .collect();
+    let seed = setup.stream(Purpose::WorkingSet, iteration);
+    choose_working_set(&terrains, setup.config.gps.working_set, seed)
+}
+
+/// For each terrain (its sample count, whether it is active): `size` of its samples
+/// drawn without replacement by the stream `seed`, in order; all of them when `size` is
+/// 0 or not below the count; none on an inactive terrain.
+fn choose_working_set(terrains: &[(usize, bool)], size: usize, seed: u64) -> Vec<Vec<usize>> {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    terrains
+        .iter()
+        .map(|&(n, active)| {
             if !active {
                 Vec::new()
             } else if size == 0 || size >= n {
@@ -345,4 +368,63 @@ pub fn estimate_and_spread(
         value,
         WeightShares::of(&w, steps, n, &importance.groups, set),
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_own_success_rule_rejects_a_better_estimate_that_walks_less() {
+        use Acceptance::*;
+        // The estimate rises while the candidate's own samples walk 0.4 against θ*'s 0.6:
+        // the paper's rule takes it, the own-success rule does not.
+        assert!(accepts(Estimate, -10.0, -20.0, Some((0.4, 0.6))));
+        assert!(!accepts(OwnSuccess, -10.0, -20.0, Some((0.4, 0.6))));
+        // Walking as often (or more) it is taken by both; a worse estimate by neither.
+        assert!(accepts(OwnSuccess, -10.0, -20.0, Some((0.6, 0.6))));
+        assert!(accepts(OwnSuccess, -10.0, -20.0, Some((0.8, 0.6))));
+        assert!(!accepts(OwnSuccess, -30.0, -20.0, Some((0.8, 0.6))));
+        assert!(!accepts(Estimate, -20.0, -20.0, None));
+        // With nothing of θ*'s own to compare, the estimate decides.
+        assert!(accepts(OwnSuccess, -10.0, -20.0, None));
+    }
+
+    #[test]
+    fn a_working_set_draws_its_size_of_distinct_samples_per_active_terrain() {
+        let terrains = [(30, true), (5, true), (40, false), (12, true)];
+        let chosen = choose_working_set(&terrains, 8, 7);
+        assert_eq!(
+            chosen[1],
+            (0..5).collect::<Vec<_>>(),
+            "fewer samples than the size"
+        );
+        assert!(chosen[2].is_empty(), "an inactive terrain");
+        for (picked, &(n, _)) in [(&chosen[0], &terrains[0]), (&chosen[3], &terrains[3])] {
+            assert_eq!(picked.len(), 8);
+            assert!(picked.windows(2).all(|w| w[0] < w[1]), "distinct, in order");
+            assert!(picked.iter().all(|&i| i < n));
+        }
+        // The same stream draws the same set; another stream another (with 30 choose 8
+        // sets, equal only by a 10⁻⁷ chance).
+        assert_eq!(choose_working_set(&terrains, 8, 7), chosen);
+        assert_ne!(choose_working_set(&terrains, 8, 8)[0], chosen[0]);
+        // Size 0 is every sample.
+        assert_eq!(
+            choose_working_set(&terrains, 0, 7)[0],
+            (0..30).collect::<Vec<_>>()
+        );
+        // Over many streams every sample of the first terrain is drawn (no index is
+        // left out by the draw), each about 8/30 of the time.
+        let mut counts = [0usize; 30];
+        for seed in 0..3000 {
+            for &i in &choose_working_set(&terrains, 8, seed)[0] {
+                counts[i] += 1;
+            }
+        }
+        assert!(
+            counts.iter().all(|&c| (650..950).contains(&c)),
+            "{counts:?}"
+        );
+    }
 }

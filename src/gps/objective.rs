@@ -301,7 +301,7 @@ pub fn loss_and_gradient_by_chunks(
     // Each chunk gets its own copy of the network: the same parameter ids, fresh leaf
     // tensors, so the chunks' graphs share no node and their backward passes can run at
     // once (concurrent backward passes over shared nodes race in Burn's autodiff).
-    let values = crate::policy::InferencePolicy::flat_parameters(net);
+    let values = net.flat_parameters();
     let dtype = net.log_std.val().dtype();
     let copies: Vec<crate::policy::PolicyNet> = chunks
         .iter()

@@ -11,7 +11,7 @@ use burn::optim::{
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
-use crate::policy::{InferencePolicy, PolicyNet};
+use crate::policy::PolicyNet;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -260,7 +260,7 @@ fn gradient_descent(
     mut evaluate: impl FnMut(&PolicyNet) -> (f64, GradientsParams),
 ) -> (PolicyNet, f64) {
     let dtype = parameter_dtype(&net);
-    let mut theta = InferencePolicy::flat_parameters(&net);
+    let mut theta = net.flat_parameters();
     let mut g = flat_gradient(&net, &first_grads);
     let (mut net, mut f) = (net, initial_loss);
     let mut evaluations = 1usize;
@@ -309,7 +309,7 @@ fn gradient_descent(
 }
 
 /// The gradient of every trainable value, in the order of
-/// [`InferencePolicy::flat_parameters`] (zero where a value has none: a frozen one).
+/// [`PolicyNet::flat_parameters`](crate::policy::PolicyNet::flat_parameters) (zero where a value has none: a frozen one).
 pub(crate) fn flat_gradient(net: &PolicyNet, grads: &GradientsParams) -> Vec<f64> {
     struct Collect<'a> {
         grads: &'a GradientsParams,

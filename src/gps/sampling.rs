@@ -50,8 +50,8 @@ fn guiding_on(
 ) -> Result<Option<Guiding>> {
     progress.set_message(format!("DDP {}", terrain.name));
     let config = &setup.config;
-    let found = loop {
-        let got = cached_distribution_unless_busy(
+    let poll = || {
+        cached_distribution_unless_busy(
             terrain,
             setup.gait,
             setup.sim,
@@ -59,13 +59,13 @@ fn guiding_on(
             &config.ddp,
             &setup.cache_dir,
             |_| crate::io::kill_point("DDP iteration"),
-        )?;
-        match got {
-            Some(got) => break Some(got),
-            None if !wait => break None,
-            // Another run is computing this terrain: wait for it.
-            None => std::thread::sleep(std::time::Duration::from_millis(500)),
-        }
+        )
+    };
+    // While another run computes this terrain: wait for it, or go on to the next.
+    let found = if wait {
+        Some(crate::io::wait_for(poll)?)
+    } else {
+        poll()?
     };
     let Some((dist, _, cached)) = found else {
         return Ok(None);
@@ -315,4 +315,24 @@ pub fn success_fraction<'a>(samples: impl Iterator<Item = &'a Trajectory>) -> f6
         ok += usize::from(s.outcome.success);
     }
     if n == 0 { 0.0 } else { ok as f64 / n as f64 }
+}
+
+/// What adaptive guiding pulls DDP toward: the policy's Gaussian (here, where GPS
+/// pairs the two, so that the policies need not know DDP).
+impl crate::ddp::biped::ActionPrior for InferencePolicy {
+    fn initial_memory(&self) -> nalgebra::DVector<f64> {
+        self.initial_state()
+    }
+
+    fn mean(
+        &self,
+        features: &crate::task::Features,
+        memory: &mut nalgebra::DVector<f64>,
+    ) -> crate::biped::Action {
+        InferencePolicy::mean(self, features, memory)
+    }
+
+    fn torque_std(&self) -> crate::biped::Action {
+        InferencePolicy::torque_std(self)
+    }
 }

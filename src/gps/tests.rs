@@ -184,7 +184,7 @@ fn check_gradient_to(
     floor: f64,
 ) {
     let base = config.init_net(device);
-    let n = InferencePolicy::flat_parameters(&base).len();
+    let n = base.flat_parameters().len();
     let values: Vec<f64> = (0..n).map(|k| 0.3 * noise(4242 + k)).collect();
     let net = base.with_flat_parameters(&values, DType::F64);
     let l = loss(&net);
@@ -487,7 +487,7 @@ fn gradient_descent_with_a_line_search_finds_a_quadratic_minimum_whatever_its_sc
     let net = PolicyConfig::preset("deep20").unwrap().init_net(&device);
     let net = net
         .clone()
-        .with_flat_parameters(&InferencePolicy::flat_parameters(&net), DType::F64);
+        .with_flat_parameters(&net.flat_parameters(), DType::F64);
     let config = OptimizerConfig {
         method: Method::GradientDescent,
         iterations: 150,
@@ -605,7 +605,7 @@ fn the_chunked_gradient_is_the_whole_batch_gradient() {
     for name in ["deep20", "rnn20"] {
         let config = PolicyConfig::preset(name).unwrap();
         let base = config.init_net(&device);
-        let values: Vec<f64> = (0..InferencePolicy::flat_parameters(&base).len())
+        let values: Vec<f64> = (0..base.flat_parameters().len())
             .map(|k| 0.3 * noise(99 + k))
             .collect();
         let net = base.with_flat_parameters(&values, DType::F64);
@@ -1049,7 +1049,7 @@ fn the_supervised_fits_cache_key_holds_what_the_fit_reads_and_nothing_else() {
     let base = TrainConfig::parse(&text, "smoke").unwrap();
     let key = |config: &TrainConfig, set: &SampleSet| {
         let policy = random_policy(config.policy, &device, 7);
-        crate::ddp::cache::key(&FitInputs::of(config, &policy, set)).unwrap()
+        crate::io::settings_key(&FitInputs::of(config, &policy, set)).unwrap()
     };
     let k0 = key(&base, &set);
     assert_eq!(key(&base, &set), k0, "the same inputs, the same key");

@@ -136,9 +136,11 @@ impl Summary {
 pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     let mut clock = RunClock::start();
     let setup = Setup::prepare(config, options)?;
-    if setup.config.flush_denormals {
-        crate::backend::flush_denormals_everywhere();
-    }
+    // FTZ/DAZ for this run only: the caller's threads get their own setting back.
+    let _flushed = setup
+        .config
+        .flush_denormals
+        .then(crate::backend::FlushedDenormals::start);
     probe_outputs(&setup)?;
     let (run, committed) = RunDir::open(
         &setup.model_dir,

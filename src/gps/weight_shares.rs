@@ -32,6 +32,14 @@ pub struct WeightShares {
     pub newest_by_time: Vec<f64>,
 }
 
+/// What drew a sample, as [`WeightShares`] counts it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Drawn {
+    Guiding,
+    Earlier,
+    Newest,
+}
+
 /// Tenths of a trajectory in [`WeightShares`]'s time profile.
 pub const TIME_BINS: usize = 10;
 
@@ -67,6 +75,34 @@ impl WeightShares {
         set: &SampleSet,
     ) -> Self {
         let newest = set.policies.len().checked_sub(1);
+        let terrains: Vec<(&str, Vec<Drawn>)> = set
+            .active_terrains()
+            .map(|ts| {
+                let drawn = ts
+                    .source_of
+                    .iter()
+                    .map(|&s| match set.sources[s] {
+                        Source::Guiding(_) => Drawn::Guiding,
+                        Source::Policy(p) if Some(p) == newest => Drawn::Newest,
+                        Source::Policy(_) => Drawn::Earlier,
+                    })
+                    .collect();
+                (ts.terrain.name.as_str(), drawn)
+            })
+            .collect();
+        Self::from_weights(w, steps, n, groups, &terrains)
+    }
+
+    /// The shares of the weights `w` (`[steps, n]`, row-major) of the samples in
+    /// `groups`, one group per terrain, named and with each sample's source as
+    /// `terrains` gives them.
+    fn from_weights(
+        w: &[f64],
+        steps: usize,
+        n: usize,
+        groups: &[Range<usize>],
+        terrains: &[(&str, Vec<Drawn>)],
+    ) -> Self {
         let mut out = WeightShares {
             guiding_by_time: vec![0.0; TIME_BINS],
             earlier_by_time: vec![0.0; TIME_BINS],
@@ -74,7 +110,7 @@ impl WeightShares {
             ..Default::default()
         };
         let mut per_bin = vec![0usize; TIME_BINS];
-        for (group, ts) in groups.iter().zip(set.active_terrains()) {
+        for (group, (name, drawn)) in groups.iter().zip(terrains) {
             let mut ess = 0.0;
             for t in 0..steps {
                 let bin = t * TIME_BINS / steps;
@@ -82,19 +118,17 @@ impl WeightShares {
                 let row = &w[t * n + group.start..t * n + group.end];
                 ess += 1.0 / row.iter().map(|v| v * v).sum::<f64>();
                 for (i, &v) in row.iter().enumerate() {
-                    let (total, by_time) = match set.sources[ts.source_of[i]] {
-                        Source::Guiding(_) => (&mut out.guiding, &mut out.guiding_by_time),
-                        Source::Policy(p) if Some(p) == newest => {
-                            (&mut out.newest, &mut out.newest_by_time)
-                        }
-                        Source::Policy(_) => (&mut out.earlier, &mut out.earlier_by_time),
+                    let (total, by_time) = match drawn[i] {
+                        Drawn::Guiding => (&mut out.guiding, &mut out.guiding_by_time),
+                        Drawn::Newest => (&mut out.newest, &mut out.newest_by_time),
+                        Drawn::Earlier => (&mut out.earlier, &mut out.earlier_by_time),
                     };
                     *total += v;
                     by_time[bin] += v;
                 }
             }
             out.effective_per_terrain
-                .insert(ts.terrain.name.clone(), ess / steps as f64);
+                .insert(name.to_string(), ess / steps as f64);
             out.effective_samples += ess;
         }
         let cells = (steps * groups.len()) as f64;
@@ -112,5 +146,68 @@ impl WeightShares {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shares_and_effective_samples_are_the_hand_computed_ones() {
+        // Two terrains over 20 steps (two per tenth). Terrain a: a guiding sample, an
+        // earlier policy's and the newest's, weighted 0.5 / 0.25 / 0.25 in the first half
+        // and 0 / 0 / 1 after; terrain b: the newest's two samples, 0.5 each throughout.
+        let steps = 20;
+        let n = 5;
+        let mut w = vec![0.0; steps * n];
+        for t in 0..steps {
+            let a = if t < 10 {
+                [0.5, 0.25, 0.25]
+            } else {
+                [0.0, 0.0, 1.0]
+            };
+            w[t * n..t * n + 3].copy_from_slice(&a);
+            w[t * n + 3] = 0.5;
+            w[t * n + 4] = 0.5;
+        }
+        use Drawn::*;
+        let terrains = [
+            ("a", vec![Guiding, Earlier, Newest]),
+            ("b", vec![Newest, Newest]),
+        ];
+        let s = WeightShares::from_weights(&w, steps, n, &[0..3, 3..5], &terrains);
+        // Averaged over 40 (terrain, step) cells: guiding 10 × 0.5, earlier 10 × 0.25.
+        assert!((s.guiding - 5.0 / 40.0).abs() < 1e-12, "{s:?}");
+        assert!((s.earlier - 2.5 / 40.0).abs() < 1e-12, "{s:?}");
+        assert!((s.newest - 32.5 / 40.0).abs() < 1e-12, "{s:?}");
+        // By tenth: the first five tenths average a's (0.5, 0.25, 0.25) with b's (0, 0, 1).
+        for bin in 0..TIME_BINS {
+            let (g, e, nw) = if bin < 5 {
+                (0.25, 0.125, 0.625)
+            } else {
+                (0.0, 0.0, 1.0)
+            };
+            assert!(
+                (s.guiding_by_time[bin] - g).abs() < 1e-12,
+                "bin {bin}: {s:?}"
+            );
+            assert!(
+                (s.earlier_by_time[bin] - e).abs() < 1e-12,
+                "bin {bin}: {s:?}"
+            );
+            assert!(
+                (s.newest_by_time[bin] - nw).abs() < 1e-12,
+                "bin {bin}: {s:?}"
+            );
+        }
+        // 1 / Σw²: a's first half 1 / 0.375 = 8/3, its second half 1; b's 2.
+        let a = (10.0 * 8.0 / 3.0 + 10.0) / 20.0;
+        assert!((s.effective_per_terrain["a"] - a).abs() < 1e-12, "{s:?}");
+        assert!((s.effective_per_terrain["b"] - 2.0).abs() < 1e-12, "{s:?}");
+        assert!(
+            (s.effective_samples - (a + 2.0) / 2.0).abs() < 1e-12,
+            "{s:?}"
+        );
     }
 }

@@ -241,14 +241,6 @@ pub struct MethodComparison {
     pub unpaired: Vec<String>,
 }
 
-/// The network and unit type of an architecture name (`deep50-softplus`).
-fn split_architecture(architecture: &str) -> (String, String) {
-    architecture
-        .rsplit_once('-')
-        .map(|(n, u)| (n.to_string(), u.to_string()))
-        .unwrap_or_else(|| (architecture.to_string(), String::new()))
-}
-
 /// Pairs every labelled result with its baseline, and compares each method.
 pub fn compare(
     results: &[CellResult],
@@ -272,7 +264,7 @@ pub fn compare(
         }
         match by_key.get(&(variant.base.as_str(), r.train_terrains, r.seed)) {
             Some(b) => {
-                let (network, units) = split_architecture(&r.architecture);
+                let (network, units) = r.network_and_units();
                 pairs.push(Pair {
                     method: variant.label.clone(),
                     config: variant.base.clone(),
@@ -455,23 +447,12 @@ const SIZE: (u32, u32) = (1800, 900);
 pub fn chart(path: &Path, pairs: &[Pair]) -> Result<()> {
     ensure!(!pairs.is_empty(), "no paired cells to chart");
     crate::render::register_fonts();
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
-    let tmp = path.with_file_name(format!(
-        ".{}.tmp-{}.{ext}",
-        path.file_name().unwrap_or_default().to_string_lossy(),
-        std::process::id()
-    ));
-    let drawn = match ext {
-        "png" => draw(BitMapBackend::new(&tmp, SIZE).into_drawing_area(), pairs),
-        "svg" => draw(SVGBackend::new(&tmp, SIZE).into_drawing_area(), pairs),
-        _ => return Err(anyhow!("chart {}: use .png or .svg", path.display())),
-    };
-    if let Err(e) = drawn {
-        std::fs::remove_file(&tmp).ok();
-        return Err(e);
-    }
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+    crate::render::write_picture(
+        path,
+        SIZE,
+        |root| draw(root, pairs),
+        |root| draw(root, pairs),
+    )
 }
 
 /// Where series `s` of `n` sits within its row: evenly over the middle 80%, so that the

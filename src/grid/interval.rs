@@ -69,11 +69,11 @@ fn t_975(df: usize) -> f64 {
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_tabulated_quantiles_are_students_t() {
-        // With T = √ν tan θ, P(0 ≤ T ≤ t) / P(T ≥ 0) = ∫₀^atan(t/√ν) cos^(ν−1) θ dθ over
-        // the same integral to π/2, which is 0.95 at the 97.5% quantile: integrated by
-        // Simpson's rule, solved by bisection.
+    /// Student's t 97.5% quantile computed another way: with T = √ν tan θ,
+    /// P(0 ≤ T ≤ t) / P(T ≥ 0) = ∫₀^atan(t/√ν) cos^(ν−1) θ dθ over the same integral to
+    /// π/2, which is 0.95 at the quantile: integrated by Simpson's rule, solved by
+    /// bisection.
+    fn students_t_975(df: usize) -> f64 {
         let integral = |nu: f64, upper: f64| {
             let n = 2000;
             let h = upper / n as f64;
@@ -83,24 +83,47 @@ mod tests {
                 .sum();
             h / 3.0 * (f(0.0) + inner + f(upper))
         };
-        for df in 1..=20 {
-            let nu = df as f64;
-            let total = integral(nu, std::f64::consts::FRAC_PI_2);
-            let (mut lo, mut hi) = (0.0, 100.0);
-            for _ in 0..100 {
-                let mid = 0.5 * (lo + hi);
-                if integral(nu, (mid / nu.sqrt()).atan()) / total < 0.95 {
-                    lo = mid;
-                } else {
-                    hi = mid;
-                }
+        let nu = df as f64;
+        let total = integral(nu, std::f64::consts::FRAC_PI_2);
+        let (mut lo, mut hi) = (0.0, 100.0);
+        for _ in 0..100 {
+            let mid = 0.5 * (lo + hi);
+            if integral(nu, (mid / nu.sqrt()).atan()) / total < 0.95 {
+                lo = mid;
+            } else {
+                hi = mid;
             }
+        }
+        lo
+    }
+
+    #[test]
+    fn the_tabulated_quantiles_are_students_t() {
+        for df in 1..=20 {
+            let exact = students_t_975(df);
             assert!(
-                (t_975(df) - lo).abs() < 6e-4,
-                "df {df}: {} vs {lo}",
+                (t_975(df) - exact).abs() < 6e-4,
+                "df {df}: {} vs {exact}",
                 t_975(df)
             );
         }
+    }
+
+    #[test]
+    fn beyond_the_table_the_quantile_errs_wide_and_by_little() {
+        // 2.09 for every df > 20 (the grids' 36 pairs give 35): never narrower than
+        // Student's t, which falls from 2.080 at 21 towards 1.960, and so never more
+        // than 0.13 wider.
+        for df in [21, 22, 25, 30, 35, 40, 60, 100, 200] {
+            let exact = students_t_975(df);
+            assert!(t_975(df) >= exact, "df {df}: {} < {exact}", t_975(df));
+            assert!(
+                t_975(df) - exact < 0.13,
+                "df {df}: {} vs {exact}",
+                t_975(df)
+            );
+        }
+        assert!((students_t_975(35) - 2.030).abs() < 1e-3);
     }
 
     #[test]

@@ -158,6 +158,17 @@ pub struct Success {
     pub test: f64,
 }
 
+impl CellResult {
+    /// The network and the unit type of the cell's architecture name
+    /// (`deep50-softplus` → `deep50`, `softplus`), as the reports group and label them.
+    pub fn network_and_units(&self) -> (String, String) {
+        self.architecture
+            .rsplit_once('-')
+            .map(|(n, u)| (n.to_string(), u.to_string()))
+            .unwrap_or_else(|| (self.architecture.clone(), String::new()))
+    }
+}
+
 /// θ⁰'s success as the run logged it at step 0 (its state in `model_dir`); none if the
 /// run has no such record.
 pub fn initial_success(model_dir: &Path) -> Option<Success> {

@@ -59,11 +59,7 @@ pub fn groups(results: &[CellResult]) -> Vec<Group> {
         .map(|key| {
             let cells = &by[&key];
             let values = |f: fn(&CellResult) -> f64| cells.iter().map(|c| f(c)).collect::<Vec<_>>();
-            let (network, units) = cells[0]
-                .architecture
-                .rsplit_once('-')
-                .map(|(n, u)| (n.to_string(), u.to_string()))
-                .unwrap_or_else(|| (cells[0].architecture.clone(), String::new()));
+            let (network, units) = cells[0].network_and_units();
             let median = |mut v: Vec<f64>| {
                 v.sort_by(f64::total_cmp);
                 v.get(v.len() / 2).copied()
@@ -267,21 +263,12 @@ const LEGEND_HEIGHT: u32 = 40;
 /// The Figure-2 chart, `.png` or `.svg` by the file name.
 pub fn chart(path: &Path, groups: &[Group]) -> Result<()> {
     crate::render::register_fonts();
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
-    let tmp = path.with_file_name(format!(".chart.tmp-{}.{ext}", std::process::id()));
-    let drawn = match ext {
-        "png" => draw(BitMapBackend::new(&tmp, SIZE).into_drawing_area(), groups),
-        "svg" => draw(SVGBackend::new(&tmp, SIZE).into_drawing_area(), groups),
-        _ => Err(anyhow!(
-            "cannot draw a chart to {}: use .png or .svg",
-            path.display()
-        )),
-    };
-    if let Err(e) = drawn {
-        std::fs::remove_file(&tmp).ok();
-        return Err(e);
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+    crate::render::write_picture(
+        path,
+        SIZE,
+        |root| draw(root, groups),
+        |root| draw(root, groups),
+    )
 }
 
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, groups: &[Group]) -> Result<()>

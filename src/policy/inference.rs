@@ -3,13 +3,12 @@
 //! a 30×50 product, so rollouts use a copy of the weights in plain nalgebra (`f64`),
 //! checked against the Burn module in the tests below.
 
-use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::Tensor;
 use nalgebra::{DMatrix, DVector};
 use rand::{SeedableRng, rngs::Xoshiro256PlusPlus};
 use rand_distr::{Distribution, StandardNormal};
 
-use super::{Activation, Normalization, Policy, PolicyNet};
+use super::{Activation, Normalization, Policy};
 use crate::biped::{ACTION_DIM, Action};
 use crate::rollout::{Controller, Observation};
 use crate::task::FEATURE_DIM;
@@ -77,19 +76,6 @@ impl InferencePolicy {
         }
     }
 
-    /// Every trainable value of a network, in visiting order.
-    pub fn flat_parameters(net: &PolicyNet) -> Vec<f64> {
-        struct Collect(Vec<f64>);
-        impl ModuleVisitor for Collect {
-            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-                self.0.extend(tensor_values(&param.val()));
-            }
-        }
-        let mut c = Collect(Vec::new());
-        net.visit(&mut c);
-        c.0
-    }
-
     fn act(&self, z: f64) -> f64 {
         match self.activation {
             // log σ(z) = −softplus(−z): see `PolicyNet::act`.
@@ -133,21 +119,6 @@ impl InferencePolicy {
     /// Standard deviation of each torque's output noise, in N·m.
     pub fn torque_std(&self) -> [f64; ACTION_DIM] {
         std::array::from_fn(|k| self.std[k] * self.normalization.action_std[k])
-    }
-}
-
-/// What adaptive guiding pulls DDP toward: this policy's Gaussian.
-impl crate::ddp::biped::ActionPrior for InferencePolicy {
-    fn initial_memory(&self) -> DVector<f64> {
-        self.initial_state()
-    }
-
-    fn mean(&self, features: &crate::task::Features, memory: &mut DVector<f64>) -> Action {
-        InferencePolicy::mean(self, features, memory)
-    }
-
-    fn torque_std(&self) -> Action {
-        InferencePolicy::torque_std(self)
     }
 }
 

@@ -30,17 +30,18 @@
 //! evaluate a copy of the weights in nalgebra ([`inference`]), tested against the
 //! Burn module to 1e-4.
 
+mod batch;
 pub mod dropout;
 #[cfg(feature = "export")]
 pub mod export;
 pub mod inference;
 pub mod matmul;
 pub mod network;
+mod normalization;
 pub mod recurrent;
 pub mod simd;
 pub mod units;
 
-use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail, ensure};
@@ -49,12 +50,13 @@ use burn::store::ModuleRecord;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+pub use batch::TrajectoryBatch;
 pub use dropout::Dropout;
 pub use inference::{InferencePolicy, PolicyController};
 pub use network::PolicyNet;
+pub use normalization::Normalization;
 
 use crate::biped::ACTION_DIM;
-use crate::rollout::Trajectory;
 use crate::task::FEATURE_DIM;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -191,358 +193,6 @@ impl PolicyConfig {
     }
 }
 
-/// Fixed affine maps: standardized features in, standardized torques out. Computed
-/// once from the guiding samples and never trained.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Normalization {
-    pub feature_mean: Vec<f64>,
-    pub feature_std: Vec<f64>,
-    pub action_mean: Vec<f64>,
-    pub action_std: Vec<f64>,
-    /// Features the network never sees: their standardized input is held at 0.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub ignored_features: Vec<usize>,
-}
-
-impl Normalization {
-    /// No change of units.
-    pub fn identity() -> Self {
-        Self {
-            feature_mean: vec![0.0; FEATURE_DIM],
-            feature_std: vec![1.0; FEATURE_DIM],
-            action_mean: vec![0.0; ACTION_DIM],
-            action_std: vec![1.0; ACTION_DIM],
-            ignored_features: Vec::new(),
-        }
-    }
-
-    /// The network's input for feature `k` of value `v`.
-    pub fn feature(&self, k: usize, v: f64) -> f64 {
-        if self.ignored_features.contains(&k) {
-            0.0
-        } else {
-            (v - self.feature_mean[k]) / self.feature_std[k]
-        }
-    }
-
-    /// Means and standard deviations over every step of `trajectories`. A nearly
-    /// constant feature keeps a unit scale rather than blowing up.
-    pub fn fit(trajectories: &[&Trajectory]) -> Result<Self> {
-        let steps: usize = trajectories.iter().map(|t| t.len()).sum();
-        ensure!(steps > 1, "normalization needs at least two samples");
-        let stats = |dim: usize, value: &dyn Fn(&Trajectory, usize, usize) -> f64| {
-            let mut mean = vec![0.0; dim];
-            let mut sq = vec![0.0; dim];
-            for traj in trajectories {
-                for t in 0..traj.len() {
-                    for k in 0..dim {
-                        let v = value(traj, t, k);
-                        mean[k] += v;
-                        sq[k] += v * v;
-                    }
-                }
-            }
-            let n = steps as f64;
-            let std: Vec<f64> = (0..dim)
-                .map(|k| {
-                    let m = mean[k] / n;
-                    let var = (sq[k] / n - m * m).max(0.0);
-                    if var.sqrt() < 1e-3 { 1.0 } else { var.sqrt() }
-                })
-                .collect();
-            (mean.iter().map(|m| m / n).collect::<Vec<_>>(), std)
-        };
-        let (feature_mean, feature_std) = stats(FEATURE_DIM, &|tr, t, k| tr.features[t][k]);
-        let (action_mean, action_std) = stats(ACTION_DIM, &|tr, t, k| tr.actions[t][k]);
-        Ok(Self {
-            feature_mean,
-            feature_std,
-            action_mean,
-            action_std,
-            ignored_features: Vec::new(),
-        })
-    }
-
-    /// The same maps with `features` hidden from the network.
-    pub fn ignoring(mut self, features: &[usize]) -> Self {
-        self.ignored_features = features.to_vec();
-        self
-    }
-
-    pub fn validate(&self) -> Result<()> {
-        ensure!(
-            self.feature_mean.len() == FEATURE_DIM
-                && self.feature_std.len() == FEATURE_DIM
-                && self.action_mean.len() == ACTION_DIM
-                && self.action_std.len() == ACTION_DIM,
-            "normalization has the wrong sizes"
-        );
-        let all = self
-            .feature_mean
-            .iter()
-            .chain(&self.feature_std)
-            .chain(&self.action_mean)
-            .chain(&self.action_std);
-        ensure!(
-            all.into_iter().all(|v| v.is_finite()),
-            "normalization is not finite"
-        );
-        ensure!(
-            self.feature_std
-                .iter()
-                .chain(&self.action_std)
-                .all(|&s| s > 0.0),
-            "normalization scales must be positive"
-        );
-        ensure!(
-            self.ignored_features.iter().all(|&k| k < FEATURE_DIM),
-            "an ignored feature is not one of the {FEATURE_DIM} features"
-        );
-        Ok(())
-    }
-
-    /// `log π(u)` in torque units = `log π(ũ)` in normalized units + this constant
-    /// (the Jacobian of the output scaling).
-    pub fn log_jacobian(&self) -> f64 {
-        -self.action_std.iter().map(|s| s.ln()).sum::<f64>()
-    }
-
-    pub fn normalize_features(&self, x: &[f64], out: &mut [f32]) {
-        for k in 0..FEATURE_DIM {
-            out[k] = self.feature(k, x[k]) as f32;
-        }
-    }
-
-    pub fn normalize_action(&self, u: &[f64], out: &mut [f32]) {
-        for k in 0..ACTION_DIM {
-            out[k] = ((u[k] - self.action_mean[k]) / self.action_std[k]) as f32;
-        }
-    }
-}
-
-/// Trajectories of equal length as time-major tensors, normalized for the network.
-#[derive(Clone)]
-pub struct TrajectoryBatch {
-    /// `[T, N, FEATURE_DIM]`
-    pub features: Tensor<3>,
-    /// `[T, N, ACTION_DIM]`
-    pub actions: Tensor<3>,
-    pub steps: usize,
-    pub count: usize,
-    /// `[T, N]`, 1 where a step is real and 0 past a shorter trajectory's end; `None`
-    /// when every trajectory is whole.
-    pub mask: Option<Tensor<2>>,
-    /// Training only: a dropout mask per hidden layer, `[N, H]`, one row per column
-    /// ([`Self::with_dropout`]); `None` runs the deterministic net.
-    pub dropout: Option<Vec<Tensor<2>>>,
-}
-
-impl TrajectoryBatch {
-    /// `steps` steps of every trajectory; each must have at least that many.
-    pub fn new(
-        trajectories: &[&Trajectory],
-        steps: usize,
-        norm: &Normalization,
-        device: &Device,
-    ) -> Result<Self> {
-        for t in trajectories {
-            ensure!(
-                t.len() >= steps,
-                "trajectory on {} has {} steps, the batch needs {steps}",
-                t.terrain,
-                t.len()
-            );
-        }
-        Self::padded(trajectories, steps, norm, device)
-    }
-
-    /// Like [`Self::new`], but a trajectory may be shorter than `steps` (a trial cut
-    /// where it fell): it is padded with zeros, and [`Self::mask`] says which steps
-    /// are real. A recurrent net runs through the padding, but only after the real
-    /// steps, so they are unaffected.
-    pub fn padded(
-        trajectories: &[&Trajectory],
-        steps: usize,
-        norm: &Normalization,
-        device: &Device,
-    ) -> Result<Self> {
-        let n = trajectories.len();
-        ensure!(n > 0, "a batch needs at least one trajectory");
-        let mut x = vec![0f32; steps * n * FEATURE_DIM];
-        let mut u = vec![0f32; steps * n * ACTION_DIM];
-        let mut m = vec![0f32; steps * n];
-        for (i, traj) in trajectories.iter().enumerate() {
-            for t in 0..steps.min(traj.len()) {
-                let row = t * n + i;
-                norm.normalize_features(
-                    &traj.features[t],
-                    &mut x[row * FEATURE_DIM..(row + 1) * FEATURE_DIM],
-                );
-                norm.normalize_action(
-                    &traj.actions[t][..ACTION_DIM],
-                    &mut u[row * ACTION_DIM..(row + 1) * ACTION_DIM],
-                );
-                m[row] = 1.0;
-            }
-        }
-        let whole = trajectories.iter().all(|t| t.len() >= steps);
-        Ok(Self {
-            features: Tensor::from_data(TensorData::new(x, [steps, n, FEATURE_DIM]), device),
-            actions: Tensor::from_data(TensorData::new(u, [steps, n, ACTION_DIM]), device),
-            steps,
-            count: n,
-            mask: (!whole).then(|| Tensor::from_data(TensorData::new(m, [steps, n]), device)),
-            dropout: None,
-        })
-    }
-
-    /// `size` distinct columns drawn at random (a minibatch), on the batch's device.
-    pub fn random_columns(&self, rng: &mut impl rand::Rng, size: usize) -> Self {
-        let size = size.min(self.count);
-        let chosen: Vec<i64> = rand::seq::index::sample(rng, self.count, size)
-            .into_iter()
-            .map(|i| i as i64)
-            .collect();
-        let index = Tensor::<1, burn::tensor::Int>::from_data(
-            TensorData::new(chosen, [size]),
-            &self.features.device(),
-        );
-        self.columns(index)
-    }
-
-    /// The trajectories (columns) at `index`, in that order.
-    pub fn columns(&self, index: Tensor<1, burn::tensor::Int>) -> Self {
-        let count = index.dims()[0];
-        Self {
-            features: self.features.clone().select(1, index.clone()),
-            actions: self.actions.clone().select(1, index.clone()),
-            steps: self.steps,
-            count,
-            mask: self.mask.clone().map(|m| m.select(1, index.clone())),
-            dropout: self.dropout.as_ref().map(|masks| {
-                masks
-                    .iter()
-                    .map(|m| m.clone().select(0, index.clone()))
-                    .collect()
-            }),
-        }
-    }
-
-    /// The batch with fresh dropout masks for its columns drawn from `seed` (none when
-    /// `dropout` is off): what the training losses see.
-    pub fn with_dropout(mut self, dropout: &Dropout, hidden: usize, seed: u64) -> Self {
-        self.dropout = (!dropout.is_off()).then(|| {
-            let target = (&self.features.device(), self.features.dtype());
-            dropout.masks(self.count, hidden, seed, target)
-        });
-        self
-    }
-}
-
-impl TrajectoryBatch {
-    /// Every step of `trajectories` (of any lengths) as a batch of one-step
-    /// trajectories, `[1, Σ len, ·]`: for feed-forward nets, whose loss is a sum over
-    /// independent steps.
-    pub fn steps_of(
-        trajectories: &[&Trajectory],
-        norm: &Normalization,
-        device: &Device,
-    ) -> Result<Self> {
-        let n: usize = trajectories.iter().map(|t| t.len()).sum();
-        ensure!(n > 0, "a batch needs at least one step");
-        let mut x = vec![0f32; n * FEATURE_DIM];
-        let mut u = vec![0f32; n * ACTION_DIM];
-        let steps = trajectories
-            .iter()
-            .flat_map(|t| t.features.iter().zip(&t.actions));
-        for (row, (features, action)) in steps.enumerate() {
-            norm.normalize_features(features, &mut x[row * FEATURE_DIM..(row + 1) * FEATURE_DIM]);
-            norm.normalize_action(
-                &action[..ACTION_DIM],
-                &mut u[row * ACTION_DIM..(row + 1) * ACTION_DIM],
-            );
-        }
-        Ok(Self {
-            features: Tensor::from_data(TensorData::new(x, [1, n, FEATURE_DIM]), device),
-            actions: Tensor::from_data(TensorData::new(u, [1, n, ACTION_DIM]), device),
-            steps: 1,
-            count: n,
-            mask: None,
-            dropout: None,
-        })
-    }
-
-    /// The same tensors without autodiff, for evaluating a network outside any graph.
-    pub fn without_autodiff(&self) -> Self {
-        Self {
-            features: self.features.clone().without_autodiff(),
-            actions: self.actions.clone().without_autodiff(),
-            steps: self.steps,
-            count: self.count,
-            mask: self.mask.clone().map(Tensor::without_autodiff),
-            dropout: self.dropout.as_ref().map(|masks| {
-                masks
-                    .iter()
-                    .cloned()
-                    .map(Tensor::without_autodiff)
-                    .collect()
-            }),
-        }
-    }
-
-    /// The batch cut into `parts` runs of whole trajectories (columns), in order, each
-    /// copied into its own contiguous tensors. A column range of a time-major tensor is
-    /// a strided view, which the network would copy on every forward pass (to flatten
-    /// it) and keep alive for the backward pass; copied once here, the whole batch can go.
-    pub fn split(self, parts: usize) -> Vec<TrajectoryBatch> {
-        let parts = parts.clamp(1, self.count);
-        if parts == 1 {
-            return vec![self];
-        }
-        (0..parts)
-            .map(|p| self.column_range(p * self.count / parts..(p + 1) * self.count / parts))
-            .collect()
-    }
-
-    /// The columns of each group (a terrain's samples), each cut into `parts` as by
-    /// [`Self::split`].
-    pub fn split_groups(self, groups: &[Range<usize>], parts: usize) -> Vec<Vec<TrajectoryBatch>> {
-        if groups.len() == 1 && groups[0] == (0..self.count) {
-            return vec![self.split(parts)];
-        }
-        groups
-            .iter()
-            .map(|g| self.column_range(g.clone()).split(parts))
-            .collect()
-    }
-
-    /// The trajectories (columns) `range`, in contiguous tensors of their own.
-    fn column_range(&self, range: Range<usize>) -> TrajectoryBatch {
-        fn contiguous<const D: usize>(t: Tensor<D>) -> Tensor<D> {
-            let (device, dtype) = (t.device(), t.dtype());
-            Tensor::from_data(t.into_data(), (&device, dtype))
-        }
-        let len = range.len();
-        TrajectoryBatch {
-            features: contiguous(self.features.clone().narrow(1, range.start, len)),
-            actions: contiguous(self.actions.clone().narrow(1, range.start, len)),
-            steps: self.steps,
-            count: len,
-            mask: self
-                .mask
-                .as_ref()
-                .map(|m| contiguous(m.clone().narrow(1, range.start, len))),
-            dropout: self.dropout.as_ref().map(|masks| {
-                masks
-                    .iter()
-                    .map(|m| contiguous(m.clone().narrow(0, range.start, len)))
-                    .collect()
-            }),
-        }
-    }
-}
-
 /// A network with its configuration and normalization: everything needed to act.
 #[derive(Debug, Clone)]
 pub struct Policy {
@@ -669,6 +319,9 @@ impl Policy {
 
     /// Loads a policy from its weights file and the `policy.json` beside it.
     pub fn load(weights: &Path, device: &Device) -> Result<Self> {
+        // The checkpoint first: a missing one is named, not its absent `policy.json`.
+        std::fs::metadata(weights)
+            .with_context(|| format!("cannot read the checkpoint {}", weights.display()))?;
         let meta = PolicyMeta::load(weights)?;
         let mut policy = Self::new(meta.config, meta.normalization, device);
         policy.net = Self::load_weights(policy.net, weights)?;
@@ -689,7 +342,7 @@ impl Policy {
         let net = net
             .try_load_record(record)
             .map_err(|e| anyhow::anyhow!("{what} does not fit this network: {e:?}"))?;
-        let values = inference::InferencePolicy::flat_parameters(&net);
+        let values = net.flat_parameters();
         ensure!(
             values.iter().all(|v| v.is_finite()),
             "{what} holds non-finite weights"

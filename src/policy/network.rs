@@ -184,8 +184,22 @@ impl PolicyNet {
 }
 
 impl PolicyNet {
+    /// Every trainable value, in visiting order ([`Self::with_flat_parameters`] is its
+    /// inverse).
+    pub fn flat_parameters(&self) -> Vec<f64> {
+        struct Collect(Vec<f64>);
+        impl burn::module::ModuleVisitor for Collect {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                self.0.extend(super::inference::tensor_values(&param.val()));
+            }
+        }
+        let mut c = Collect(Vec::new());
+        self.visit(&mut c);
+        c.0
+    }
+
     /// The same network with its trainable values replaced, in visiting order (the
-    /// order of [`super::InferencePolicy::flat_parameters`]), stored as `dtype`.
+    /// order of [`Self::flat_parameters`]), stored as `dtype`.
     /// Finite-difference checks and precision changes use it.
     pub fn with_flat_parameters(self, values: &[f64], dtype: burn::tensor::DType) -> Self {
         struct SetFlat<'a> {

@@ -57,7 +57,7 @@ pub(crate) fn random_policy(config: PolicyConfig, device: &Device, seed: usize) 
     let trajs = trajectories(4, 10);
     let refs: Vec<&Trajectory> = trajs.iter().collect();
     let mut policy = Policy::new(config, Normalization::fit(&refs).unwrap(), device);
-    let n = InferencePolicy::flat_parameters(&policy.net).len();
+    let n = policy.net.flat_parameters().len();
     let values: Vec<f64> = (0..n).map(|k| 0.4 * noise(seed * 1_000_003 + k)).collect();
     policy.net = policy.net.with_flat_parameters(&values, DType::F32);
     policy
@@ -257,7 +257,7 @@ fn ndarray_and_flex_give_the_same_loss() {
     let refs: Vec<&Trajectory> = trajs.iter().collect();
     for (c, config) in presets().into_iter().enumerate() {
         let a = random_policy(config, &flex, 10 + c);
-        let values = InferencePolicy::flat_parameters(&a.net);
+        let values = a.net.flat_parameters();
         let b = Policy {
             net: config
                 .init_net(&ndarray)
@@ -290,10 +290,7 @@ fn a_saved_policy_loads_back_identical_and_bad_files_are_refused() {
     let loaded = Policy::load(&path, &device).unwrap();
     assert_eq!(loaded.config, policy.config);
     assert_eq!(loaded.normalization, policy.normalization);
-    assert_eq!(
-        InferencePolicy::flat_parameters(&loaded.net),
-        InferencePolicy::flat_parameters(&policy.net)
-    );
+    assert_eq!(loaded.net.flat_parameters(), policy.net.flat_parameters());
     std::fs::write(&path, b"not a record").unwrap();
     let err = format!("{:#}", Policy::load(&path, &device).unwrap_err());
     assert!(err.contains("not a Burn record"), "{err}");
@@ -309,7 +306,7 @@ fn a_saved_policy_loads_back_identical_and_bad_files_are_refused() {
 fn f64_networks_compute_in_f64() {
     let device = Device::flex();
     let net = PolicyConfig::preset("deep20").unwrap().init_net(&device);
-    let values = InferencePolicy::flat_parameters(&net);
+    let values = net.flat_parameters();
     let net = net.with_flat_parameters(&values, DType::F64);
     let x = Tensor::<3>::from_data(
         TensorData::new(vec![0.5f64; FEATURE_DIM], [1, 1, FEATURE_DIM]),

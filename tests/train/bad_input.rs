@@ -204,7 +204,7 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         .filter(|n| n.ends_with(".toml") && !n.starts_with("simbicon"))
         .collect();
     names.sort();
-    assert_eq!(names.len(), 25, "{names:?}");
+    assert_eq!(names.len(), 27, "{names:?}");
     for name in &names {
         let out = train(&["--config", name, "--describe"]);
         ok(&out);
@@ -228,7 +228,11 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         "--steps",
         "10",
     ]);
-    fails_with(&out, "cannot read");
+    // The missing checkpoint itself is named, not the `policy.json` beside it.
+    fails_with(
+        &out,
+        &format!("cannot read the checkpoint {}", missing.display()),
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

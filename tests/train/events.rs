@@ -212,7 +212,8 @@ pub(crate) fn check_logs(logdir: &Path, iterations: i64, terrains: &[&str]) {
 /// The weight-share diagnostic, read back from the event file: at every iteration the
 /// new policy's weight on guiding, earlier and its own samples sums to one, overall and
 /// in each tenth of the trajectory, and each terrain GPS trained on has an effective
-/// sample count (with one terrain, the mean).
+/// sample count (with one terrain, the mean). The shares' labelling itself is
+/// `gps::weight_shares`'s hand-computed unit test.
 pub(crate) fn check_weight_shares(
     scalars: &[(i64, String, f32)],
     iterations: i64,

@@ -630,6 +630,10 @@ fn a_full_disk_ends_the_run_with_a_clear_error_and_a_resume_finishes_it() {
         stderr.contains(disk.0.to_str().unwrap()),
         "the error names no file on the full disk: {stderr}"
     );
+    assert!(
+        stderr.contains("No space left on device"),
+        "the error gives no OS reason: {stderr}"
+    );
     // The last committed state is intact, …
     let state: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&state_path).unwrap()).unwrap();

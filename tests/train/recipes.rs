@@ -152,17 +152,31 @@ fn a_run_with_a_curriculum_and_dropout_keeps_its_budget_and_a_killed_one_resumes
         commits[2] + 1,
         nth_point(&points, "sampling", 0.9),
     ];
-    for (i, n) in instants.into_iter().enumerate() {
-        let dir = base.join(format!("kill-{i}"));
-        let args = future_work_args(&dir, &cache_for(&format!("kill-{i}")));
+    each_kill_resumes_to(&base, &instants, &expected, |dir, run| {
+        future_work_args(dir, &cache_for(run))
+    });
+    std::fs::remove_dir_all(&base).ok();
+}
+
+/// Kills the run that `args(dir, name)` starts at each of `instants` (each in a
+/// directory of its own under `base`), resumes it, and checks that it ends as `expected`.
+fn each_kill_resumes_to(
+    base: &Path,
+    instants: &[usize],
+    expected: &serde_json::Value,
+    args: impl Fn(&Path, &str) -> Vec<String>,
+) {
+    for (i, &n) in instants.iter().enumerate() {
+        let name = format!("kill-{i}");
+        let dir = base.join(&name);
+        let args = args(&dir, &name);
         let line = kill_at(&strs(&args), n);
         assert_eq!(
-            resumed_outcome(&args, &dir.join("models/smoke")),
+            &resumed_outcome(&args, &dir.join("models/smoke")),
             expected,
             "killed at {line}"
         );
     }
-    std::fs::remove_dir_all(&base).ok();
 }
 
 #[test]
@@ -183,7 +197,7 @@ fn a_curriculum_fitting_all_terrains_starts_from_the_baselines_initialization() 
         let device = burn::tensor::Device::flex();
         let policy =
             gps_biped::policy::Policy::load(&dir.join("models/smoke/init.bpk"), &device).unwrap();
-        let mut values = gps_biped::policy::InferencePolicy::flat_parameters(&policy.net);
+        let mut values = policy.net.flat_parameters();
         values.extend(&policy.normalization.feature_mean);
         values
     };
@@ -249,7 +263,8 @@ fn the_own_success_rule_accepts_only_candidates_whose_own_samples_walk_no_less()
     // after an accepted iteration are exactly that candidate's: the next iteration's
     // comparison starts from the same numbers. (The smoke policy's samples rarely walk,
     // so here the rule mostly decides as the estimate does; the per-terrain means it
-    // compares are checked against hand-computed ones in `gps::tests`.)
+    // compares are checked against hand-computed ones in `gps::tests`, and a rejection
+    // by the rule itself, of a better estimate that walks less, in `gps::iteration`'s.)
     let dir = scratch("own-success");
     std::fs::create_dir_all(&dir).unwrap();
     let config = smoke_config(&dir, "");
@@ -307,4 +322,44 @@ fn the_own_success_rule_accepts_only_candidates_whose_own_samples_walk_no_less()
         assert!(metrics.contains(&format!("gps/{key}")), "{key}");
     }
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_failure_aware_recipe_killed_and_resumed_ends_as_the_uninterrupted_run() {
+    // The adopted return (`[reward] failure_aware = true`, as the recipe configs
+    // `deep50-failure-aware.toml` and `rnn50-failure-aware.toml` set it): its run state
+    // and logs resume like the paper's.
+    let base = scratch("failure-aware");
+    let cache_for = |run: &str| {
+        let cache = base.join(format!("cache-{run}"));
+        copy_without_fits(&reference().cache, &cache);
+        cache
+    };
+    let args_for = |dir: &Path, cache: &Path| {
+        std::fs::create_dir_all(dir).unwrap();
+        let config = smoke_config(dir, "");
+        let text = std::fs::read_to_string(&config).unwrap() + "\n[reward]\nfailure_aware = true\n";
+        std::fs::write(&config, text).unwrap();
+        config_and_cache(&config, cache)
+    };
+    let whole = base.join("whole");
+    let (points, json) = kill_points(&strs(&args_for(&whole, &cache_for("whole"))));
+    let expected = outcome(&json, &whole.join("models/smoke"));
+    // The run state records the return it ran under (a resume under another refuses).
+    let state: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(whole.join("models/smoke/state.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        state["config"]["reward"]["failure_aware"], true,
+        "{}",
+        state["config"]
+    );
+    // One instant, to keep the suite short: inside an iteration's on-policy sampling,
+    // after Φ (with its absorbed weights) was optimized and before the state commits.
+    let instants = [nth_point(&points, "sampling", 0.5)];
+    each_kill_resumes_to(&base, &instants, &expected, |dir, run| {
+        args_for(dir, &cache_for(run))
+    });
+    std::fs::remove_dir_all(&base).ok();
 }

@@ -290,7 +290,7 @@ mod tests {
         use crate::ddp::{Feedback, Problem, Score};
         // The demonstration's law under the default motor noise walks 31 of its 32
         // scoring trials on train-00: a mix, so that stopping early is exercised.
-        let (problem, demo) = crate::bench::demonstration("train-00").unwrap();
+        let (problem, demo) = BipedProblem::on_terrain("train-00").unwrap();
         let no_step = vec![Vector::zeros(ACTION_DIM); demo.actions.len()];
         let open_loop = vec![Matrix::zeros(ACTION_DIM, STATE_DIM); demo.actions.len()];
         let law = Feedback {

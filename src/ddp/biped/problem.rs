@@ -91,6 +91,24 @@ impl BipedProblem {
         Ok(sim)
     }
 
+    /// The problem on a fixed terrain (`train-00`, or a terrain file) with the default
+    /// simulator, return, horizon and DDP settings, and the committed SIMBICON gait's
+    /// demonstration it starts from: what the DDP benchmarks and tests run.
+    pub fn on_terrain(name: &str) -> Result<(Self, Rollout<Steps>)> {
+        let terrain = Arc::new(crate::terrain::resolve(name)?);
+        let rollout = RolloutConfig::default();
+        let mut problem = Self::new(
+            terrain.clone(),
+            SimConfig::default(),
+            rollout.reward,
+            rollout.steps,
+        )
+        .with_settings(&super::DdpSettings::default());
+        let gait = crate::simbicon::Gait::committed()?;
+        let demo = problem.demonstration(Simbicon::new(gait, terrain))?;
+        Ok((problem, demo))
+    }
+
     /// Runs SIMBICON noise-free from the start state, sets up the base (SIMBICON itself,
     /// or its feedback linearized along the way) and returns the rollout DDP starts
     /// from, in offset actions (zero on SIMBICON itself; the demonstration's torques on
