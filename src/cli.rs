@@ -91,6 +91,60 @@ impl RewardArgs {
     }
 }
 
+/// The trials `eval` and `demo` run, and what they draw: everything but the terrain
+/// set, whose default differs.
+#[derive(clap::Args, Debug, Clone)]
+pub struct TrialArgs {
+    /// Noisy trials per terrain (the paper's 5).
+    #[arg(long, default_value_t = 5)]
+    pub trials: usize,
+    /// A fixed terrain's name (train-03) or a terrain file; may be repeated.
+    #[arg(long)]
+    pub terrain: Vec<String>,
+    /// Generate terrains on the fly from these seeds; may be repeated.
+    #[arg(long)]
+    pub terrain_seed: Vec<u64>,
+    #[command(flatten)]
+    pub render: RenderArgs,
+    /// Motor noise standard deviation in N·m (default: the simulator's).
+    #[arg(long)]
+    pub noise: Option<f64>,
+    /// Control steps per trial.
+    #[arg(long, default_value_t = 700)]
+    pub steps: usize,
+    /// Base seed of the trials' motor noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl TrialArgs {
+    /// Refuses a bad count, length or picture option before any work.
+    pub fn check(&self) -> anyhow::Result<()> {
+        use anyhow::Context;
+        crate::evaluation::check_trials(self.trials).context("--trials")?;
+        crate::rollout::check_steps(self.steps).context("--steps")?;
+        self.render.check(self.trials)
+    }
+
+    /// The simulator with `--noise`, validated.
+    pub fn sim(&self) -> anyhow::Result<crate::simulator::SimConfig> {
+        let mut sim = crate::simulator::SimConfig::default();
+        if let Some(noise) = self.noise {
+            sim.motor_noise = noise;
+        }
+        sim.validate()?;
+        Ok(sim)
+    }
+
+    /// The rollout of `--steps` steps.
+    pub fn rollout(&self) -> crate::rollout::RolloutConfig {
+        crate::rollout::RolloutConfig {
+            steps: self.steps,
+            ..crate::rollout::RolloutConfig::default()
+        }
+    }
+}
+
 /// The picture options `eval` and `demo` share.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct RenderArgs {

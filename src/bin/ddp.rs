@@ -232,10 +232,7 @@ fn run(args: Args) -> Result<()> {
     let toward = match &args.toward {
         None => None,
         Some(path) => {
-            ensure!(
-                args.weight > 0.0 && args.weight.is_finite(),
-                "--weight must be positive"
-            );
+            // --weight was checked with --toward before any work.
             let policy = Policy::load(path, &burn::tensor::Device::flex())?;
             let policy = Arc::new(InferencePolicy::new(&policy));
             let before = policy_distance(&dist, &terrain, &sim, &rollout, policy.as_ref())?;

@@ -4,12 +4,10 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Parser;
 use gps_biped::evaluation::evaluate;
-use gps_biped::rollout::RolloutConfig;
 use gps_biped::simbicon::{Gait, Simbicon};
-use gps_biped::simulator::SimConfig;
 use gps_biped::task::FEATURE_DIM;
 use gps_biped::terrain::{self, TerrainSet};
 
@@ -21,61 +19,35 @@ struct Args {
     /// Which fixed terrains to run on (ignored when --terrain or --terrain-seed is given).
     #[arg(long, value_enum, default_value = "all")]
     set: TerrainSet,
-    /// Noisy trials per terrain.
-    #[arg(long, default_value_t = 5)]
-    trials: usize,
-    /// A fixed terrain's name (train-03) or a terrain file; may be repeated.
-    #[arg(long)]
-    terrain: Vec<String>,
-    /// Generate terrains on the fly from these seeds; may be repeated.
-    #[arg(long)]
-    terrain_seed: Vec<u64>,
     #[command(flatten)]
-    render: gps_biped::cli::RenderArgs,
+    trial: gps_biped::cli::TrialArgs,
     /// The SIMBICON gait file.
     #[arg(long)]
     gait: Option<PathBuf>,
-    /// Motor noise standard deviation in N·m (default: the simulator's).
-    #[arg(long)]
-    noise: Option<f64>,
-    /// Control steps per trial.
-    #[arg(long, default_value_t = 700)]
-    steps: usize,
-    /// Base seed of the trials' motor noise.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
 }
 
 fn run(args: Args) -> Result<()> {
     args.data.apply()?;
-    gps_biped::evaluation::check_trials(args.trials).context("--trials")?;
-    gps_biped::rollout::check_steps(args.steps).context("--steps")?;
-    args.render.check(args.trials)?;
+    let trial = &args.trial;
+    trial.check()?;
     let gait = Gait::load(&match &args.gait {
         Some(path) => path.clone(),
         None => Gait::default_path()?,
     })?;
-    let terrains = terrain::select(&args.terrain, &args.terrain_seed, args.set)?;
-    let mut sim = SimConfig::default();
-    if let Some(noise) = args.noise {
-        sim.motor_noise = noise;
-    }
-    sim.validate()?;
-    args.render.check_terrain(&terrains)?;
-    let rollout = RolloutConfig {
-        steps: args.steps,
-        ..RolloutConfig::default()
-    };
+    let terrains = terrain::select(&trial.terrain, &trial.terrain_seed, args.set)?;
+    let sim = trial.sim()?;
+    trial.render.check_terrain(&terrains)?;
+    let rollout = trial.rollout();
     let (report, trajectories) = evaluate(
         &terrains,
         |t| Simbicon::new(gait, t.clone()),
-        args.trials,
+        trial.trials,
         &sim,
         &rollout,
-        args.seed,
+        trial.seed,
     )?;
     print!("{}", report.table());
-    args.render.write(&terrains, &trajectories, args.trials)?;
+    trial.render.write(&terrains, &trajectories, trial.trials)?;
     let summary = serde_json::json!({
         "controller": "simbicon",
         "success_rate": report.success_rate,

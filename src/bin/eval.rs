@@ -10,8 +10,6 @@ use clap::Parser;
 use gps_biped::backend::Backend;
 use gps_biped::evaluation::evaluate;
 use gps_biped::policy::{InferencePolicy, Policy, PolicyController, PolicyMeta};
-use gps_biped::rollout::RolloutConfig;
-use gps_biped::simulator::SimConfig;
 use gps_biped::terrain::{self, TerrainSet};
 
 #[derive(Parser, Debug)]
@@ -26,26 +24,8 @@ struct Args {
     /// is the policy's own training terrains, as its policy.json records them.
     #[arg(long, value_enum, default_value = "test")]
     set: TerrainSet,
-    /// Noisy trials per terrain (the paper's 5).
-    #[arg(long, default_value_t = 5)]
-    trials: usize,
-    /// A fixed terrain's name or a terrain file; may be repeated.
-    #[arg(long)]
-    terrain: Vec<String>,
-    /// Generate terrains from these seeds; may be repeated.
-    #[arg(long)]
-    terrain_seed: Vec<u64>,
     #[command(flatten)]
-    render: gps_biped::cli::RenderArgs,
-    /// Motor noise standard deviation in N·m (default: the simulator's).
-    #[arg(long)]
-    noise: Option<f64>,
-    /// Control steps per trial.
-    #[arg(long, default_value_t = 700)]
-    steps: usize,
-    /// Base seed of the trials' motor noise.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    trial: gps_biped::cli::TrialArgs,
     /// Keep denormal floats (by default they are flushed to zero, FTZ/DAZ, as `train`
     /// does by default, so that `eval` runs a trial in the floating-point environment
     /// the run's own evaluations ran it in).
@@ -55,9 +35,8 @@ struct Args {
 
 fn run(args: Args) -> Result<()> {
     args.data.apply()?;
-    gps_biped::evaluation::check_trials(args.trials).context("--trials")?;
-    gps_biped::rollout::check_steps(args.steps).context("--steps")?;
-    args.render.check(args.trials)?;
+    let trial = &args.trial;
+    trial.check()?;
     let device = Backend::DEFAULT.device()?;
     let policy = Policy::load(&args.model, &device)
         .with_context(|| format!("cannot load the policy {}", args.model.display()))?;
@@ -65,7 +44,7 @@ fn run(args: Args) -> Result<()> {
     let inference = InferencePolicy::new(&policy);
     let terrains = match (&trained, args.set) {
         (Some(run), TerrainSet::Train)
-            if args.terrain.is_empty() && args.terrain_seed.is_empty() =>
+            if trial.terrain.is_empty() && trial.terrain_seed.is_empty() =>
         {
             terrain::select(&run.train_terrains, &[], args.set)?
         }
@@ -75,32 +54,25 @@ fn run(args: Args) -> Result<()> {
                 Policy::meta_path(&args.model).display(),
                 terrain::SET_SIZE
             );
-            terrain::select(&args.terrain, &args.terrain_seed, args.set)?
+            terrain::select(&trial.terrain, &trial.terrain_seed, args.set)?
         }
-        _ => terrain::select(&args.terrain, &args.terrain_seed, args.set)?,
+        _ => terrain::select(&trial.terrain, &trial.terrain_seed, args.set)?,
     };
-    let mut sim = SimConfig::default();
-    if let Some(noise) = args.noise {
-        sim.motor_noise = noise;
-    }
-    sim.validate()?;
-    args.render.check_terrain(&terrains)?;
+    let sim = trial.sim()?;
+    trial.render.check_terrain(&terrains)?;
     let flushed = !args.keep_denormals && gps_biped::backend::flush_denormals_everywhere();
-    let rollout = RolloutConfig {
-        steps: args.steps,
-        ..RolloutConfig::default()
-    };
+    let rollout = trial.rollout();
     let (report, trajectories) = evaluate(
         &terrains,
         |_| PolicyController::new(&inference, false, 0),
-        args.trials,
+        trial.trials,
         &sim,
         &rollout,
-        args.seed,
+        trial.seed,
     )?;
     print!("{}", report.table());
-    args.render.write(&terrains, &trajectories, args.trials)?;
-    let mut json = report.json(args.seed, sim.motor_noise, args.steps, flushed);
+    trial.render.write(&terrains, &trajectories, trial.trials)?;
+    let mut json = report.json(trial.seed, sim.motor_noise, trial.steps, flushed);
     for (key, value) in [
         ("model", serde_json::json!(args.model)),
         (

@@ -1,10 +1,10 @@
-//! The smoke run end to end: it improves on its initialization, logs every curve and
-//! picture, and `eval` reproduces its final evaluation bit for bit.
+//! The smoke run end to end: it accepts a step its estimate prefers, logs every curve
+//! and picture, and `eval` reproduces its final evaluation bit for bit.
 
 use super::*;
 
 #[test]
-fn smoke_training_improves_on_its_initialization_logs_and_evaluates() {
+fn smoke_training_accepts_an_estimated_improvement_logs_and_evaluates() {
     let dir = scratch("smoke");
     let config = smoke_config(&dir, "");
     let out = train(&["--config", config.to_str().unwrap()]);
