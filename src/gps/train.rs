@@ -10,14 +10,16 @@
 //! # Algorithm 1, step by step
 //!
 //! 1. on each training terrain, DDP from the SIMBICON demonstration (from the cache in
-//!    `runs/cache/ddp/` when present) and 80 guiding samples;
-//! 2. input and output statistics from those samples (fixed, saved with the model), and
-//!    supervised initialization: maximum likelihood of the sampled actions (of the
+//!    `runs/cache/ddp/` when present);
+//! 2. 80 guiding samples per terrain from DDP's distributions ([`super::sampling`]);
+//! 3. input and output statistics from those samples (fixed, saved with the model), and
+//!    supervised initialization θ⁰: maximum likelihood of the sampled actions (of the
 //!    samples that walked), then, if the config asks, DAgger rounds: the network drives
 //!    20 trials per terrain, SIMBICON says what it would have done in every state the
-//!    network reached, and the network is refitted to the samples plus every correction;
-//! 3. 10 on-policy samples per terrain from the initial policy;
-//! 4. K iterations: optimize Φ over the working set from θ* (LBFGS for softplus nets,
+//!    network reached, and the network is refitted to the samples plus every correction
+//!    ([`super::init`]);
+//! 4. 10 on-policy samples per terrain from θ⁰, then K iterations
+//!    ([`super::iteration`]): optimize Φ over the working set from θ* (LBFGS for softplus nets,
 //!    gradient descent with a backtracking line search for ReLU nets, as the config
 //!    says), 10 on-policy samples per
 //!    terrain from the new policy, which joins the sampling mixture (log q recomputed for
@@ -163,7 +165,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         ddp_seconds
     );
 
-    // 3. The supervised initialization θ*, or the interrupted run's state and θ*.
+    // 3. The supervised initialization θ⁰, or the interrupted run's state and θ*.
     let (mut state, mut best) = match committed {
         Some(state) => resume(&setup, &run, &mut set, state)?,
         None => {
