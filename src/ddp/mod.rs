@@ -469,6 +469,138 @@ fn regularized_backward_pass(
     }
 }
 
+/// One iteration's line search around `nominal`: for each regularization μ from the
+/// current one up (until `mu_max`), the steps α = 1, ½, … down to `min_alpha`, each
+/// candidate logged in `candidates`. A candidate is taken when its noise-free return
+/// beats the nominal's and then its noisy score beats the incumbent's `score` (the
+/// trials run only for the first). Returns the first taken: its rollout, α, score and
+/// gains (with the line search's feedback), or none.
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+fn line_search<P: Problem>(
+    problem: &P,
+    config: &DdpConfig,
+    nominal: &Rollout<P::Aux>,
+    current_gains: &[Matrix],
+    expansions: (&[Linearization], &[QuadraticReward]),
+    mu: &mut f64,
+    incumbent: (usize, &Score),
+    candidates: &mut Vec<Candidate>,
+) -> Result<Option<(Rollout<P::Aux>, f64, Score, Gains)>> {
+    let (lin, quad) = expansions;
+    let (iteration, score) = incumbent;
+    let mut accepted = None;
+    while accepted.is_none() && *mu <= config.mu_max {
+        let Ok(gains) = regularized_backward_pass(lin, quad, mu, config) else {
+            break;
+        };
+        let mut alpha = 1.0;
+        while alpha >= config.min_alpha {
+            let step_gains = config.line_search.gains(current_gains, &gains.gains, alpha);
+            let feedback = Feedback {
+                states: &nominal.states,
+                actions: &nominal.actions,
+                k: &gains.k,
+                gains: &step_gains,
+                alpha,
+            };
+            let mut record = Candidate {
+                iteration,
+                mu: *mu,
+                alpha,
+                predicted: alpha * gains.d1 + alpha * alpha * gains.d2,
+                actual: None,
+                noisy_change: None,
+                successes_lost: None,
+                accepted: false,
+            };
+            // The noiseless return decides first: a step that lowers it is
+            // rejected whatever its noisy trials would say, so they are not run.
+            if let Ok(candidate) = problem.rollout(&feedback) {
+                record.actual = Some(candidate.total_reward() - nominal.total_reward());
+                if candidate.total_reward() > nominal.total_reward() {
+                    let verdict =
+                        problem.score_if_better(&feedback, &candidate, iteration, score)?;
+                    record.noisy_change = verdict
+                        .complete
+                        .then_some(verdict.score.value - score.value);
+                    record.successes_lost =
+                        Some(score.successes as i64 - verdict.score.successes as i64);
+                    if verdict.better {
+                        record.accepted = true;
+                        candidates.push(record);
+                        let mut gains = gains.clone();
+                        gains.gains = step_gains;
+                        accepted = Some((candidate, alpha, verdict.score, gains));
+                        break;
+                    }
+                }
+            }
+            candidates.push(record);
+            alpha *= 0.5;
+        }
+        if accepted.is_none() {
+            // No step helped: trust the model less.
+            *mu = (*mu * config.mu_factor).max(config.mu_min);
+        }
+    }
+    Ok(accepted)
+}
+
+/// The gains the solution's distribution uses: the last accepted step's, unless gentler
+/// feedback (`distribution_mu`) was asked for or no step was taken; then a backward pass
+/// around the final trajectory (reusing its expansions when no step moved it). Without a
+/// step, the law the line search last scored is the initial one: its covariance is the
+/// new pass's, its gains and offsets the initial law's.
+fn final_gains<P: Problem>(
+    problem: &P,
+    config: &DdpConfig,
+    nominal: &Rollout<P::Aux>,
+    last_gains: Option<Gains>,
+    around_nominal: Option<(Vec<Linearization>, Vec<QuadraticReward>)>,
+    current_gains: &[Matrix],
+) -> Result<Gains> {
+    Ok(match last_gains {
+        Some(g) if config.distribution_mu == 0.0 => g,
+        last => {
+            // Gentler feedback was asked for, or no step was taken: a backward pass
+            // around the final trajectory. Without a step, the law the line search
+            // last scored is the initial one: keep its covariance, not its gains.
+            let (lin, quad) = match around_nominal {
+                Some(expansions) => expansions,
+                None => (problem.linearize(nominal)?, problem.quadratize(nominal)),
+            };
+            let mut mu_final = config.mu_init.max(config.distribution_mu);
+            let mut g = regularized_backward_pass(&lin, &quad, &mut mu_final, config)?;
+            if last.is_none() && config.distribution_mu == 0.0 {
+                g.gains = current_gains.to_vec();
+                g.k.iter_mut().for_each(|k| k.fill(0.0));
+            }
+            g
+        }
+    })
+}
+
+/// The noisy score of the law before the last accepted step, on this iteration's noise
+/// (none before DDP has taken two steps).
+fn rescore<P: Problem>(
+    problem: &P,
+    previous: Option<&PreviousLaw<P::Aux>>,
+    zeros_k: &[Vector],
+    iteration: usize,
+) -> Result<Option<Score>> {
+    let Some(prev) = previous else {
+        return Ok(None);
+    };
+    let law = Feedback {
+        states: &prev.nominal.states,
+        actions: &prev.nominal.actions,
+        k: zeros_k,
+        gains: &prev.gains,
+        alpha: 0.0,
+    };
+    problem.score(&law, &prev.nominal, iteration).map(Some)
+}
+
 /// Runs DDP from `initial` (a rollout of the problem's dynamics, e.g. the
 /// demonstration) and returns the improved trajectory with the gains around it.
 /// `report` sees every iteration.
@@ -534,100 +666,37 @@ pub fn solve_from<P: Problem>(
         )?;
         // Fresh noise may show that the last step made the law more fragile than the
         // one DDP had before it: then take the step back and stop.
-        if let Some(PreviousLaw {
-            nominal: prev_nominal,
-            gains: prev_gains,
-            ..
-        }) = &previous
+        if let Some(prev_score) = rescore(problem, previous.as_ref(), &zeros_k, iteration)?
+            && prev_score.successes > score.successes
         {
-            let prev_score = problem.score(
-                &Feedback {
-                    states: &prev_nominal.states,
-                    actions: &prev_nominal.actions,
-                    k: &zeros_k,
-                    gains: prev_gains,
-                    alpha: 0.0,
-                },
-                prev_nominal,
+            let prev = previous.take().expect("rescored");
+            nominal = prev.nominal;
+            last_gains = prev.last;
+            history.push(Iteration {
                 iteration,
-            )?;
-            if prev_score.successes > score.successes {
-                let prev = previous.take().expect("checked");
-                nominal = prev.nominal;
-                last_gains = prev.last;
-                history.push(Iteration {
-                    iteration,
-                    expected_return: nominal.total_reward(),
-                    score: prev_score.value,
-                    successes: prev_score.successes,
-                    improvement: prev_score.value - score.value,
-                    alpha: 0.0,
-                    mu,
-                    seconds: start.elapsed().as_secs_f64(),
-                });
-                report(history.last().expect("just pushed"));
-                break;
-            }
+                expected_return: nominal.total_reward(),
+                score: prev_score.value,
+                successes: prev_score.successes,
+                improvement: prev_score.value - score.value,
+                alpha: 0.0,
+                mu,
+                seconds: start.elapsed().as_secs_f64(),
+            });
+            report(history.last().expect("just pushed"));
+            break;
         }
         let lin = problem.linearize(&nominal)?;
         let quad = problem.quadratize(&nominal);
-        let mut accepted = None;
-        while accepted.is_none() && mu <= config.mu_max {
-            let Ok(gains) = regularized_backward_pass(&lin, &quad, &mut mu, config) else {
-                break;
-            };
-            let mut alpha = 1.0;
-            while alpha >= config.min_alpha {
-                let step_gains = config
-                    .line_search
-                    .gains(&current_gains, &gains.gains, alpha);
-                let feedback = Feedback {
-                    states: &nominal.states,
-                    actions: &nominal.actions,
-                    k: &gains.k,
-                    gains: &step_gains,
-                    alpha,
-                };
-                let mut record = Candidate {
-                    iteration,
-                    mu,
-                    alpha,
-                    predicted: alpha * gains.d1 + alpha * alpha * gains.d2,
-                    actual: None,
-                    noisy_change: None,
-                    successes_lost: None,
-                    accepted: false,
-                };
-                // The noiseless return decides first: a step that lowers it is
-                // rejected whatever its noisy trials would say, so they are not run.
-                if let Ok(candidate) = problem.rollout(&feedback) {
-                    record.actual = Some(candidate.total_reward() - nominal.total_reward());
-                    if candidate.total_reward() > nominal.total_reward() {
-                        let verdict =
-                            problem.score_if_better(&feedback, &candidate, iteration, &score)?;
-                        record.noisy_change = verdict
-                            .complete
-                            .then_some(verdict.score.value - score.value);
-                        record.successes_lost =
-                            Some(score.successes as i64 - verdict.score.successes as i64);
-                        if verdict.better {
-                            record.accepted = true;
-                            candidates.push(record);
-                            let mut gains = gains.clone();
-                            gains.gains = step_gains;
-                            accepted = Some((candidate, alpha, verdict.score, gains));
-                            break;
-                        }
-                    }
-                }
-                candidates.push(record);
-                alpha *= 0.5;
-            }
-            if accepted.is_none() {
-                // No step helped: trust the model less.
-                mu = (mu * config.mu_factor).max(config.mu_min);
-            }
-        }
+        let accepted = line_search(
+            problem,
+            config,
+            &nominal,
+            &current_gains,
+            (&lin, &quad),
+            &mut mu,
+            (iteration, &score),
+            &mut candidates,
+        )?;
         let Some((candidate, alpha, candidate_score, gains)) = accepted else {
             around_nominal = Some((lin, quad));
             history.push(Iteration {
@@ -674,25 +743,14 @@ pub fn solve_from<P: Problem>(
             break;
         }
     }
-    let gains = match last_gains {
-        Some(g) if config.distribution_mu == 0.0 => g,
-        last => {
-            // Gentler feedback was asked for, or no step was taken: a backward pass
-            // around the final trajectory. Without a step, the law the line search
-            // last scored is the initial one: keep its covariance, not its gains.
-            let (lin, quad) = match around_nominal {
-                Some(expansions) => expansions,
-                None => (problem.linearize(&nominal)?, problem.quadratize(&nominal)),
-            };
-            let mut mu_final = config.mu_init.max(config.distribution_mu);
-            let mut g = regularized_backward_pass(&lin, &quad, &mut mu_final, config)?;
-            if last.is_none() && config.distribution_mu == 0.0 {
-                g.gains.clone_from(&current_gains);
-                g.k.iter_mut().for_each(|k| k.fill(0.0));
-            }
-            g
-        }
-    };
+    let gains = final_gains(
+        problem,
+        config,
+        &nominal,
+        last_gains,
+        around_nominal,
+        &current_gains,
+    )?;
     Ok(Solution {
         rollout: nominal,
         gains,
