@@ -35,12 +35,10 @@ pub mod dropout;
 #[cfg(feature = "export")]
 pub mod export;
 pub mod inference;
-pub mod matmul;
+pub mod kernels;
 pub mod network;
 mod normalization;
 pub mod recurrent;
-pub mod simd;
-pub mod units;
 
 use std::path::{Path, PathBuf};
 
@@ -53,6 +51,7 @@ use serde::{Deserialize, Serialize};
 pub use batch::TrajectoryBatch;
 pub use dropout::Dropout;
 pub use inference::{InferencePolicy, PolicyController};
+pub use kernels::{matmul, simd, units};
 pub use network::PolicyNet;
 pub use normalization::Normalization;
 

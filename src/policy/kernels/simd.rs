@@ -1,5 +1,5 @@
 //! Which SIMD path the policy's unsafe kernels take ([`super::units`]' hidden units,
-//! [`super::matmul`]'s weight gradients, [`super::recurrent`]'s through-time weight
+//! [`super::matmul`]'s weight gradients, [`crate::policy::recurrent`]'s through-time weight
 //! gradient), and the one check of the CPU's features that every dispatch makes.
 //!
 //! Each path names every feature its kernels are compiled with (`#[target_feature]`):

@@ -9,7 +9,7 @@
 //! at run time). It is a backend extension with its own backward pass for autodiff; on
 //! the other backends (ndarray, wgpu) the same function is Burn's composition.
 //!
-//! Softplus units are `log σ(s) = −softplus(−s)` (see [`super::network`]); the
+//! Softplus units are `log σ(s) = −softplus(−s)` (see [`crate::policy::network`]); the
 //! derivative from the output `y = log σ(s)` is `σ(−s) = −expm1(y)`, so the backward
 //! pass keeps only the output, which the next layer keeps anyway.
 
@@ -19,7 +19,7 @@ use burn::tensor::activation;
 use burn::tensor::{DType, Shape, Tensor, TensorData};
 use burn_flex::FlexTensor;
 
-use super::Activation;
+use crate::policy::Activation;
 
 /// `a(z + b)` for `z` `[rows, h]` and `b` `[h]`, on any backend.
 pub fn bias_activation(z: Tensor<2>, bias: Tensor<1>, unit: Activation) -> Tensor<2> {
@@ -239,7 +239,7 @@ pub(crate) fn relu_grad_f64(y: f64, g: f64) -> f64 {
 
 /// The tensor's elements in a contiguous buffer this tensor alone owns: itself when it
 /// already is one, else a copy.
-pub(super) fn owned_contiguous(t: FlexTensor) -> FlexTensor {
+pub(in crate::policy) fn owned_contiguous(t: FlexTensor) -> FlexTensor {
     let n = t.layout().num_elements();
     let whole = t.is_contiguous()
         && t.layout().start_offset() == 0
