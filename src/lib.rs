@@ -29,6 +29,7 @@
 //! | what the return ranks | [`breakdown`] | a controller's return by term and by how its trials ended (walked, fell, stopped), and the break-even fall rates |
 //! | many trainings | [`grid`] | grids of configs × terrains × seeds, resumable, and the Figure-2 report |
 //! | the paper's future work | [`gps::curriculum`], [`policy::dropout`] | incremental training over terrains, and dropout on the hidden units; [`grid::compare`] pairs them with the paper's grid |
+//! | mirror-descent GPS (begun) | [`mdgps`] | the paper's proposed successor; so far the dynamics fitted to samples under a pooled prior |
 //!
 //! Around them: [`seeds`] derives every random stream from (run seed, purpose, index);
 //! [`data`] finds the committed data at run time; [`backend`] picks Burn's device;
@@ -72,6 +73,7 @@ pub mod fpu;
 pub mod gps;
 pub mod grid;
 pub mod io;
+pub mod mdgps;
 pub mod memory;
 pub mod plot;
 pub mod policy;
