@@ -124,8 +124,8 @@ enum Dynamics {
     Ls,
 }
 
-fn run(args: Args) -> Result<()> {
-    args.data.apply()?;
+/// Refuses bad options before any work.
+fn check(args: &Args) -> Result<()> {
     if let Some(p) = &args.render {
         check_path(p)?;
     }
@@ -141,15 +141,11 @@ fn run(args: Args) -> Result<()> {
             path.display()
         );
     }
-    let terrain = Arc::new(terrain::resolve(&args.terrain)?);
-    let gait = Gait::committed()?;
-    let sim = SimConfig::default();
-    let rollout = RolloutConfig {
-        steps: args.steps,
-        reward: args.reward.config(),
-        ..RolloutConfig::default()
-    };
-    rollout.reward.validate()?;
+    Ok(())
+}
+
+/// DDP's settings as the options give them, validated.
+fn settings(args: &Args) -> Result<DdpSettings> {
     let mut settings = DdpSettings::default();
     settings.solver.line_search = match args.line_search {
         LineSearchArg::FullFeedback => gps_biped::ddp::LineSearch::FullFeedback,
@@ -174,6 +170,46 @@ fn run(args: Args) -> Result<()> {
         }
     };
     settings.validate()?;
+    Ok(settings)
+}
+
+/// SIMBICON's own `count` trials on `terrain` with the guiding samples' motor-noise
+/// seeds from `stream` (noise DDP never scored with): what DDP's distribution is
+/// compared against out of sample. With no motor noise, the demonstration itself.
+fn simbicon_trials(
+    terrain: &Arc<Terrain>,
+    gait: Gait,
+    sim: &SimConfig,
+    rollout: &RolloutConfig,
+    count: usize,
+    stream: u64,
+) -> Result<Vec<Trajectory>> {
+    (0..count)
+        .map(|k| {
+            let mut simbicon = gps_biped::simbicon::Simbicon::new(gait, terrain.clone());
+            let seed = if sim.motor_noise == 0.0 {
+                0
+            } else {
+                seeds::trial(stream, &terrain.name, k)
+            };
+            gps_biped::rollout::run_trial(terrain, sim, &mut simbicon, rollout, seed)
+        })
+        .collect()
+}
+
+fn run(args: Args) -> Result<()> {
+    args.data.apply()?;
+    check(&args)?;
+    let terrain = Arc::new(terrain::resolve(&args.terrain)?);
+    let gait = Gait::committed()?;
+    let sim = SimConfig::default();
+    let rollout = RolloutConfig {
+        steps: args.steps,
+        reward: args.reward.config(),
+        ..RolloutConfig::default()
+    };
+    rollout.reward.validate()?;
+    let settings = settings(&args)?;
 
     let start = Instant::now();
     let steps_before = gps_biped::simulator::control_steps_taken();
@@ -270,15 +306,18 @@ fn run(args: Args) -> Result<()> {
     }
     let demo_return = match demo_return {
         Some(r) => r,
-        None => {
-            let mut simbicon = gps_biped::simbicon::Simbicon::new(gait, terrain.clone());
-            let quiet = SimConfig {
+        None => simbicon_trials(
+            &terrain,
+            gait,
+            &SimConfig {
                 motor_noise: 0.0,
                 ..sim
-            };
-            gps_biped::rollout::run_trial(&terrain, &quiet, &mut simbicon, &rollout, 0)?
-                .total_reward()
-        }
+            },
+            &rollout,
+            1,
+            0,
+        )?[0]
+            .total_reward(),
     };
     let mean = mean_trajectory(&dist, &terrain, &sim, &rollout)?;
     let stream = seeds::stream(args.seed, seeds::Purpose::GuidingSamples, 0);
@@ -292,13 +331,7 @@ fn run(args: Args) -> Result<()> {
     );
     // SIMBICON under the same motor noise as the samples (noise DDP never scored with):
     // what DDP's distribution is compared against out of sample.
-    let demo_trials: Vec<Trajectory> = (0..args.samples)
-        .map(|k| {
-            let mut simbicon = gps_biped::simbicon::Simbicon::new(gait, terrain.clone());
-            let seed = seeds::trial(stream, &terrain.name, k);
-            gps_biped::rollout::run_trial(&terrain, &sim, &mut simbicon, &rollout, seed)
-        })
-        .collect::<Result<_>>()?;
+    let demo_trials = simbicon_trials(&terrain, gait, &sim, &rollout, args.samples, stream)?;
     let demo_successes = demo_trials.iter().filter(|t| t.outcome.success).count();
     let demo_mean_return = demo_trials
         .iter()
