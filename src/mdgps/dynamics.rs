@@ -180,15 +180,17 @@ mod tests {
         }
     }
 
-    fn fit_of(data: &[Trajectory], strength: f64) -> LinearGaussianDynamics {
-        let samples: Vec<Sample> = data
-            .iter()
+    fn samples_of(data: &[Trajectory]) -> Vec<Sample<'_>> {
+        data.iter()
             .map(|(xs, us)| Sample {
                 states: xs,
                 actions: us,
             })
-            .collect();
-        fit(&samples, strength).unwrap()
+            .collect()
+    }
+
+    fn fit_of(data: &[Trajectory], strength: f64) -> LinearGaussianDynamics {
+        fit(&samples_of(data), strength).unwrap()
     }
 
     #[test]
@@ -238,13 +240,7 @@ mod tests {
     fn bad_input_is_refused() {
         let known = Known::new(3, false);
         let data = known.sample(2, 4);
-        let samples: Vec<Sample> = data
-            .iter()
-            .map(|(xs, us)| Sample {
-                states: xs,
-                actions: us,
-            })
-            .collect();
+        let samples = samples_of(&data);
         assert!(fit(&samples[..1], 1.0).is_err());
         assert!(fit(&samples, 0.0).is_err());
         assert!(fit(&samples, f64::NAN).is_err());
