@@ -16,6 +16,8 @@ use burn::backend::{Backend, Dispatch, DispatchDevice, Flex, TensorMetadata, bac
 use burn::tensor::{Bytes, DType, Shape, Tensor};
 use burn_flex::{FlexTensor, Layout};
 
+use super::kernels::gemm::{self, View};
+use super::kernels::recurrent_weight_gradient;
 use super::matmul::matmul;
 use super::{Activation, units};
 
@@ -391,67 +393,6 @@ fn tensor<T: Scalar>(v: Vec<T>, shape: Shape) -> FlexTensor {
     FlexTensor::new(Bytes::from_elems(v), Layout::contiguous(shape), T::dtype())
 }
 
-/// `c (+)= a b` for row-major `a` `[m, k]` (or `aᵀ` when `a_transposed`, `a` being
-/// `[k, m]`) and `b` `[k, n]`, on this thread.
-#[allow(clippy::too_many_arguments)]
-fn gemm_into<T: Scalar>(
-    c: &mut [T],
-    accumulate: bool,
-    a: &[T],
-    a_transposed: bool,
-    b: &[T],
-    b_transposed: bool,
-    m: usize,
-    k: usize,
-    n: usize,
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        if !accumulate {
-            c[..m * n].fill(T::zero());
-        }
-        return;
-    }
-    let (a_rs, a_cs) = if a_transposed {
-        (1, m as isize)
-    } else {
-        (k as isize, 1)
-    };
-    let (b_rs, b_cs) = if b_transposed {
-        (1, k as isize)
-    } else {
-        (n as isize, 1)
-    };
-    assert!(c.len() >= m * n && a.len() >= m * k && b.len() >= k * n);
-    // SAFETY: the slices hold the m × k, k × n and m × n elements the strides describe
-    // (asserted above).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.as_ptr(),
-            a_cs,
-            a_rs,
-            b.as_ptr(),
-            b_cs,
-            b_rs,
-            if accumulate { T::one() } else { T::zero() },
-            T::one(),
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
 /// `h_t = a(x_t W + b + h_{t-1} U)` for t = 1..T.
 fn forward_loop<T: Scalar>(
     xw: FlexTensor,
@@ -485,7 +426,7 @@ fn forward_loop<T: Scalar>(
         } else {
             &done[(t - 1) * step..]
         };
-        gemm_into(current, true, previous, false, &u, false, n, h, h);
+        gemm::product_into(current, true, View::row_major(previous, n, h), View::row_major(&u, h, h));
         match unit {
             FlexUnit::LogSigmoid => T::log_sigmoid_in_place(current),
             FlexUnit::Relu => T::relu_in_place(current),
@@ -552,8 +493,8 @@ fn backward_loop<T: Scalar>(
         let (s, dz) = (&s[..rows * h], &dz[step..]);
         // Row r of these is step r / n + 2's, sample r % n's.
         let live_row = |r: usize| r / n + 1 < live[r % n];
-        if !live_rows_weight_gradient(&mut du, s, dz, h, rows, &live_row) {
-            gemm_into(&mut du, true, s, true, dz, false, h, rows, h);
+        if !recurrent_weight_gradient::live_rows(&mut du, s, dz, h, rows, &live_row) {
+            gemm::product_into(&mut du, true, View::transposed(s, h, rows), View::row_major(dz, rows, h));
         }
     }
     (
@@ -563,14 +504,6 @@ fn backward_loop<T: Scalar>(
         tensor(dh0, Shape::new([h])),
     )
 }
-
-/// gemm takes another kernel, which rounds otherwise, for a product of at most this many
-/// elements (gemm-common's "horizontal" kernel), for one row or one column (its gemv),
-/// and for an inner dimension of at most 2; above 512 its blocks of the inner dimension
-/// depend on the row count. Between these bounds every row of `a Uᵀ` gets the same bits
-/// whatever the other rows: the test `the_skipping_loop_is_the_dense_loop_bit_for_bit`
-/// holds this to the gemm in `Cargo.lock`.
-const GEMM_SMALL_PRODUCT: usize = 256;
 
 /// Backpropagates through time in place of `dz` (`g_t` in, `dz_t` out, `[T, n, H]`),
 /// from the last step back: `dz_t = (g_t + dz_{t+1} Uᵀ) a'(y_t)`. Returns `dz_1 Uᵀ`
@@ -597,7 +530,7 @@ fn through_time<T: Scalar>(
         FlexUnit::LogSigmoid => T::log_sigmoid_grad_in_place(y, g),
         FlexUnit::Relu => T::relu_grad_in_place(y, g),
     };
-    let min_rows = (GEMM_SMALL_PRODUCT / h.max(1) + 1).max(2);
+    let min_rows = (gemm::SMALL_PRODUCT / h.max(1) + 1).max(2);
     let skips = h > 2 && h <= 512 && n > min_rows;
     // The live samples in the order they came alive, their carried gradient packed in
     // that order; once all are, the carry in sample order and the dense step.
@@ -634,7 +567,7 @@ fn through_time<T: Scalar>(
             dz_t.iter_mut().zip(&carry).for_each(|(g, c)| *g = *g + *c);
             unit_grad(y, dz_t);
             // dh_{t-1} = dz_t Uᵀ.
-            gemm_into(&mut carry, false, dz_t, false, u, true, n, h, h);
+            gemm::product_into(&mut carry, false, View::row_major(dz_t, n, h), View::transposed(u, h, h));
         } else if !order.is_empty() {
             let rows = order.len().max(min_rows);
             packed.resize(rows * h, T::zero());
@@ -647,7 +580,12 @@ fn through_time<T: Scalar>(
                 packed[k * h..(k + 1) * h].copy_from_slice(row);
             }
             carry.resize(rows * h, T::zero());
-            gemm_into(&mut carry, false, &packed, false, u, true, rows, h, h);
+            gemm::product_into(
+                &mut carry,
+                false,
+                View::row_major(&packed, rows, h),
+                View::transposed(u, h, h),
+            );
             carry.truncate(order.len() * h);
         }
     }
@@ -675,78 +613,6 @@ enum Zeros {
     Signed,
     /// An element other than ±0 (NaN included).
     No,
-}
-
-/// gemm sums the inner dimension of a product no larger than this on a side in blocks of
-/// [`GEMM_BLOCK`] rows, each from +0 by one chain of FMAs, added to the result in turn.
-const GEMM_SMALL_SIDE: usize = 64;
-const GEMM_BLOCK: usize = 512;
-
-/// `dU += sᵀ dz` (`s`, `dz` `[rows, H]`) as gemm computes it, over the rows `live` keeps:
-/// a dead row's `dz` is +0 and would leave each block's chain as it is (`fma(a, ±0, c) =
-/// c` for a chain from +0, which is never −0). Returns false, leaving `dU` alone, where
-/// this is not gemm's order: no FMA, `H` up to 16 (gemm's small kernel), or above 64.
-fn live_rows_weight_gradient<T: Scalar>(
-    du: &mut [T],
-    s: &[T],
-    dz: &[T],
-    h: usize,
-    rows: usize,
-    live: &dyn Fn(usize) -> bool,
-) -> bool {
-    if h * h <= GEMM_SMALL_PRODUCT || h > GEMM_SMALL_SIDE || rows < 3 {
-        return false;
-    }
-    #[cfg(target_arch = "x86_64")]
-    {
-        let path = super::simd::path();
-        if path.has_avx2_fma() {
-            #[target_feature(enable = "avx2,fma")]
-            fn with_fma<T: Scalar>(
-                du: &mut [T],
-                s: &[T],
-                dz: &[T],
-                h: usize,
-                rows: usize,
-                live: &dyn Fn(usize) -> bool,
-            ) {
-                blocks(du, s, dz, h, rows, live)
-            }
-            path.enter(|| {
-                // SAFETY: `enter` checked avx2 and fma (the AVX-512 path includes both),
-                // all `with_fma` is compiled for; its slices carry their own bounds.
-                unsafe { with_fma(du, s, dz, h, rows, live) }
-            });
-            return true;
-        }
-    }
-    false
-}
-
-/// [`live_rows_weight_gradient`]'s blocks, inlined into its FMA build.
-#[inline(always)]
-fn blocks<T: Scalar>(
-    du: &mut [T],
-    s: &[T],
-    dz: &[T],
-    h: usize,
-    rows: usize,
-    live: &dyn Fn(usize) -> bool,
-) {
-    let mut acc = vec![T::zero(); h * h];
-    for start in (0..rows).step_by(GEMM_BLOCK) {
-        acc.fill(T::zero());
-        for r in (start..rows.min(start + GEMM_BLOCK)).filter(|&r| live(r)) {
-            let g = &dz[r * h..(r + 1) * h];
-            for (a, acc_row) in s[r * h..(r + 1) * h].iter().zip(acc.chunks_exact_mut(h)) {
-                acc_row
-                    .iter_mut()
-                    .zip(g)
-                    .for_each(|(c, g)| *c = a.mul_add(*g, *c));
-            }
-        }
-        du.iter_mut().zip(&acc).for_each(|(d, a)| *d = *d + *a);
-    }
 }
 
 #[cfg(test)]
@@ -920,7 +786,8 @@ mod tests {
         (t_len, n, h): (usize, usize, usize),
         unit: super::FlexUnit,
     ) -> [Vec<T>; 4] {
-        use super::{FlexUnit, Scalar, gemm_into};
+        use super::{FlexUnit, Scalar};
+        use crate::policy::kernels::gemm::{self, View};
         let step = n * h;
         let mut carry = vec![T::zero(); step];
         for t in (0..t_len).rev() {
@@ -931,7 +798,7 @@ mod tests {
                 FlexUnit::LogSigmoid => T::log_sigmoid_grad_in_place(y, dz_t),
                 FlexUnit::Relu => T::relu_grad_in_place(y, dz_t),
             }
-            gemm_into(&mut carry, false, dz_t, false, u, true, n, h, h);
+            gemm::product_into(&mut carry, false, View::row_major(dz_t, n, h), View::transposed(u, h, h));
         }
         let column_sums = |rows: &[T]| -> Vec<f64> {
             let mut sums = vec![0f64; h];
@@ -954,60 +821,13 @@ mod tests {
             })
             .collect();
         let rows = (t_len - 1) * n;
-        gemm_into(
+        gemm::product_into(
             &mut du,
             true,
-            &s[..rows * h],
-            true,
-            &dz[step..],
-            false,
-            h,
-            rows,
-            h,
+            View::transposed(&s[..rows * h], h, rows),
+            View::row_major(&dz[step..], rows, h),
         );
         [dz, du, db, dh0]
-    }
-
-    #[test]
-    fn every_simd_path_this_cpu_supports_gives_the_portable_blocks_bits() {
-        use crate::policy::simd::{Path, forced};
-        fn check<T: super::Scalar>(h: usize, rows: usize) {
-            let v = |k: usize| T::from_f64(noise(k));
-            let s: Vec<T> = (0..rows * h).map(|k| v(k + 17)).collect();
-            let dz: Vec<T> = (0..rows * h).map(|k| v(k + 1_000_003)).collect();
-            let live = |r: usize| r % 5 != 3;
-            // The blocks' loop compiled without target features: the portable kernel.
-            let mut want = vec![T::zero(); h * h];
-            super::blocks(&mut want, &s, &dz, h, rows, &live);
-            assert!(!forced(Path::Portable, || {
-                super::live_rows_weight_gradient(
-                    &mut vec![T::zero(); h * h],
-                    &s,
-                    &dz,
-                    h,
-                    rows,
-                    &live,
-                )
-            }));
-            for path in Path::ALL
-                .into_iter()
-                .filter(|p| p.supported() && p.has_avx2_fma())
-            {
-                let mut got = vec![T::zero(); h * h];
-                assert!(forced(path, || {
-                    super::live_rows_weight_gradient(&mut got, &s, &dz, h, rows, &live)
-                }));
-                let bits = |x: &[T]| {
-                    x.iter()
-                        .map(|a| num_traits::ToPrimitive::to_f64(a).unwrap().to_bits())
-                        .collect::<Vec<_>>()
-                };
-                assert_eq!(bits(&got), bits(&want), "{path:?}, h {h}");
-            }
-        }
-        check::<f32>(20, 300);
-        check::<f64>(20, 300);
-        check::<f32>(50, 90);
     }
 
     /// Forward states of random inputs, and a gradient whose samples die (go to ±0 for
@@ -1017,8 +837,9 @@ mod tests {
     fn the_skipping_loop_is_the_dense_loop_bit_for_bit() {
         fn check<T: super::Scalar>(shape: (usize, usize, usize), all_live: bool) {
             use super::{
-                FlexUnit, forward_loop, live_rows_weight_gradient, tensor, through_time, values,
+                FlexUnit, forward_loop, tensor, through_time, values,
             };
+            use crate::policy::kernels::{gemm, recurrent_weight_gradient};
             use burn::tensor::Shape;
             let (t_len, n, h) = shape;
             let len = t_len * n * h;
@@ -1082,14 +903,14 @@ mod tests {
                 let skipped = live.iter().any(|&l| l < t_len);
                 assert_eq!(
                     skipped,
-                    n > (super::GEMM_SMALL_PRODUCT / h + 1).max(2),
+                    n > (gemm::SMALL_PRODUCT / h + 1).max(2),
                     "{shape:?}"
                 );
                 // …and the weight gradient its own blocks, where gemm's order is known.
                 let fma = crate::policy::simd::path().has_avx2_fma();
                 let mut du = vec![T::zero(); h * h];
-                let took = live_rows_weight_gradient::<T>(&mut du, &s, &g, h, n, &|_| true);
-                let known = h * h > super::GEMM_SMALL_PRODUCT && h <= super::GEMM_SMALL_SIDE;
+                let took = recurrent_weight_gradient::live_rows::<T>(&mut du, &s, &g, h, n, &|_| true);
+                let known = h * h > gemm::SMALL_PRODUCT && h <= gemm::SMALL_SIDE;
                 assert_eq!(took, fma && known, "{shape:?}");
             }
         }

@@ -22,6 +22,8 @@ use burn::backend::{Backend, Dispatch, DispatchDevice, Flex, backend_extension};
 use burn::tensor::{Bytes, DType, Shape, Tensor};
 use burn_flex::{FlexTensor, Layout};
 
+use super::gemm::{self, View};
+
 /// `x W` for `x` `[m, k]` and `W` `[k, n]`, on any backend.
 pub fn matmul(x: Tensor<2>, w: Tensor<2>) -> Tensor<2> {
     if matches!(x.device().inner().as_dispatch(), DispatchDevice::Flex(_)) {
@@ -112,9 +114,6 @@ mod autodiff {
     }
 }
 
-/// Products with more multiply-adds than this use gemm's threads (burn-flex's threshold).
-const PARALLEL_THRESHOLD: usize = 192 * 192 * 192;
-
 impl LayerMatmul for Flex {
     fn layer_matmul(lhs: FloatTensor<Self>, rhs: FloatTensor<Self>) -> FloatTensor<Self> {
         assert_eq!(lhs.dtype(), rhs.dtype(), "matmul: dtype mismatch");
@@ -151,87 +150,17 @@ where
         .as_2d_strides()
         .expect("layer matmul takes 2-D operands");
     assert_eq!(k, k_rhs, "matmul: inner dimensions differ ({k} vs {k_rhs})");
-    let lhs_data: &[T] = lhs.storage();
-    let rhs_data: &[T] = rhs.storage();
     let mut out: Vec<T> = Vec::with_capacity(m * n);
-    // SAFETY: the operands' layouts describe valid strided views of their storage (flex
-    // keeps them in bounds).
-    unsafe {
-        gemm_into(
-            &mut out,
-            (m, n, k),
-            (
-                lhs_data.as_ptr().add(lhs.layout().start_offset()),
-                lhs_rs,
-                lhs_cs,
-            ),
-            (
-                rhs_data.as_ptr().add(rhs.layout().start_offset()),
-                rhs_rs,
-                rhs_cs,
-            ),
-        );
-    }
+    gemm::product_into_uninit(
+        &mut out,
+        View::of(lhs, (m, k), (lhs_rs, lhs_cs)),
+        View::of(rhs, (k, n), (rhs_rs, rhs_cs)),
+    );
     FlexTensor::new(
         Bytes::from_elems(out),
         Layout::contiguous(Shape::new([m, n])),
         lhs.dtype(),
     )
-}
-
-/// `lhs rhs` (`[m, k] × [k, n]`, each a pointer with its row and column strides) into
-/// `out`, empty with room for `m × n` elements, which gemm writes once.
-///
-/// # Safety
-/// The pointers and strides must describe `[m, k]` and `[k, n]` views of valid memory.
-unsafe fn gemm_into<T>(
-    out: &mut Vec<T>,
-    (m, n, k): (usize, usize, usize),
-    (lhs, lhs_rs, lhs_cs): (*const T, isize, isize),
-    (rhs, rhs_rs, rhs_cs): (*const T, isize, isize),
-) where
-    T: bytemuck::Pod + num_traits::Zero + num_traits::One + 'static,
-{
-    assert!(
-        out.is_empty() && out.capacity() >= m * n,
-        "room for the product"
-    );
-    let parallelism = if m.saturating_mul(n).saturating_mul(k) >= PARALLEL_THRESHOLD {
-        gemm::Parallelism::Rayon(0)
-    } else {
-        gemm::Parallelism::None
-    };
-    if k == 0 {
-        out.resize(m * n, T::zero());
-    } else if m * n > 0 {
-        // SAFETY: the views are valid (the caller's promise); `out` has room for m × n
-        // elements, which gemm writes (read_dst = false: it never reads them) before
-        // `set_len`.
-        unsafe {
-            gemm::gemm(
-                m,
-                n,
-                k,
-                out.as_mut_ptr(),
-                1,
-                n as isize,
-                false,
-                lhs,
-                lhs_cs,
-                lhs_rs,
-                rhs,
-                rhs_cs,
-                rhs_rs,
-                T::zero(),
-                T::one(),
-                false,
-                false,
-                false,
-                parallelism,
-            );
-            out.set_len(m * n);
-        }
-    }
 }
 
 /// A weight gradient `xᵀ g` that [`weight_gradient`] computes: `x` `[k, m]` and `g`
@@ -307,6 +236,7 @@ pub(crate) mod zero_rows {
     /// of them are; the other rows are +0.
     pub(super) fn data_gradient(lhs: &FlexTensor, rhs: &FlexTensor) -> Option<FlexTensor> {
         use burn::tensor::DType;
+        use super::super::gemm::View;
         if lhs.dtype() != DType::F32 || rhs.dtype() != DType::F32 {
             return None;
         }
@@ -322,17 +252,8 @@ pub(crate) mod zero_rows {
         }
         let packed = gather(g, k, &kept);
         let mut product = Vec::with_capacity(kept.len() * n);
-        let w = &rhs.storage::<f32>()[rhs.layout().start_offset()..];
-        // SAFETY: `packed` is `[kept, k]` row-major; `rhs`'s layout describes a valid
-        // `[k, n]` view of its storage.
-        unsafe {
-            super::gemm_into(
-                &mut product,
-                (kept.len(), n, k),
-                (packed.as_ptr(), k as isize, 1),
-                (w.as_ptr(), rhs_rs, rhs_cs),
-            );
-        }
+        let w = View::of(rhs, (k, n), (rhs_rs, rhs_cs));
+        super::gemm::product_into_uninit(&mut product, View::row_major(&packed, kept.len(), k), w);
         // Each element written once: a kept row's values, or +0.
         let mut out = Vec::with_capacity(m * n);
         let mut kept_values = kept.iter().zip(product.chunks_exact(n)).peekable();
@@ -425,7 +346,7 @@ mod weight_gradient {
         let n_pad = n.div_ceil(8) * 8;
         let mut acc = vec![0f32; m_pad * n_pad];
         let strip_len = I * n_pad;
-        if k * m * n >= super::PARALLEL_THRESHOLD && m_pad > I && rayon::current_num_threads() > 1 {
+        if k * m * n >= super::gemm::PARALLEL_THRESHOLD && m_pad > I && rayon::current_num_threads() > 1 {
             let half = (m_pad / I).div_ceil(2);
             let (a, b) = acc.split_at_mut(half * strip_len);
             rayon::join(
