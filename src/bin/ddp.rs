@@ -14,6 +14,7 @@ use gps_biped::ddp::biped::{
     mean_trajectory, optimize, policy_distance,
 };
 use gps_biped::ddp::cache;
+use gps_biped::ddp::LinearGaussian;
 use gps_biped::gps::GpsSettings;
 use gps_biped::policy::{InferencePolicy, Policy};
 use gps_biped::render::{check_path, render};
@@ -197,184 +198,301 @@ fn simbicon_trials(
         .collect()
 }
 
+/// What every step of a run shares: the terrain, the demonstrator, the simulator, the
+/// rollout (with its return) and DDP's settings.
+struct Task {
+    terrain: Arc<Terrain>,
+    gait: Gait,
+    sim: SimConfig,
+    rollout: RolloutConfig,
+    settings: DdpSettings,
+}
+
+impl Task {
+    fn of(args: &Args) -> Result<Self> {
+        let rollout = RolloutConfig {
+            steps: args.steps,
+            reward: args.reward.config(),
+            ..RolloutConfig::default()
+        };
+        rollout.reward.validate()?;
+        Ok(Self {
+            terrain: Arc::new(terrain::resolve(&args.terrain)?),
+            gait: Gait::committed()?,
+            sim: SimConfig::default(),
+            rollout,
+            settings: settings(args)?,
+        })
+    }
+}
+
+/// DDP's distribution and where it came from.
+struct Solved {
+    dist: LinearGaussian,
+    /// The noiseless demonstration's return, when DDP ran (not when cached).
+    demo_return: Option<f64>,
+    cached: bool,
+    candidates: Vec<gps_biped::ddp::Candidate>,
+    /// Control steps simulated, when DDP ran.
+    simulator_steps: Option<u64>,
+}
+
 fn run(args: Args) -> Result<()> {
     args.data.apply()?;
     check(&args)?;
-    let terrain = Arc::new(terrain::resolve(&args.terrain)?);
-    let gait = Gait::committed()?;
-    let sim = SimConfig::default();
-    let rollout = RolloutConfig {
-        steps: args.steps,
-        reward: args.reward.config(),
-        ..RolloutConfig::default()
-    };
-    rollout.reward.validate()?;
-    let settings = settings(&args)?;
-
+    let task = Task::of(&args)?;
     let start = Instant::now();
-    let steps_before = gps_biped::simulator::control_steps_taken();
     let mut history = Vec::new();
     let mut report = |it: &gps_biped::ddp::Iteration| {
         history.push(*it);
-        println!(
-            "iteration {:>3}: return {:>10.2}  noisy return {:>10.2} ({} walked)  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
-            it.iteration,
-            it.expected_return,
-            it.score,
-            it.successes,
-            it.improvement,
-            it.alpha,
-            it.mu,
-            it.seconds
-        );
+        print_iteration(it);
     };
-    let mut candidates = Vec::new();
-    let (mut dist, demo_return, cached) = if args.no_cache || args.candidates {
-        let result = optimize(
-            &terrain,
-            gait,
-            sim,
-            rollout.reward,
-            args.steps,
-            &settings,
-            &mut report,
-        )?;
-        if args.candidates {
-            print_candidates(&result.candidates);
-        }
-        candidates = result.candidates;
-        (result.dist, Some(result.demo_return), false)
-    } else {
-        let dir = args.cache_dir.clone().unwrap_or_else(cache::default_dir);
-        cached_distribution(&terrain, gait, sim, &rollout, &settings, &dir, &mut report)?
-    };
-    if let Some(r) = demo_return {
-        println!("demonstration: return {r:.1}");
-    }
+    let solved = solve(&args, &task, &mut report)?;
     let seconds = start.elapsed().as_secs_f64();
-    // The demonstration, the finite differences, the line searches and their noisy
-    // scoring trials: DDP's whole cost in simulation (none when cached).
-    let ddp_steps = (!cached).then(|| gps_biped::simulator::control_steps_taken() - steps_before);
-    if let Some(n) = ddp_steps {
-        println!(
-            "DDP simulated {n} control steps ({:.1} trials of {} steps)",
-            n as f64 / args.steps as f64,
-            args.steps
-        );
-    }
-    if cached {
-        println!("distribution for {} from the cache", terrain.name);
-    }
-    let toward = match &args.toward {
-        None => None,
-        Some(path) => {
-            // --weight was checked with --toward before any work.
-            let policy = Policy::load(path, &burn::tensor::Device::flex())?;
-            let policy = Arc::new(InferencePolicy::new(&policy));
-            let before = policy_distance(&dist, &terrain, &sim, &rollout, policy.as_ref())?;
-            let prior = PolicyPrior {
-                policy: policy.clone(),
-                weight: args.weight,
-            };
-            let t0 = Instant::now();
-            let mut adapt_settings = settings;
-            adapt_settings.solver.iterations = args.adapt_iterations;
-            adapt_settings.robust_trials = args.adapt_robust_trials;
-            let adapted = adapt(
-                &dist,
-                &terrain,
-                gait,
-                sim,
-                rollout.reward,
-                &adapt_settings,
-                Some(prior),
-                &mut report,
-            )?;
-            let after = policy_distance(&adapted.dist, &terrain, &sim, &rollout, policy.as_ref())?;
-            println!(
-                "toward {}: mean |u − μ_θ(x)| {before:.2} → {after:.2} N·m per joint ({:.1} s)",
-                path.display(),
-                t0.elapsed().as_secs_f64()
-            );
-            dist = adapted.dist;
-            Some((before, after))
-        }
+    print_provenance(&solved, &task, args.steps);
+    let (dist, toward) = match &args.toward {
+        None => (solved.dist.clone(), None),
+        Some(path) => adapt_toward(path, &solved.dist, &args, &task, &mut report)?,
     };
     if let Some(path) = &args.out {
         dist.save(path)
             .with_context(|| format!("cannot save {}", path.display()))?;
     }
-    let demo_return = match demo_return {
+    let demo_return = match solved.demo_return {
         Some(r) => r,
-        None => simbicon_trials(
-            &terrain,
-            gait,
-            &SimConfig {
-                motor_noise: 0.0,
-                ..sim
-            },
-            &rollout,
-            1,
-            0,
-        )?[0]
-            .total_reward(),
+        None => noiseless_demonstration_return(&task)?,
     };
-    let mean = mean_trajectory(&dist, &terrain, &sim, &rollout)?;
-    let stream = seeds::stream(args.seed, seeds::Purpose::GuidingSamples, 0);
-    let samples = guiding_samples(&dist, &terrain, &sim, &rollout, args.samples, stream)?;
-    let successes = samples.iter().filter(|t| t.outcome.success).count();
-    let mean_return =
-        samples.iter().map(Trajectory::total_reward).sum::<f64>() / samples.len().max(1) as f64;
-    println!(
-        "samples: {successes}/{} succeed, mean return {mean_return:.1}",
-        samples.len()
-    );
-    // SIMBICON under the same motor noise as the samples (noise DDP never scored with):
-    // what DDP's distribution is compared against out of sample.
-    let demo_trials = simbicon_trials(&terrain, gait, &sim, &rollout, args.samples, stream)?;
-    let demo_successes = demo_trials.iter().filter(|t| t.outcome.success).count();
-    let demo_mean_return = demo_trials
-        .iter()
-        .map(Trajectory::total_reward)
-        .sum::<f64>()
-        / demo_trials.len().max(1) as f64;
-    println!(
-        "SIMBICON under the same noise: {demo_successes}/{} succeed, mean return {demo_mean_return:.1}",
-        demo_trials.len()
-    );
+    let mean = mean_trajectory(&dist, &task.terrain, &task.sim, &task.rollout)?;
+    let checked = OutOfSample::measure(&dist, &args, &task)?;
     if let Some(path) = &args.render {
         let mut shown: Vec<&Trajectory> = vec![&mean];
-        shown.extend(samples.iter().take(3));
-        let terrains: Vec<&Terrain> = vec![terrain.as_ref()];
-        render(path, &terrains, &shown)?;
+        shown.extend(checked.samples.iter().take(3));
+        render(path, &[task.terrain.as_ref()], &shown)?;
         eprintln!("wrote {}", path.display());
     }
     let summary = serde_json::json!({
-        "terrain": terrain.name,
+        "terrain": task.terrain.name,
         "demo_return": demo_return,
         "ddp_return": mean.total_reward(),
         "iterations": history.len(),
-        "cached": cached,
-        "simulator_steps": ddp_steps,
-        "samples": samples.len(),
-        "sample_success_rate": successes as f64 / samples.len().max(1) as f64,
-        "sample_mean_return": mean_return,
-        "demo_sample_success_rate": demo_successes as f64 / demo_trials.len().max(1) as f64,
-        "demo_sample_mean_return": demo_mean_return,
+        "cached": solved.cached,
+        "simulator_steps": solved.simulator_steps,
+        "samples": checked.samples.len(),
+        "sample_success_rate": checked.success_rate,
+        "sample_mean_return": checked.mean_return,
+        "demo_sample_success_rate": checked.demo_success_rate,
+        "demo_sample_mean_return": checked.demo_mean_return,
         "seconds_per_iteration": if history.is_empty() { 0.0 } else { history.iter().map(|i| i.seconds).sum::<f64>() / history.len() as f64 },
         "seconds": seconds,
         "temperature": args.temperature,
-        "dynamics": settings.dynamics,
-        "base": settings.base,
+        "dynamics": task.settings.dynamics,
+        "base": task.settings.base,
         "policy_distance_before": toward.map(|t| t.0),
         "policy_distance_after": toward.map(|t| t.1),
-        "return": rollout.reward.name(),
-        "line_search": settings.solver.line_search,
+        "return": task.rollout.reward.name(),
+        "line_search": task.settings.solver.line_search,
         "accepted_steps": history.iter().filter(|i| i.alpha > 0.0).count(),
-        "candidates": args.candidates.then_some(&candidates),
+        "candidates": args.candidates.then_some(&solved.candidates),
     });
     println!("{summary}");
     Ok(())
+}
+
+fn print_iteration(it: &gps_biped::ddp::Iteration) {
+    println!(
+        "iteration {:>3}: return {:>10.2}  noisy return {:>10.2} ({} walked)  improvement {:>9.3}  alpha {:.4}  mu {:.2e}  {:.2} s",
+        it.iteration,
+        it.expected_return,
+        it.score,
+        it.successes,
+        it.improvement,
+        it.alpha,
+        it.mu,
+        it.seconds
+    );
+}
+
+/// DDP from the demonstration, or its distribution from the cache (never the cache with
+/// `--no-cache`, nor when the candidates are asked for: only a run logs them).
+fn solve(
+    args: &Args,
+    task: &Task,
+    report: &mut dyn FnMut(&gps_biped::ddp::Iteration),
+) -> Result<Solved> {
+    let steps_before = gps_biped::simulator::control_steps_taken();
+    if args.no_cache || args.candidates {
+        let result = optimize(
+            &task.terrain,
+            task.gait,
+            task.sim,
+            task.rollout.reward,
+            args.steps,
+            &task.settings,
+            report,
+        )?;
+        if args.candidates {
+            print_candidates(&result.candidates);
+        }
+        // The demonstration, the finite differences, the line searches and their noisy
+        // scoring trials: DDP's whole cost in simulation.
+        let simulator_steps = gps_biped::simulator::control_steps_taken() - steps_before;
+        return Ok(Solved {
+            dist: result.dist,
+            demo_return: Some(result.demo_return),
+            cached: false,
+            candidates: result.candidates,
+            simulator_steps: Some(simulator_steps),
+        });
+    }
+    let dir = args.cache_dir.clone().unwrap_or_else(cache::default_dir);
+    let (dist, demo_return, cached) = cached_distribution(
+        &task.terrain,
+        task.gait,
+        task.sim,
+        &task.rollout,
+        &task.settings,
+        &dir,
+        report,
+    )?;
+    Ok(Solved {
+        dist,
+        demo_return,
+        cached,
+        candidates: Vec::new(),
+        simulator_steps: (!cached)
+            .then(|| gps_biped::simulator::control_steps_taken() - steps_before),
+    })
+}
+
+fn print_provenance(solved: &Solved, task: &Task, steps: usize) {
+    if let Some(r) = solved.demo_return {
+        println!("demonstration: return {r:.1}");
+    }
+    if let Some(n) = solved.simulator_steps {
+        println!(
+            "DDP simulated {n} control steps ({:.1} trials of {steps} steps)",
+            n as f64 / steps as f64,
+        );
+    }
+    if solved.cached {
+        println!("distribution for {} from the cache", task.terrain.name);
+    }
+}
+
+/// `--toward`: DDP again from `dist` with the checkpoint's policy as a prior, and the
+/// mean distance from its actions before and after.
+fn adapt_toward(
+    path: &std::path::Path,
+    dist: &LinearGaussian,
+    args: &Args,
+    task: &Task,
+    report: &mut dyn FnMut(&gps_biped::ddp::Iteration),
+) -> Result<(LinearGaussian, Option<(f64, f64)>)> {
+    // --weight was checked with --toward before any work.
+    let policy = Policy::load(path, &burn::tensor::Device::flex())?;
+    let policy = Arc::new(InferencePolicy::new(&policy));
+    let distance = |d: &LinearGaussian| {
+        policy_distance(d, &task.terrain, &task.sim, &task.rollout, policy.as_ref())
+    };
+    let before = distance(dist)?;
+    let prior = PolicyPrior {
+        policy: policy.clone(),
+        weight: args.weight,
+    };
+    let t0 = Instant::now();
+    let mut settings = task.settings;
+    settings.solver.iterations = args.adapt_iterations;
+    settings.robust_trials = args.adapt_robust_trials;
+    let adapted = adapt(
+        dist,
+        &task.terrain,
+        task.gait,
+        task.sim,
+        task.rollout.reward,
+        &settings,
+        Some(prior),
+        report,
+    )?;
+    let after = distance(&adapted.dist)?;
+    println!(
+        "toward {}: mean |u − μ_θ(x)| {before:.2} → {after:.2} N·m per joint ({:.1} s)",
+        path.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok((adapted.dist, Some((before, after))))
+}
+
+/// The demonstration's return without noise (a cached run did not simulate it).
+fn noiseless_demonstration_return(task: &Task) -> Result<f64> {
+    let quiet = SimConfig {
+        motor_noise: 0.0,
+        ..task.sim
+    };
+    Ok(simbicon_trials(&task.terrain, task.gait, &quiet, &task.rollout, 1, 0)?[0].total_reward())
+}
+
+/// Guiding samples from DDP's distribution beside SIMBICON under the same motor noise
+/// (noise DDP never scored with): how the distribution compares out of sample.
+struct OutOfSample {
+    samples: Vec<Trajectory>,
+    success_rate: f64,
+    mean_return: f64,
+    demo_success_rate: f64,
+    demo_mean_return: f64,
+}
+
+impl OutOfSample {
+    fn measure(dist: &LinearGaussian, args: &Args, task: &Task) -> Result<Self> {
+        let stream = seeds::stream(args.seed, seeds::Purpose::GuidingSamples, 0);
+        let samples = guiding_samples(
+            dist,
+            &task.terrain,
+            &task.sim,
+            &task.rollout,
+            args.samples,
+            stream,
+        )?;
+        let demo = simbicon_trials(
+            &task.terrain,
+            task.gait,
+            &task.sim,
+            &task.rollout,
+            args.samples,
+            stream,
+        )?;
+        let (success_rate, mean_return) = success_and_return(&samples);
+        let (demo_success_rate, demo_mean_return) = success_and_return(&demo);
+        println!(
+            "samples: {}/{} succeed, mean return {mean_return:.1}",
+            successes(&samples),
+            samples.len()
+        );
+        println!(
+            "SIMBICON under the same noise: {}/{} succeed, mean return {demo_mean_return:.1}",
+            successes(&demo),
+            demo.len()
+        );
+        Ok(Self {
+            samples,
+            success_rate,
+            mean_return,
+            demo_success_rate,
+            demo_mean_return,
+        })
+    }
+}
+
+fn successes(trials: &[Trajectory]) -> usize {
+    trials.iter().filter(|t| t.outcome.success).count()
+}
+
+/// The share of `trials` that walk, and their mean return.
+fn success_and_return(trials: &[Trajectory]) -> (f64, f64) {
+    let n = trials.len().max(1) as f64;
+    (
+        successes(trials) as f64 / n,
+        trials.iter().map(Trajectory::total_reward).sum::<f64>() / n,
+    )
 }
 
 /// One line per line-search candidate.
