@@ -9,12 +9,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
+use gps_biped::ddp::LinearGaussian;
 use gps_biped::ddp::biped::{
     BaseLaw, DdpSettings, DynamicsModel, PolicyPrior, adapt, cached_distribution, guiding_samples,
     mean_trajectory, optimize, policy_distance,
 };
 use gps_biped::ddp::cache;
-use gps_biped::ddp::LinearGaussian;
 use gps_biped::gps::GpsSettings;
 use gps_biped::policy::{InferencePolicy, Policy};
 use gps_biped::render::{check_path, render};

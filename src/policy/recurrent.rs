@@ -426,7 +426,12 @@ fn forward_loop<T: Scalar>(
         } else {
             &done[(t - 1) * step..]
         };
-        gemm::product_into(current, true, View::row_major(previous, n, h), View::row_major(&u, h, h));
+        gemm::product_into(
+            current,
+            true,
+            View::row_major(previous, n, h),
+            View::row_major(&u, h, h),
+        );
         match unit {
             FlexUnit::LogSigmoid => T::log_sigmoid_in_place(current),
             FlexUnit::Relu => T::relu_in_place(current),
@@ -494,7 +499,12 @@ fn backward_loop<T: Scalar>(
         // Row r of these is step r / n + 2's, sample r % n's.
         let live_row = |r: usize| r / n + 1 < live[r % n];
         if !recurrent_weight_gradient::live_rows(&mut du, s, dz, h, rows, &live_row) {
-            gemm::product_into(&mut du, true, View::transposed(s, h, rows), View::row_major(dz, rows, h));
+            gemm::product_into(
+                &mut du,
+                true,
+                View::transposed(s, h, rows),
+                View::row_major(dz, rows, h),
+            );
         }
     }
     (
@@ -567,7 +577,12 @@ fn through_time<T: Scalar>(
             dz_t.iter_mut().zip(&carry).for_each(|(g, c)| *g = *g + *c);
             unit_grad(y, dz_t);
             // dh_{t-1} = dz_t Uᵀ.
-            gemm::product_into(&mut carry, false, View::row_major(dz_t, n, h), View::transposed(u, h, h));
+            gemm::product_into(
+                &mut carry,
+                false,
+                View::row_major(dz_t, n, h),
+                View::transposed(u, h, h),
+            );
         } else if !order.is_empty() {
             let rows = order.len().max(min_rows);
             packed.resize(rows * h, T::zero());
@@ -798,7 +813,12 @@ mod tests {
                 FlexUnit::LogSigmoid => T::log_sigmoid_grad_in_place(y, dz_t),
                 FlexUnit::Relu => T::relu_grad_in_place(y, dz_t),
             }
-            gemm::product_into(&mut carry, false, View::row_major(dz_t, n, h), View::transposed(u, h, h));
+            gemm::product_into(
+                &mut carry,
+                false,
+                View::row_major(dz_t, n, h),
+                View::transposed(u, h, h),
+            );
         }
         let column_sums = |rows: &[T]| -> Vec<f64> {
             let mut sums = vec![0f64; h];
@@ -836,9 +856,7 @@ mod tests {
     #[test]
     fn the_skipping_loop_is_the_dense_loop_bit_for_bit() {
         fn check<T: super::Scalar>(shape: (usize, usize, usize), all_live: bool) {
-            use super::{
-                FlexUnit, forward_loop, tensor, through_time, values,
-            };
+            use super::{FlexUnit, forward_loop, tensor, through_time, values};
             use crate::policy::kernels::{gemm, recurrent_weight_gradient};
             use burn::tensor::Shape;
             let (t_len, n, h) = shape;
@@ -909,7 +927,8 @@ mod tests {
                 // …and the weight gradient its own blocks, where gemm's order is known.
                 let fma = crate::policy::simd::path().has_avx2_fma();
                 let mut du = vec![T::zero(); h * h];
-                let took = recurrent_weight_gradient::live_rows::<T>(&mut du, &s, &g, h, n, &|_| true);
+                let took =
+                    recurrent_weight_gradient::live_rows::<T>(&mut du, &s, &g, h, n, &|_| true);
                 let known = h * h > gemm::SMALL_PRODUCT && h <= gemm::SMALL_SIDE;
                 assert_eq!(took, fma && known, "{shape:?}");
             }

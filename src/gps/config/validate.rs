@@ -8,17 +8,22 @@ use crate::policy::Activation;
 
 impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
-        for (i, &k) in self.ignored_features.iter().enumerate() {
-            ensure!(
-                k < crate::task::FEATURE_DIM,
-                "ignored_features: {k} is not a feature index (0 to {})",
-                crate::task::FEATURE_DIM - 1
-            );
-            ensure!(
-                !self.ignored_features[..i].contains(&k),
-                "ignored_features lists {k} twice"
+        self.validate_ignored_features()?;
+        self.validate_name()?;
+        self.validate_sections()?;
+        self.validate_initialization()?;
+        self.validate_gps()?;
+        self.validate_rollouts()?;
+        if self.policy.activation == Activation::Relu && self.optimizer.method == Method::Lbfgs {
+            eprintln!(
+                "note: the paper found LBFGS struggles with ReLU units; it used gradient descent"
             );
         }
+        Ok(())
+    }
+
+    /// A run name is a directory name, and not the shipped models' one.
+    fn validate_name(&self) -> Result<()> {
         ensure!(
             !self.name.is_empty()
                 && self
@@ -33,6 +38,27 @@ impl TrainConfig {
             self.name != "reference",
             "the run name 'reference' is reserved: models/reference/ holds the trained models that ship with the repository"
         );
+        Ok(())
+    }
+
+    /// Each ignored feature is a feature index, listed once.
+    fn validate_ignored_features(&self) -> Result<()> {
+        for (i, &k) in self.ignored_features.iter().enumerate() {
+            ensure!(
+                k < crate::task::FEATURE_DIM,
+                "ignored_features: {k} is not a feature index (0 to {})",
+                crate::task::FEATURE_DIM - 1
+            );
+            ensure!(
+                !self.ignored_features[..i].contains(&k),
+                "ignored_features lists {k} twice"
+            );
+        }
+        Ok(())
+    }
+
+    /// The sections that validate themselves, and the terrain sets.
+    fn validate_sections(&self) -> Result<()> {
         self.policy.validate().context("in [policy]")?;
         self.reward.validate().context("in [reward]")?;
         self.train_terrains.names()?;
@@ -43,6 +69,11 @@ impl TrainConfig {
             .validate()
             .context("in [init_optimizer]")?;
         self.dagger.validate()?;
+        Ok(())
+    }
+
+    /// θ⁰'s recipe agrees with its DAgger rounds, and a recurrent net gets whole trajectories.
+    fn validate_initialization(&self) -> Result<()> {
         match (self.initialization, self.dagger.rounds) {
             (Some(Recipe::Paper), r) if r > 0 => bail!(
                 "initialization = \"paper\" has no DAgger rounds, but [dagger] sets rounds = {r} (use initialization = \"dagger\", or rounds = 0)"
@@ -52,10 +83,6 @@ impl TrainConfig {
             }
             _ => {}
         }
-        ensure!(
-            self.gps.policy_std.is_none_or(|s| s.is_finite() && s > 0.0),
-            "gps.policy_std must be a positive number of N·m"
-        );
         ensure!(
             self.dagger.rounds == 0
                 || self.dagger.optimizer.minibatch_steps == 0
@@ -69,7 +96,16 @@ impl TrainConfig {
             "in [init_optimizer]: minibatch_steps splits trajectories into independent steps, \
              which a recurrent net cannot use (use minibatch, whole trajectories)"
         );
+        Ok(())
+    }
+
+    /// `[gps]`: the sample counts, the regularizer's schedule, acceptance and the guiding samples' adaptation.
+    fn validate_gps(&self) -> Result<()> {
         let g = &self.gps;
+        ensure!(
+            g.policy_std.is_none_or(|s| s.is_finite() && s > 0.0),
+            "gps.policy_std must be a positive number of N·m"
+        );
         if let Some(c) = &g.curriculum {
             let terrains = self.train_terrains.names()?.len();
             c.validate(terrains, g.iterations, g.adaptive_guiding)?;
@@ -131,6 +167,11 @@ impl TrainConfig {
                 "gps.adaptive_guiding needs ddp.base = \"demonstrator\" (a linearized base's distribution is stored in torques and cannot be adapted)"
             );
         }
+        Ok(())
+    }
+
+    /// The trials: their length, noise, DDP and the evaluation.
+    fn validate_rollouts(&self) -> Result<()> {
         crate::rollout::check_steps(self.steps).context("steps")?;
         ensure!(
             self.motor_noise.is_finite() && self.motor_noise >= 0.0,
@@ -138,11 +179,6 @@ impl TrainConfig {
         );
         self.ddp.validate()?;
         crate::evaluation::check_trials(self.eval_trials).context("eval_trials")?;
-        if self.policy.activation == Activation::Relu && self.optimizer.method == Method::Lbfgs {
-            eprintln!(
-                "note: the paper found LBFGS struggles with ReLU units; it used gradient descent"
-            );
-        }
         Ok(())
     }
 }

@@ -105,7 +105,10 @@ impl<'a, T> View<'a, T> {
 }
 
 /// The scalars gemm multiplies.
-pub(crate) trait Element: bytemuck::Pod + num_traits::Zero + num_traits::One + 'static {}
+pub(crate) trait Element:
+    bytemuck::Pod + num_traits::Zero + num_traits::One + 'static
+{
+}
 impl<T: bytemuck::Pod + num_traits::Zero + num_traits::One + 'static> Element for T {}
 
 /// `c (+)= a b` into row-major `c` `[a.rows, b.cols]`, on this thread.

@@ -235,8 +235,8 @@ pub(crate) mod zero_rows {
     /// `g Wᵀ` (`g` `[m, k]` row-major f32) over the rows where `g` is not zero, if enough
     /// of them are; the other rows are +0.
     pub(super) fn data_gradient(lhs: &FlexTensor, rhs: &FlexTensor) -> Option<FlexTensor> {
-        use burn::tensor::DType;
         use super::super::gemm::View;
+        use burn::tensor::DType;
         if lhs.dtype() != DType::F32 || rhs.dtype() != DType::F32 {
             return None;
         }
@@ -346,7 +346,10 @@ mod weight_gradient {
         let n_pad = n.div_ceil(8) * 8;
         let mut acc = vec![0f32; m_pad * n_pad];
         let strip_len = I * n_pad;
-        if k * m * n >= super::gemm::PARALLEL_THRESHOLD && m_pad > I && rayon::current_num_threads() > 1 {
+        if k * m * n >= super::gemm::PARALLEL_THRESHOLD
+            && m_pad > I
+            && rayon::current_num_threads() > 1
+        {
             let half = (m_pad / I).div_ceil(2);
             let (a, b) = acc.split_at_mut(half * strip_len);
             rayon::join(

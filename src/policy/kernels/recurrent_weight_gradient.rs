@@ -87,14 +87,7 @@ mod tests {
             let mut want = vec![T::zero(); h * h];
             super::blocks(&mut want, &s, &dz, h, rows, &live);
             assert!(!forced(Path::Portable, || {
-                super::live_rows(
-                    &mut vec![T::zero(); h * h],
-                    &s,
-                    &dz,
-                    h,
-                    rows,
-                    &live,
-                )
+                super::live_rows(&mut vec![T::zero(); h * h], &s, &dz, h, rows, &live)
             }));
             for path in Path::ALL
                 .into_iter()
@@ -116,5 +109,4 @@ mod tests {
         check::<f64>(20, 300);
         check::<f32>(50, 90);
     }
-
 }
