@@ -65,52 +65,9 @@ pub fn gps_iteration(
     let best_estimate = estimate(&best, set, setup)?;
     let own = OwnSamples::of(set, state);
     let accepted = accepts(gps.acceptance, new_estimate, best_estimate, own.success);
-    let best = if accepted {
-        state.best_iteration = k;
-        state.best_checkpoint = name;
-        state.wr = (state.wr * gps.wr_decrease).max(gps.wr_min);
-        candidate
-    } else {
-        state.wr = (state.wr * gps.wr_increase).min(gps.wr_max);
-        if gps.resample_best {
-            // θ* is judged by its own samples too, not only by off-policy ones.
-            let t0 = Instant::now();
-            let name = state.best_checkpoint.clone();
-            let stream = setup.stream(Purpose::ResampleBest, k);
-            add_policy_samples(setup, set, state, &best, &name, stream)?;
-            sample_seconds += t0.elapsed().as_secs_f64();
-        }
-        best
-    };
-    if let Some(success) = adaptive_guiding_success {
-        crate::say!(
-            "iteration {k:>3}: adaptive guiding samples walk {success:.2} ({adaptive_seconds:.0} s DDP and sampling)"
-        );
-    }
-    let own_text = match (own.returns, own.success) {
-        (Some((r, br)), Some((w, bw))) => {
-            format!("  own samples' return {r:.1} vs θ*'s {br:.1}, walk {w:.2} vs {bw:.2}")
-        }
-        _ => String::new(),
-    };
-    crate::say!(
-        "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1}{own_text} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  effective samples {:.1}, weight on guiding / earlier / own samples {:.4} / {:.2} / {:.2}  ({:.0} s optimize, {:.0} s sample)",
-        -report.initial_loss * (set.steps * set.active_count()) as f64,
-        phi,
-        report.evaluations,
-        new_estimate,
-        best_estimate,
-        if accepted { "accepted" } else { "rejected" },
-        state.wr,
-        set.len(),
-        on_policy_success,
-        shares.effective_samples,
-        shares.guiding,
-        shares.earlier,
-        shares.newest,
-        optimize_seconds,
-        sample_seconds
-    );
+    let (best, resample_seconds) =
+        keep_the_better(setup, set, state, best, candidate, name, accepted, k)?;
+    sample_seconds += resample_seconds;
     let log = IterationLog {
         iteration: k,
         best_checkpoint: state.best_checkpoint.clone(),
@@ -127,7 +84,7 @@ pub fn gps_iteration(
         on_policy_success,
         effective_samples: shares.effective_samples,
         guiding_weight: shares.guiding,
-        weight_shares: Some(shares.clone()),
+        weight_shares: Some(shares),
         curriculum_terrains,
         train_success: f64::NAN,
         val_success: f64::NAN,
@@ -139,7 +96,84 @@ pub fn gps_iteration(
         adaptive_guiding_success,
         adaptive_seconds,
     };
+    let initial_phi = -report.initial_loss * (set.steps * set.active_count()) as f64;
+    announce(&log, initial_phi);
     Ok((best, log))
+}
+
+/// Step 4 of Algorithm 1: θ* becomes the candidate if it was accepted (and the
+/// regularizer's weight falls), else stays (the weight rises, and with
+/// `gps.resample_best` θ* draws fresh samples of its own). Returns θ* and the seconds
+/// that resampling took.
+#[allow(clippy::too_many_arguments)]
+fn keep_the_better(
+    setup: &Setup,
+    set: &mut SampleSet,
+    state: &mut RunState,
+    best: Policy,
+    candidate: Policy,
+    name: String,
+    accepted: bool,
+    k: usize,
+) -> Result<(Policy, f64)> {
+    let gps = &setup.config.gps;
+    if accepted {
+        state.best_iteration = k;
+        state.best_checkpoint = name;
+        state.wr = (state.wr * gps.wr_decrease).max(gps.wr_min);
+        return Ok((candidate, 0.0));
+    }
+    state.wr = (state.wr * gps.wr_increase).min(gps.wr_max);
+    let t0 = Instant::now();
+    if gps.resample_best {
+        // θ* is judged by its own samples too, not only by off-policy ones.
+        let name = state.best_checkpoint.clone();
+        let stream = setup.stream(Purpose::ResampleBest, k);
+        add_policy_samples(setup, set, state, &best, &name, stream)?;
+    }
+    Ok((best, t0.elapsed().as_secs_f64()))
+}
+
+/// The iteration's line in the log.
+fn announce(log: &IterationLog, initial_phi: f64) {
+    let k = log.iteration;
+    if let Some(success) = log.adaptive_guiding_success {
+        crate::say!(
+            "iteration {k:>3}: adaptive guiding samples walk {success:.2} ({:.0} s DDP and sampling)",
+            log.adaptive_seconds
+        );
+    }
+    let own_text = match (
+        log.own_return.zip(log.best_own_return),
+        log.own_success.zip(log.best_own_success),
+    ) {
+        (Some((r, br)), Some((w, bw))) => {
+            format!("  own samples' return {r:.1} vs θ*'s {br:.1}, walk {w:.2} vs {bw:.2}")
+        }
+        _ => String::new(),
+    };
+    let shares = log
+        .weight_shares
+        .as_ref()
+        .expect("an iteration's log has its shares");
+    crate::say!(
+        "iteration {k:>3}: Φ {:>12.1} → {:>12.1} ({} evaluations)  estimate {:>9.1} vs best {:>9.1}{own_text} → {}  w_r {:.2e}  samples {}  on-policy walk {:.2}  effective samples {:.1}, weight on guiding / earlier / own samples {:.4} / {:.2} / {:.2}  ({:.0} s optimize, {:.0} s sample)",
+        initial_phi,
+        log.phi,
+        log.optimizer_evaluations,
+        log.estimated_return,
+        log.best_estimated_return,
+        if log.accepted { "accepted" } else { "rejected" },
+        log.wr,
+        log.samples,
+        log.on_policy_success,
+        shares.effective_samples,
+        shares.guiding,
+        shares.earlier,
+        shares.newest,
+        log.optimize_seconds,
+        log.sample_seconds
+    );
 }
 
 /// The newest policy's own samples against θ*'s (every batch θ*'s checkpoint drew), on
