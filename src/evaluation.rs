@@ -19,12 +19,20 @@ use std::sync::Arc;
 
 use anyhow::Result;
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::rollout::{Controller, RolloutConfig, Trajectory, run_trial};
 use crate::simulator::SimConfig;
 use crate::task::Failure;
 use crate::terrain::Terrain;
+
+/// Success rates on the training, validation and test terrains.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct Success {
+    pub train: f64,
+    pub val: f64,
+    pub test: f64,
+}
 
 /// The most noisy trials per terrain any command runs (the paper's protocol has 5).
 pub const MAX_TRIALS: usize = 1000;

@@ -350,6 +350,17 @@ fn remove_stale_temporaries(dir: &Path) -> Result<()> {
 }
 
 impl RunState {
+    /// θ⁰'s success as logged at step 0; none if the run has not evaluated it.
+    pub fn initial_success(&self) -> Option<crate::evaluation::Success> {
+        let step0 = self.metrics.iter().find(|m| m.step == 0)?;
+        let value = |key: &str| step0.values.get(key).copied();
+        Some(crate::evaluation::Success {
+            train: value("eval/train_success")?,
+            val: value("eval/val_success")?,
+            test: value("eval/test_success")?,
+        })
+    }
+
     /// The committed state of the run in `model_dir`.
     pub fn load(model_dir: &Path) -> Result<Self> {
         Self::read(&model_dir.join(STATE_FILE))

@@ -104,6 +104,8 @@ pub struct Summary {
     pub initial_estimate: f64,
     pub final_estimate: f64,
     pub best_iteration: usize,
+    /// θ⁰'s success, as evaluated at step 0 (GPS's own step is the difference).
+    pub initial_success: Option<crate::evaluation::Success>,
     /// On-policy samples drawn in all (trajectories; the budget a curriculum must match).
     pub on_policy_samples: usize,
     /// Wall-clock and CPU seconds over all the run's sittings (no CPU time for a run
@@ -552,6 +554,7 @@ fn finish(
         initial_estimate,
         final_estimate,
         best_iteration: state.best_iteration,
+        initial_success: state.initial_success(),
         on_policy_samples: set.on_policy_count(),
         seconds: clock.wall_seconds(),
         cpu_seconds: clock.cpu_seconds(),

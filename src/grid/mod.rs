@@ -150,13 +150,7 @@ pub struct CellResult {
     pub on_policy_samples: Option<usize>,
 }
 
-/// Success rates on the training, validation and test terrains.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
-pub struct Success {
-    pub train: f64,
-    pub val: f64,
-    pub test: f64,
-}
+pub use crate::evaluation::Success;
 
 impl CellResult {
     /// The network and the unit type of the cell's architecture name
@@ -169,17 +163,13 @@ impl CellResult {
     }
 }
 
-/// θ⁰'s success as the run logged it at step 0 (its state in `model_dir`); none if the
-/// run has no such record.
+/// θ⁰'s success as the run logged it at step 0 (its state in `model_dir`), for a cell
+/// whose result was written before `train` returned it; none if the run has no such
+/// record.
 pub fn initial_success(model_dir: &Path) -> Option<Success> {
-    let state = crate::gps::run_state::RunState::load(model_dir).ok()?;
-    let step0 = state.metrics.iter().find(|m| m.step == 0)?;
-    let value = |key: &str| step0.values.get(key).copied();
-    Some(Success {
-        train: value("eval/train_success")?,
-        val: value("eval/val_success")?,
-        test: value("eval/test_success")?,
-    })
+    crate::gps::run_state::RunState::load(model_dir)
+        .ok()?
+        .initial_success()
 }
 
 /// Where a cell stands.
@@ -448,7 +438,7 @@ impl Grid {
             peak_memory_bytes: crate::usage::peak_memory_bytes(),
             cpu_seconds: summary.cpu_seconds,
             threads: rayon::current_num_threads(),
-            initial_success: initial_success(&cell.model_dir()),
+            initial_success: summary.initial_success,
             variant: cell.variant.clone(),
             on_policy_samples: Some(summary.on_policy_samples),
         };
