@@ -304,9 +304,15 @@ def train(args):
             super().__init__()
             self.next_checkpoint = (done // args.checkpoint_every + 1) * args.checkpoint_every
             self.next_eval = (done // args.eval_every + 1) * args.eval_every
+            self.announced = False
 
         def _on_step(self):
             steps = self.model.num_timesteps
+            if not self.announced:
+                # The first step of this sitting is taken: a signal from now on stops
+                # the run past where it began (what the tests wait for).
+                print(f"training at {steps} steps", flush=True)
+                self.announced = True
             if asked:
                 checkpoint(steps)
                 return False

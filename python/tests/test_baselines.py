@@ -6,7 +6,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -25,21 +24,21 @@ def start(out):
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def wait_for_training(out, proc, seconds=120):
-    """Until the run has written its first progress.json (training has begun), then a
-    few seconds more."""
-    deadline = time.monotonic() + seconds
-    while not (out / "progress.json").exists():
-        assert proc.poll() is None, proc.communicate()[0]
-        assert time.monotonic() < deadline, "the run never began"
-        time.sleep(0.2)
-    time.sleep(3)
+def wait_for_training(proc):
+    """Reads the run's output until it says its first step of this sitting is taken
+    (warnings may come first), and returns what it read."""
+    seen = []
+    for line in proc.stdout:
+        seen.append(line)
+        if line.startswith("training at "):
+            return seen
+    raise AssertionError(f"the run ended before training: {''.join(seen)}{proc.wait()}")
 
 
 def test_sigterm_checkpoints_at_the_next_step_and_the_same_command_resumes(tmp_path):
     out = tmp_path / "run"
     proc = start(out)
-    wait_for_training(out, proc)
+    wait_for_training(proc)
     proc.send_signal(signal.SIGTERM)
     log = proc.communicate(timeout=120)[0]
     assert proc.returncode == 128 + signal.SIGTERM, log
@@ -50,13 +49,9 @@ def test_sigterm_checkpoints_at_the_next_step_and_the_same_command_resumes(tmp_p
     assert (out / "model.zip").exists() and (out / "vecnormalize.pkl").exists()
     # The same command resumes it there; Ctrl-C stops it the same way.
     proc = start(out)
-    seen = []
-    for line in proc.stdout:  # until the run says where it resumes (warnings may come first)
-        seen.append(line)
-        if line.startswith("resuming "):
-            break
-    assert seen and seen[-1] == f"resuming {out} at {steps} steps\n", seen
-    time.sleep(3)
+    seen = wait_for_training(proc)
+    assert f"resuming {out} at {steps} steps\n" in seen, seen
+    assert seen[-1].startswith("training at "), seen
     proc.send_signal(signal.SIGINT)
     log = proc.communicate(timeout=120)[0]
     assert proc.returncode == 128 + signal.SIGINT, log

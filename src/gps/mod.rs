@@ -31,4 +31,4 @@ pub use setup::TrainOptions;
 pub use train::{Summary, train};
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -165,7 +165,7 @@ fn an_absorbed_samples_weight_ignores_the_policy_after_its_failure() {
 }
 
 /// Burn's gradient of `loss` against central differences on a spread of coordinates.
-fn check_gradient(
+pub(crate) fn check_gradient(
     config: PolicyConfig,
     loss: &dyn Fn(&PolicyNet) -> Tensor<1>,
     device: &Device,

@@ -79,40 +79,62 @@ pub fn fit(samples: &[Sample], strength: f64) -> Result<LinearGaussianDynamics> 
     let per_step: Vec<Vec<DVector<f64>>> = (0..steps)
         .map(|t| samples.iter().map(|s| tuple(s, t)).collect())
         .collect();
+    let fits = conditional_fits(&per_step, n + m, strength)?;
+    Ok(LinearGaussianDynamics {
+        fxu: fits.iter().map(|c| c.map.clone()).collect(),
+        f: fits.iter().map(|c| c.offset.clone()).collect(),
+        cov: fits.into_iter().map(|c| c.cov).collect(),
+    })
+}
+
+/// `y ~ N(map · z + offset, cov)`: one step's fitted conditional Gaussian.
+#[derive(Debug, Clone)]
+pub(super) struct ConditionalGaussian {
+    pub map: DMatrix<f64>,
+    pub offset: DVector<f64>,
+    pub cov: DMatrix<f64>,
+}
+
+/// For each step's tuples `[z; y]` (`z` the first `inputs` entries), the MAP joint
+/// Gaussian under the prior pooled over every step (`strength` pseudo-samples),
+/// conditioned on `z`.
+pub(super) fn conditional_fits(
+    per_step: &[Vec<DVector<f64>>],
+    inputs: usize,
+    strength: f64,
+) -> Result<Vec<ConditionalGaussian>> {
     let pooled: Vec<DVector<f64>> = per_step.iter().flatten().cloned().collect();
     let (mu0, scatter0) = moments(&pooled);
     let sigma0 = scatter0 / pooled.len() as f64;
-    let count = samples.len() as f64;
-    let mut out = LinearGaussianDynamics {
-        fxu: Vec::with_capacity(steps),
-        f: Vec::with_capacity(steps),
-        cov: Vec::with_capacity(steps),
-    };
-    for ys in &per_step {
-        let (mu, scatter) = moments(ys);
-        // The MAP joint Gaussian: the prior's scatter counts as `strength` samples, and
-        // the step's mean is shrunk toward the pooled one by the same count.
-        let d = &mu - &mu0;
-        let shrink = count * strength / (count + strength);
-        let sigma =
-            (scatter + &sigma0 * strength + &d * d.transpose() * shrink) / (count + strength);
-        let mean = (mu * count + &mu0 * strength) / (count + strength);
-        // Condition x_{t+1} on [x_t; u_t].
-        let k = n + m;
-        let s_in = sigma.view((0, 0), (k, k)).clone_owned();
-        let s_out_in = sigma.view((k, 0), (n, k)).clone_owned();
-        let s_out = sigma.view((k, k), (n, n)).clone_owned();
-        let chol = s_in.clone().cholesky().ok_or_else(|| {
-            anyhow::anyhow!("the fitted joint covariance is not positive definite")
-        })?;
-        let fxu = chol.solve(&s_out_in.transpose()).transpose();
-        let f = mean.rows(k, n) - &fxu * mean.rows(0, k);
-        let cov = s_out - &fxu * &s_in * fxu.transpose();
-        out.cov.push((&cov + cov.transpose()) * 0.5);
-        out.fxu.push(fxu);
-        out.f.push(f);
-    }
-    Ok(out)
+    let (k, outputs) = (inputs, mu0.len() - inputs);
+    per_step
+        .iter()
+        .map(|ys| {
+            let count = ys.len() as f64;
+            let (mu, scatter) = moments(ys);
+            // The MAP joint Gaussian: the prior's scatter counts as `strength` samples,
+            // and the step's mean is shrunk toward the pooled one by the same count.
+            let d = &mu - &mu0;
+            let shrink = count * strength / (count + strength);
+            let sigma =
+                (scatter + &sigma0 * strength + &d * d.transpose() * shrink) / (count + strength);
+            let mean = (mu * count + &mu0 * strength) / (count + strength);
+            let s_in = sigma.view((0, 0), (k, k)).clone_owned();
+            let s_out_in = sigma.view((k, 0), (outputs, k)).clone_owned();
+            let s_out = sigma.view((k, k), (outputs, outputs)).clone_owned();
+            let chol = s_in.clone().cholesky().ok_or_else(|| {
+                anyhow::anyhow!("the fitted joint covariance is not positive definite")
+            })?;
+            let map = chol.solve(&s_out_in.transpose()).transpose();
+            let offset = mean.rows(k, outputs) - &map * mean.rows(0, k);
+            let cov = s_out - &map * &s_in * map.transpose();
+            Ok(ConditionalGaussian {
+                cov: (&cov + cov.transpose()) * 0.5,
+                map,
+                offset,
+            })
+        })
+        .collect()
 }
 
 #[cfg(test)]

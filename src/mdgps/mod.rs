@@ -9,8 +9,22 @@
 //!   under a prior that pools every time step and sample (normal-inverse-Wishart), so
 //!   that a handful of samples per terrain gives a well-posed fit.
 //!
-//! Not built yet: the policy's linearization by regression, the KL-bounded C-step with
-//! its dual, the S-step, the recurrent variant, the wiring into `train`
-//! (`gps.algorithm = "mdgps"`) and its grid.
+//! - [`policy_fit`]: the policy's linearization π̄ by regression of the network's mean
+//!   on the samples' states, under the same prior.
+//! - [`lqg`]: linear-Gaussian control on those dynamics: the backward pass on the cost
+//!   plus η times the KL to the policy's linearization, the forward marginals, the KL
+//!   and the expected cost.
+//! - [`c_step`]: the dual search on η that holds the KL at its bound ε, and the step
+//!   multiplier's rule.
+//!
+//! - [`s_step`]: the S-step's loss, the network's mean regressed onto the controllers'
+//!   means weighted by their precision (through time for a recurrent network).
+//!
+//! Not built yet: the S-step's fit loop, the recurrent
+//! variant, the wiring into `train` (`gps.algorithm = "mdgps"`) and its grid.
 
+pub mod c_step;
 pub mod dynamics;
+pub mod lqg;
+pub mod policy_fit;
+pub mod s_step;
