@@ -17,10 +17,11 @@
 //! - [`c_step`]: the dual search on η that holds the KL at its bound ε, and the step
 //!   multiplier's rule.
 //!
-//! - [`s_step`]: the S-step's loss, the network's mean regressed onto the controllers'
-//!   means weighted by their precision (through time for a recurrent network).
+//! - [`s_step`]: the S-step, the network's mean regressed onto the controllers' means
+//!   weighted by their precision (through time for a recurrent network), warm-started.
 //!
-//! Not built yet: the S-step's fit loop, the recurrent
+//! Not built yet: the return's expansion on the biped's samples, the iteration that
+//! joins these per terrain, the recurrent
 //! variant, the wiring into `train` (`gps.algorithm = "mdgps"`) and its grid.
 
 pub mod c_step;

@@ -65,6 +65,43 @@ pub fn precision_weighted_loss(
     }
 }
 
+/// What the S-step regresses: the network's inputs `[T, N, F]`, the controllers' means
+/// `[T, N, A]` (both normalized), their precisions' factors ([`precision_factors`]) and
+/// which steps are real.
+pub struct Regression {
+    pub features: Tensor<3>,
+    pub targets: Tensor<3>,
+    pub factors: Tensor<3>,
+    pub mask: Option<Tensor<2>>,
+}
+
+impl Regression {
+    /// The loss of `net`'s mean. The noise's log-stds stay in the graph with a zero
+    /// gradient (the optimizers expect one per parameter): the S-step leaves the noise
+    /// as it is.
+    pub fn loss(&self, net: &crate::policy::PolicyNet) -> Tensor<1> {
+        precision_weighted_loss(
+            net.forward(self.features.clone()),
+            self.targets.clone(),
+            self.factors.clone(),
+            self.mask.as_ref(),
+        ) + net.log_std.val().sum().mul_scalar(0.0)
+    }
+}
+
+/// The S-step: `net` (warm-started: the current policy) fitted to `data` by the
+/// optimizer `config` says, on the whole batch.
+pub fn fit(
+    net: crate::policy::PolicyNet,
+    data: &Regression,
+    config: &crate::gps::OptimizerConfig,
+) -> Result<(
+    crate::policy::PolicyNet,
+    crate::gps::optimizer::OptimizeReport,
+)> {
+    crate::gps::optimizer::minimize(config, net, |m| data.loss(m))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -159,6 +196,109 @@ mod tests {
                 "the S-step's loss",
             );
         }
+    }
+
+    /// Inputs on a device, and a linear law's actions at them (normalized units) with
+    /// `wobble` of noise on action 0 and action 1 alike.
+    fn linear_teacher(
+        t_len: usize,
+        n: usize,
+        wobble: f64,
+        device: &Device,
+    ) -> (Tensor<3>, Tensor<3>) {
+        let f = crate::task::FEATURE_DIM;
+        let x: Vec<f64> = (0..t_len * n * f).map(|k| noise(k + 3)).collect();
+        let gain = |a: usize, j: usize| 0.3 * noise(50_000 + a * 100 + j);
+        let u: Vec<f64> = (0..t_len * n)
+            .flat_map(|r| {
+                let x = &x[r * f..(r + 1) * f];
+                (0..A)
+                    .map(|a| {
+                        let linear: f64 = (0..f).map(|j| gain(a, j) * x[j]).sum();
+                        let extra = if a < 2 {
+                            wobble * noise(90_000 + r * 7 + a)
+                        } else {
+                            0.0
+                        };
+                        linear + 0.1 * a as f64 + extra
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        (
+            tensor3(x, [t_len, n, f], device),
+            tensor3(u, [t_len, n, A], device),
+        )
+    }
+
+    fn lbfgs(iterations: usize) -> crate::gps::OptimizerConfig {
+        crate::gps::OptimizerConfig {
+            iterations,
+            ..crate::gps::OptimizerConfig::default()
+        }
+    }
+
+    #[test]
+    fn the_s_step_recovers_a_linear_controller_it_is_fed() {
+        let device = Device::flex().autodiff();
+        let (t_len, n) = (10, 8);
+        let (features, targets) = linear_teacher(t_len, n, 0.0, &device);
+        let identity = vec![DMatrix::identity(A, A); t_len];
+        let data = Regression {
+            features,
+            targets: targets.clone(),
+            factors: precision_factors(&identity, &[1.0; A], (&device, DType::F64)).unwrap(),
+            mask: None,
+        };
+        let net = PolicyConfig::preset("deep20").unwrap().init_net(&device);
+        let values = net.flat_parameters();
+        let net = net.with_flat_parameters(&values, DType::F64);
+        let before = data.loss(&net).into_scalar::<f64>();
+        let (net, _) = fit(net, &data, &lbfgs(400)).unwrap();
+        let after = data.loss(&net).into_scalar::<f64>();
+        // The teacher's actions vary by about 1 (their mean square about their mean):
+        // the fit leaves under a hundredth of that.
+        let spread = (targets.clone() - targets.mean_dim(1))
+            .powi_scalar(2)
+            .mean()
+            .into_scalar::<f64>();
+        assert!(
+            after < 0.01 * 0.5 * spread,
+            "loss {before} → {after}, spread {spread}"
+        );
+    }
+
+    #[test]
+    fn a_precise_action_is_fitted_more_tightly_than_a_vague_one() {
+        // Noise on actions 0 and 1 alike, which 200 iterations do not fit to zero;
+        // action 0's precision is 100 times action 1's, so its residual ends smaller
+        // (with equal precisions the two end alike: 1.9e-4 and 1.2e-4).
+        let device = Device::flex().autodiff();
+        let (t_len, n) = (10, 8);
+        let (features, targets) = linear_teacher(t_len, n, 0.5, &device);
+        let mut precision = DMatrix::identity(A, A);
+        precision[(0, 0)] = 100.0;
+        let data = Regression {
+            features: features.clone(),
+            targets: targets.clone(),
+            factors: precision_factors(&vec![precision; t_len], &[1.0; A], (&device, DType::F64))
+                .unwrap(),
+            mask: None,
+        };
+        let net = PolicyConfig::preset("shallow50").unwrap().init_net(&device);
+        let values = net.flat_parameters();
+        let net = net.with_flat_parameters(&values, DType::F64);
+        let (net, _) = fit(net, &data, &lbfgs(200)).unwrap();
+        let residual = (net.forward(features) - targets)
+            .powi_scalar(2)
+            .mean_dim(0)
+            .mean_dim(1);
+        let r: Vec<f64> = residual
+            .into_data()
+            .convert::<f64>()
+            .try_to_vec::<f64>()
+            .unwrap();
+        assert!(r[0] < 0.5 * r[1], "mean squared residuals by action: {r:?}");
     }
 
     #[test]
