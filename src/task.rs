@@ -289,6 +289,59 @@ pub fn reward_terms(
     }
 }
 
+/// The reward's second-order expansion about `(x, u)`, as DDP and mirror-descent GPS's
+/// C-step use it: `r(x + δx, u + δu) ≈ r + rxᵀδx + ruᵀδu + ½ δxᵀ rxx δx + ½ δuᵀ ruu δu`.
+/// Exact in the torque and speed terms (flat in a torque past its limit when the clamped
+/// torque is penalized); Gauss–Newton in the height term, whose gradient is central
+/// differences of the kinematics (`p_y` depends on the positions alone, so the
+/// velocities' columns are zero).
+#[derive(Debug, Clone)]
+pub struct RewardExpansion {
+    pub rx: nalgebra::DVector<f64>,
+    pub ru: nalgebra::DVector<f64>,
+    pub rxx: nalgebra::DMatrix<f64>,
+    pub ruu: nalgebra::DMatrix<f64>,
+}
+
+/// The central differences' step for `∂p_y/∂q`.
+const HEIGHT_GRADIENT_STEP: f64 = 1e-7;
+
+pub fn reward_expansion(
+    config: &RewardConfig,
+    state: &State,
+    action: &Action,
+    terrain: &Terrain,
+) -> RewardExpansion {
+    use nalgebra::{DMatrix, DVector};
+    let w = config;
+    let py = head_height(state, terrain);
+    let mut grad_py = DVector::zeros(STATE_DIM);
+    for j in 0..NQ {
+        let (mut plus, mut minus) = (*state, *state);
+        plus[j] += HEIGHT_GRADIENT_STEP;
+        minus[j] -= HEIGHT_GRADIENT_STEP;
+        grad_py[j] = (head_height(&plus, terrain) - head_height(&minus, terrain))
+            / (2.0 * HEIGHT_GRADIENT_STEP);
+    }
+    let mut e_vx = DVector::zeros(STATE_DIM);
+    e_vx[NQ + biped::X] = 1.0;
+    let vx_err = state[NQ + biped::X] - w.target_speed;
+    let py_err = py - w.target_height;
+    let rx = -2.0 * w.speed_weight * vx_err * &e_vx - 2.0 * w.height_weight * py_err * &grad_py;
+    let rxx = -2.0 * w.speed_weight * &e_vx * e_vx.transpose()
+        - 2.0 * w.height_weight * &grad_py * grad_py.transpose();
+    let u = DVector::from_column_slice(action);
+    let mut ru = -2.0 * w.torque_weight * u;
+    let mut ruu = DMatrix::identity(ACTION_DIM, ACTION_DIM) * (-2.0 * w.torque_weight);
+    for i in 0..ACTION_DIM {
+        if w.penalized_torque(i, action[i]) != action[i] {
+            ru[i] = 0.0;
+            ruu[(i, i)] = 0.0;
+        }
+    }
+    RewardExpansion { rx, ru, rxx, ruu }
+}
+
 /// The reward's `p_y`: height of the head point above the ground below the hip.
 pub fn head_height(state: &State, terrain: &Terrain) -> f64 {
     let sk = Skeleton::new(&state[..NQ]);
@@ -427,6 +480,59 @@ pub const ZERO_ACTION: Action = [0.0; ACTION_DIM];
 mod tests {
     use super::*;
     use crate::terrain::{Segment, TerrainSpec};
+
+    #[test]
+    fn the_reward_expansion_is_the_rewards_derivatives() {
+        // Torque and speed exactly (quadratic terms), by central differences of the
+        // reward itself; the height term's gradient too. A torque past its limit is
+        // flat under the clamped term and not under the commanded one.
+        let terrain = Terrain::generate("expansion-test", 5, TerrainSpec::default());
+        let mut state = initial_state(&terrain);
+        state[NQ] = 0.9;
+        state[2] += 0.05;
+        let action: Action = [120.0, -600.0, 30.0, -20.0, 90.0, 250.0];
+        for torque in [TorqueTerm::Commanded, TorqueTerm::Clamped] {
+            let config = RewardConfig {
+                torque,
+                ..RewardConfig::default()
+            };
+            let e = reward_expansion(&config, &state, &action, &terrain);
+            let h = 1e-5;
+            for i in 0..ACTION_DIM {
+                let (mut up, mut down) = (action, action);
+                up[i] += h;
+                down[i] -= h;
+                let r = |u: &Action| reward(&config, &state, u, &terrain);
+                let fd = (r(&up) - r(&down)) / (2.0 * h);
+                let fd2 = (r(&up) - 2.0 * r(&action) + r(&down)) / (h * h);
+                assert!(
+                    (e.ru[i] - fd).abs() < 1e-6,
+                    "{torque:?} u{i}: {} vs {fd}",
+                    e.ru[i]
+                );
+                assert!(
+                    (e.ruu[(i, i)] - fd2).abs() < 1e-4,
+                    "{torque:?} u{i}: {} vs {fd2}",
+                    e.ruu[(i, i)]
+                );
+            }
+            for j in 0..STATE_DIM {
+                let (mut up, mut down) = (state, state);
+                up[j] += h;
+                down[j] -= h;
+                let r = |x: &State| reward(&config, x, &action, &terrain);
+                let fd = (r(&up) - r(&down)) / (2.0 * h);
+                assert!(
+                    (e.rx[j] - fd).abs() < 1e-5 * fd.abs().max(1.0),
+                    "x{j}: {} vs {fd}",
+                    e.rx[j]
+                );
+            }
+            // Joint 1's command, −600 N·m, is past its limit.
+            let flat = e.ru[1] == 0.0 && e.ruu[(1, 1)] == 0.0;
+            assert_eq!(flat, torque == TorqueTerm::Clamped, "{torque:?}");
+        }
+    }
 
     /// Flat ground at height 0 from x = −2 m to 21.5 m.
     fn flat() -> Terrain {

@@ -11,6 +11,8 @@
 //!
 //! - [`policy_fit`]: the policy's linearization π̄ by regression of the network's mean
 //!   on the samples' states, under the same prior.
+//! - [`cost`]: the return's expansion at the samples (before each one's first failure),
+//!   negated and averaged per step: the C-step's quadratic cost.
 //! - [`lqg`]: linear-Gaussian control on those dynamics: the backward pass on the cost
 //!   plus η times the KL to the policy's linearization, the forward marginals, the KL
 //!   and the expected cost.
@@ -20,11 +22,11 @@
 //! - [`s_step`]: the S-step, the network's mean regressed onto the controllers' means
 //!   weighted by their precision (through time for a recurrent network), warm-started.
 //!
-//! Not built yet: the return's expansion on the biped's samples, the iteration that
-//! joins these per terrain, the recurrent
+//! Not built yet: the iteration that joins these per terrain, the recurrent
 //! variant, the wiring into `train` (`gps.algorithm = "mdgps"`) and its grid.
 
 pub mod c_step;
+pub mod cost;
 pub mod dynamics;
 pub mod lqg;
 pub mod policy_fit;

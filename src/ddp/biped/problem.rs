@@ -7,7 +7,7 @@ use std::sync::Arc;
 use anyhow::Result;
 use rayon::prelude::*;
 
-use crate::biped::{ACTION_DIM, NQ, STATE_DIM};
+use crate::biped::{ACTION_DIM, STATE_DIM};
 use crate::ddp::{
     Feedback, Linearization, Matrix, Problem, QuadraticReward, Rollout, Vector, central_differences,
 };
@@ -20,7 +20,7 @@ use crate::terrain::Terrain;
 
 use super::base::{Base, BaseFeedback, BaseLaw, FeedbackController, Recording};
 use super::prior::PolicyPrior;
-use super::steps::{Steps, state_of};
+use super::steps::{Steps, action_of, state_of};
 
 /// How the dynamics are linearized around a nominal trajectory.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -443,41 +443,12 @@ impl Problem for BipedProblem {
         let base_gains = self.base_gains(rollout);
         let mut quad: Vec<QuadraticReward> = (0..rollout.actions.len())
             .map(|t| {
-                let x = &rollout.states[t];
-                let u = &rollout.aux.torques[t];
-                let state = state_of(x);
-                let py = task::head_height(&state, &self.terrain);
-                // ∂p_y/∂x by central differences of the kinematics (positions only).
-                let grad_py = central_differences(
-                    |x| {
-                        Ok(Vector::from_element(
-                            1,
-                            task::head_height(&state_of(x), &self.terrain),
-                        ))
-                    },
-                    x,
-                    1e-7,
-                )
-                .expect("kinematics never fail")
-                .row(0)
-                .transpose();
-                let mut e_vx = Vector::zeros(STATE_DIM);
-                e_vx[NQ] = 1.0;
-                let vx_err = x[NQ] - w.target_speed;
-                let py_err = py - w.target_height;
-                let rx = -2.0 * w.speed_weight * vx_err * &e_vx
-                    - 2.0 * w.height_weight * py_err * &grad_py;
-                let rxx = -2.0 * w.speed_weight * &e_vx * e_vx.transpose()
-                    - 2.0 * w.height_weight * &grad_py * grad_py.transpose();
-                let mut ru = -2.0 * w.torque_weight * u;
-                let mut ruu = Matrix::identity(ACTION_DIM, ACTION_DIM) * (-2.0 * w.torque_weight);
-                // A clamped torque term is flat in a torque past its limit.
-                for i in 0..ACTION_DIM {
-                    if w.penalized_torque(i, u[i]) != u[i] {
-                        ru[i] = 0.0;
-                        ruu[(i, i)] = 0.0;
-                    }
-                }
+                let task::RewardExpansion { rx, ru, rxx, ruu } = task::reward_expansion(
+                    w,
+                    &state_of(&rollout.states[t]),
+                    &action_of(&rollout.aux.torques[t]),
+                    &self.terrain,
+                );
                 match &base_gains {
                     // Chain rule through u = v + S(x) (or its linearization K^s).
                     Some(gains) => {
