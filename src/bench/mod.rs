@@ -6,6 +6,7 @@ pub mod ddp;
 pub mod dynamics;
 pub mod fit;
 pub mod gps;
+pub mod mdgps;
 pub mod policy;
 pub mod products;
 pub mod reward;

@@ -161,6 +161,35 @@ enum What {
         #[command(flatten)]
         reward: gps_biped::cli::RewardArgs,
     },
+    /// The parts of one mirror-descent GPS C-step on a policy's own samples on one
+    /// terrain: the fitted dynamics' held-out error, the policy linearization's residual,
+    /// and the KL-bounded controller's η, KL and predicted improvement at each bound.
+    Mdgps {
+        /// The policy whose samples are drawn.
+        #[arg(long, default_value = "models/reference/deep50/best.bpk")]
+        checkpoint: std::path::PathBuf,
+        #[arg(long, default_value = "train-00")]
+        terrain: String,
+        /// On-policy samples the fits use (the walking ones).
+        #[arg(long, default_value_t = 20)]
+        samples: usize,
+        /// Held-out samples the dynamics are judged on.
+        #[arg(long, default_value_t = 10)]
+        held_out: usize,
+        /// The prior's strength, in samples.
+        #[arg(long, default_value_t = 1.0)]
+        strength: f64,
+        /// The samples' action noise, N·m.
+        #[arg(long, default_value_t = 10.0)]
+        policy_std: f64,
+        /// Mean KL bounds per step to solve at; may be repeated.
+        #[arg(long, default_values_t = [0.1, 1.0, 10.0])]
+        epsilon: Vec<f64>,
+        #[arg(long, default_value_t = 700)]
+        steps: usize,
+        #[command(flatten)]
+        reward: gps_biped::cli::RewardArgs,
+    },
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -258,6 +287,27 @@ fn main() -> ExitCode {
             test,
             window,
         } => bench::dynamics::dynamics(&terrain, train, test, window),
+        What::Mdgps {
+            checkpoint,
+            terrain,
+            samples,
+            held_out,
+            strength,
+            policy_std,
+            epsilon,
+            steps,
+            reward,
+        } => bench::mdgps::mdgps(&bench::mdgps::Settings {
+            checkpoint: &checkpoint,
+            terrain: &terrain,
+            samples,
+            held_out,
+            strength,
+            policy_std,
+            epsilons: &epsilon,
+            steps,
+            reward: reward.config(),
+        }),
         What::Reward {
             controller,
             against,

@@ -1,0 +1,205 @@
+//! `bench mdgps`: the parts of one mirror-descent GPS C-step on a policy's own samples on
+//! one terrain, measured: how well the fitted dynamics predict held-out samples, what
+//! the policy's linearization leaves unexplained, and what the KL-bounded controller is
+//! predicted to gain at each bound, with its η and the dual's tries.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result, ensure};
+use nalgebra::{DMatrix, DVector};
+
+use crate::mdgps::{c_step, cost, dynamics, lqg, policy_fit};
+use crate::policy::{InferencePolicy, Policy, PolicyController};
+use crate::rollout::{RolloutConfig, Trajectory, run_trial};
+use crate::seeds::{self, Purpose};
+use crate::simulator::SimConfig;
+
+/// What to measure.
+pub struct Settings<'a> {
+    pub checkpoint: &'a Path,
+    pub terrain: &'a str,
+    /// Samples the fits use, and held-out samples the dynamics are judged on.
+    pub samples: usize,
+    pub held_out: usize,
+    /// The normal-inverse-Wishart prior's strength, in samples.
+    pub strength: f64,
+    /// The on-policy samples' action noise, N·m.
+    pub policy_std: f64,
+    /// Mean KL bounds per step to solve the C-step at.
+    pub epsilons: &'a [f64],
+    pub steps: usize,
+    pub reward: crate::task::RewardConfig,
+}
+
+fn vectors(rows: &[impl AsRef<[f64]>]) -> Vec<DVector<f64>> {
+    rows.iter()
+        .map(|r| DVector::from_column_slice(r.as_ref()))
+        .collect()
+}
+
+/// `Σ ‖x̂_{t+1} − x_{t+1}‖ / Σ ‖x_{t+1} − x_t‖` over the held-out samples' steps: the
+/// one-step error against the step's own size (0: exact; 1: no better than "no change").
+fn relative_error(
+    model: &dynamics::LinearGaussianDynamics,
+    held_out: &[&Trajectory],
+    steps: usize,
+) -> f64 {
+    let (mut err, mut size) = (0.0, 0.0);
+    for s in held_out {
+        let (xs, us) = (vectors(&s.states), vectors(&s.actions));
+        for t in 0..steps.min(cost::live_steps(s)).min(model.f.len()) {
+            err += (model.predict(t, &xs[t], &us[t]) - &xs[t + 1]).norm();
+            size += (&xs[t + 1] - &xs[t]).norm();
+        }
+    }
+    err / size.max(f64::MIN_POSITIVE)
+}
+
+pub fn mdgps(settings: &Settings) -> Result<()> {
+    ensure!(settings.samples >= 2, "--samples must be at least 2");
+    let device = burn::tensor::Device::flex();
+    let mut policy = Policy::load(settings.checkpoint, &device)?;
+    policy.set_torque_std(settings.policy_std, &device);
+    let inference = InferencePolicy::new(&policy);
+    let terrain = Arc::new(crate::terrain::resolve(settings.terrain)?);
+    let sim = SimConfig::default();
+    settings.reward.validate()?;
+    crate::rollout::check_steps(settings.steps).context("--steps")?;
+    let rollout = RolloutConfig {
+        steps: settings.steps,
+        reward: settings.reward,
+        ..RolloutConfig::default()
+    };
+    let t0 = Instant::now();
+    let draw = |i: usize| {
+        let seed = seeds::stream(0, Purpose::OnPolicySamples, i as u64);
+        let mut controller = PolicyController::new(&inference, true, seed);
+        run_trial(&terrain, &sim, &mut controller, &rollout, seed)
+    };
+    let trials: Vec<Trajectory> = (0..settings.samples + settings.held_out)
+        .map(draw)
+        .collect::<Result<_>>()?;
+    let sample_seconds = t0.elapsed().as_secs_f64();
+    let (fitted, held_out) = trials.split_at(settings.samples);
+    // The fits need samples of one length: the walking ones, over the whole trial.
+    let walked: Vec<&Trajectory> = fitted.iter().filter(|t| t.outcome.success).collect();
+    ensure!(
+        walked.len() >= 2,
+        "only {} of {} samples walked: the fits need 2",
+        walked.len(),
+        fitted.len()
+    );
+    let steps = settings.steps;
+    let t0 = Instant::now();
+    let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
+    let actions: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.actions)).collect();
+    let fit_dynamics = |strength: f64| {
+        let samples: Vec<dynamics::Sample> = states
+            .iter()
+            .zip(&actions)
+            .map(|(x, u)| dynamics::Sample {
+                states: x,
+                actions: u,
+            })
+            .collect();
+        dynamics::fit(&samples, strength)
+    };
+    let model = fit_dynamics(settings.strength)?;
+    let dynamics_seconds = t0.elapsed().as_secs_f64();
+    let held: Vec<&Trajectory> = held_out.iter().collect();
+    let errors = serde_json::json!({
+        "prior_strength": settings.strength,
+        "per_step": relative_error(&model, &held, steps),
+        "time_invariant": relative_error(&fit_dynamics(1e9)?, &held, steps),
+    });
+    // The network's means along each walking sample, its memory carried.
+    let means: Vec<Vec<DVector<f64>>> = walked
+        .iter()
+        .map(|s| {
+            let mut memory = inference.initial_state();
+            s.features
+                .iter()
+                .map(|f| DVector::from_column_slice(&inference.mean(f, &mut memory)))
+                .collect()
+        })
+        .collect();
+    let t0 = Instant::now();
+    let noise = DMatrix::identity(6, 6) * settings.policy_std.powi(2);
+    let policy_samples: Vec<policy_fit::PolicySample> = states
+        .iter()
+        .zip(&means)
+        .map(|(x, m)| policy_fit::PolicySample {
+            states: x,
+            means: m,
+        })
+        .collect();
+    let prior = policy_fit::fit(&policy_samples, settings.strength, &noise)?;
+    // What the linear law leaves of the network's mean, as an RMS in N·m.
+    let unexplained = (prior.cov.iter().map(|c| (c - &noise).trace()).sum::<f64>()
+        / (prior.cov.len() * 6) as f64)
+        .max(0.0)
+        .sqrt();
+    let cost = cost::cost(&walked, steps, &rollout.reward, &terrain)?;
+    let fit_seconds = t0.elapsed().as_secs_f64();
+    let x0: Vec<DVector<f64>> = states.iter().map(|x| x[0].clone()).collect();
+    let x0_mean = x0.iter().sum::<DVector<f64>>() / x0.len() as f64;
+    // Every trial starts from the same pose: a small spread keeps the forward pass
+    // well posed.
+    let x0_cov = DMatrix::identity(x0_mean.len(), x0_mean.len()) * 1e-8;
+    let before = lqg::expected_cost(&cost, &lqg::forward(&model, &prior, &x0_mean, &x0_cov));
+    let mut steps_out = Vec::new();
+    for &epsilon in settings.epsilons {
+        let t0 = Instant::now();
+        let step = c_step::solve(
+            &model,
+            &cost,
+            &prior,
+            (&x0_mean, &x0_cov),
+            epsilon,
+            1.0,
+            &c_step::DualSettings::default(),
+        );
+        let seconds = t0.elapsed().as_secs_f64();
+        let row = match step {
+            Ok(step) => {
+                let after = lqg::expected_cost(
+                    &cost,
+                    &lqg::forward(&model, &step.controller, &x0_mean, &x0_cov),
+                );
+                let shift = (0..steps)
+                    .map(|t| (step.controller.mean(t, &x0_mean) - prior.mean(t, &x0_mean)).norm())
+                    .sum::<f64>()
+                    / steps as f64;
+                serde_json::json!({
+                    "epsilon": epsilon, "eta": step.eta, "kl": step.kl,
+                    "converged": step.converged, "tries": step.tries,
+                    "predicted_improvement": before - after,
+                    "mean_action_shift_at_x0_mean": shift, "seconds": seconds,
+                })
+            }
+            Err(e) => {
+                serde_json::json!({"epsilon": epsilon, "error": format!("{e:#}"), "seconds": seconds})
+            }
+        };
+        println!("{row}");
+        steps_out.push(row);
+    }
+    let summary = serde_json::json!({
+        "checkpoint": settings.checkpoint.display().to_string(),
+        "terrain": terrain.name,
+        "samples": fitted.len(),
+        "walked": walked.len(),
+        "held_out": held_out.len(),
+        "held_out_walked": held.iter().filter(|t| t.outcome.success).count(),
+        "steps": steps,
+        "dynamics_relative_error": errors,
+        "linearization_unexplained_rms_nm": unexplained,
+        "expected_cost_of_linearization_up_to_a_constant": before,
+        "c_steps": steps_out,
+        "seconds": {"samples": sample_seconds, "dynamics": dynamics_seconds, "fits_and_cost": fit_seconds},
+    });
+    println!("{summary}");
+    Ok(())
+}
