@@ -203,3 +203,86 @@ pub fn mdgps(settings: &Settings) -> Result<()> {
     println!("{summary}");
     Ok(())
 }
+
+/// `bench mdgps-iterations`: a few on-policy MDGPS iterations from a checkpoint on the
+/// first `terrains` training terrains, with the validation terrains' success (the
+/// evaluation protocol, deterministic policy) after each: whether the step does work,
+/// before it is wired into `train`.
+pub struct IterationSettings<'a> {
+    pub checkpoint: &'a Path,
+    pub terrains: usize,
+    pub iterations: usize,
+    pub step: crate::mdgps::iteration::Settings,
+    pub eval_trials: usize,
+    pub reward: crate::task::RewardConfig,
+}
+
+pub fn iterations(settings: &IterationSettings) -> Result<()> {
+    use crate::terrain::{self, TerrainSet};
+    ensure!(
+        (1..=terrain::SET_SIZE).contains(&settings.terrains),
+        "--terrains must be 1 to {}",
+        terrain::SET_SIZE
+    );
+    settings.reward.validate()?;
+    let device = burn::tensor::Device::flex().autodiff();
+    let mut policy = Policy::load(settings.checkpoint, &device)?;
+    policy.set_torque_std(settings.step.policy_std, &device);
+    let names: Vec<String> = (0..settings.terrains)
+        .map(|i| format!("train-{i:02}"))
+        .collect();
+    let train = terrain::select(&names, &[], TerrainSet::Train)?;
+    let val = terrain::select(&[], &[], TerrainSet::Val)?;
+    let sim = SimConfig::default();
+    let rollout = RolloutConfig {
+        reward: settings.reward,
+        ..RolloutConfig::default()
+    };
+    let validation = |policy: &Policy| -> Result<f64> {
+        let inference = InferencePolicy::new(policy);
+        let (report, _) = crate::evaluation::evaluate(
+            &val,
+            |_| PolicyController::new(&inference, false, 0),
+            settings.eval_trials,
+            &sim,
+            &rollout,
+            0,
+        )?;
+        Ok(report.success_rate)
+    };
+    let mut rows = vec![serde_json::json!({"iteration": 0, "val_success": validation(&policy)?})];
+    println!("{}", rows[0]);
+    for k in 1..=settings.iterations {
+        let t0 = Instant::now();
+        let log = crate::mdgps::iteration::iteration(
+            &mut policy,
+            &train,
+            (&sim, &rollout),
+            &settings.step,
+            (0, k),
+        )?;
+        let seconds = t0.elapsed().as_secs_f64();
+        let row = serde_json::json!({
+            "iteration": k,
+            "val_success": validation(&policy)?,
+            "seconds": seconds,
+            "log": log,
+        });
+        println!("{row}");
+        rows.push(row);
+    }
+    println!(
+        "{}",
+        serde_json::json!({
+            "checkpoint": settings.checkpoint.display().to_string(),
+            "terrains": settings.terrains,
+            "samples": settings.step.samples,
+            "epsilon": settings.step.epsilon,
+            "strength": settings.step.strength,
+            "s_step_iterations": settings.step.s_step.iterations,
+            "return": settings.reward.name(),
+            "iterations": rows,
+        })
+    );
+    Ok(())
+}

@@ -190,6 +190,34 @@ enum What {
         #[command(flatten)]
         reward: gps_biped::cli::RewardArgs,
     },
+    /// A few on-policy mirror-descent GPS iterations from a checkpoint on the first
+    /// training terrains, with the validation terrains' success after each.
+    MdgpsIterations {
+        #[arg(long, default_value = "models/reference/deep50/init.bpk")]
+        checkpoint: std::path::PathBuf,
+        #[arg(long, default_value_t = 10)]
+        terrains: usize,
+        #[arg(long, default_value_t = 3)]
+        iterations: usize,
+        /// On-policy samples per terrain and iteration.
+        #[arg(long, default_value_t = 20)]
+        samples: usize,
+        /// The C-step's mean KL bound per step.
+        #[arg(long, default_value_t = 1.0)]
+        epsilon: f64,
+        #[arg(long, default_value_t = 1.0)]
+        strength: f64,
+        #[arg(long, default_value_t = 10.0)]
+        policy_std: f64,
+        /// LBFGS iterations of the S-step.
+        #[arg(long, default_value_t = 50)]
+        s_step_iterations: usize,
+        /// Validation trials per terrain after each iteration.
+        #[arg(long, default_value_t = 5)]
+        eval_trials: usize,
+        #[command(flatten)]
+        reward: gps_biped::cli::RewardArgs,
+    },
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -306,6 +334,34 @@ fn main() -> ExitCode {
             policy_std,
             epsilons: &epsilon,
             steps,
+            reward: reward.config(),
+        }),
+        What::MdgpsIterations {
+            checkpoint,
+            terrains,
+            iterations,
+            samples,
+            epsilon,
+            strength,
+            policy_std,
+            s_step_iterations,
+            eval_trials,
+            reward,
+        } => bench::mdgps::iterations(&bench::mdgps::IterationSettings {
+            checkpoint: &checkpoint,
+            terrains,
+            iterations,
+            step: gps_biped::mdgps::iteration::Settings {
+                samples,
+                strength,
+                epsilon,
+                policy_std,
+                s_step: gps_biped::gps::OptimizerConfig {
+                    iterations: s_step_iterations,
+                    ..gps_biped::gps::OptimizerConfig::default()
+                },
+            },
+            eval_trials,
             reward: reward.config(),
         }),
         What::Reward {

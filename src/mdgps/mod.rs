@@ -28,6 +28,7 @@
 pub mod c_step;
 pub mod cost;
 pub mod dynamics;
+pub mod iteration;
 pub mod lqg;
 pub mod policy_fit;
 pub mod s_step;

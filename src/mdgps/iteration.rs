@@ -1,0 +1,274 @@
+//! One mirror-descent GPS iteration on the biped, on-policy (Montgomery and Levine 2016;
+//! Berkeley GPS's `algorithm_mdgps.py` with `sample_on_policy`):
+//!
+//! 1. per training terrain, in parallel: N noisy trials of π_θ; the dynamics and π̄
+//!    fitted to those that walked; the return's expansion; the C-step's controller at
+//!    the KL bound ε;
+//! 2. the S-step: π_θ regressed onto every terrain's controller means at its samples'
+//!    states, weighted by the controllers' precisions, warm-started from θ.
+//!
+//! The local controllers are never executed: time-indexed linear laws drift out of phase
+//! under motor noise and fall, while the policy's own samples stay on its states.
+//! Terrains where fewer than two samples walked take no part in the step.
+
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use burn::tensor::{Tensor, TensorData};
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+
+use super::{c_step, cost, dynamics, lqg, policy_fit, s_step};
+use crate::biped::ACTION_DIM;
+use crate::policy::{InferencePolicy, Policy, PolicyController, TrajectoryBatch};
+use crate::rollout::{RolloutConfig, Trajectory, run_trial};
+use crate::simulator::SimConfig;
+use crate::terrain::Terrain;
+
+/// What one iteration does.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    /// On-policy samples per terrain.
+    pub samples: usize,
+    /// The dynamics' and π̄'s prior strength, in samples.
+    pub strength: f64,
+    /// The C-step's mean KL bound per step.
+    pub epsilon: f64,
+    /// The samples' action noise, N·m.
+    pub policy_std: f64,
+    pub s_step: crate::gps::OptimizerConfig,
+}
+
+/// One terrain's C-step.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TerrainStep {
+    pub terrain: String,
+    pub walked: usize,
+    pub eta: Option<f64>,
+    pub kl: Option<f64>,
+    pub predicted_gain: Option<f64>,
+}
+
+/// What an iteration did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct IterationLog {
+    /// The share of this iteration's on-policy samples (of π_θ before the step) that
+    /// walked.
+    pub on_policy_success: f64,
+    pub terrains: Vec<TerrainStep>,
+    pub s_step_initial_loss: f64,
+    pub s_step_final_loss: f64,
+    pub simulator_steps: usize,
+}
+
+/// A terrain's C-step result and the samples it was fitted to.
+struct Solved {
+    step: TerrainStep,
+    samples: Vec<Trajectory>,
+    target: Option<(lqg::LinearGaussianPolicy, Vec<Trajectory>)>,
+}
+
+fn vectors(rows: &[impl AsRef<[f64]>]) -> Vec<DVector<f64>> {
+    rows.iter()
+        .map(|r| DVector::from_column_slice(r.as_ref()))
+        .collect()
+}
+
+/// The C-step on one terrain from `policy`'s samples there.
+fn c_step_on(
+    inference: &InferencePolicy,
+    terrain: &Arc<Terrain>,
+    (sim, rollout): (&SimConfig, &RolloutConfig),
+    settings: &Settings,
+    (run_seed, k, terrain_index): (u64, usize, usize),
+) -> Result<Solved> {
+    let samples: Vec<Trajectory> = (0..settings.samples)
+        .map(|i| {
+            let index = ((k as u64) << 32) | ((terrain_index as u64) << 16) | i as u64;
+            let s = crate::seeds::stream(run_seed, crate::seeds::Purpose::OnPolicySamples, index);
+            run_trial(
+                terrain,
+                sim,
+                &mut PolicyController::new(inference, true, s),
+                rollout,
+                s,
+            )
+        })
+        .collect::<Result<_>>()?;
+    let walked: Vec<Trajectory> = samples
+        .iter()
+        .filter(|t| t.outcome.success)
+        .cloned()
+        .collect();
+    let mut step = TerrainStep {
+        terrain: terrain.name.clone(),
+        walked: walked.len(),
+        eta: None,
+        kl: None,
+        predicted_gain: None,
+    };
+    if walked.len() < 2 {
+        return Ok(Solved {
+            step,
+            samples,
+            target: None,
+        });
+    }
+    let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
+    let actions: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.actions)).collect();
+    let model = dynamics::fit(
+        &states
+            .iter()
+            .zip(&actions)
+            .map(|(x, u)| dynamics::Sample {
+                states: x,
+                actions: u,
+            })
+            .collect::<Vec<_>>(),
+        settings.strength,
+    )?;
+    let means: Vec<Vec<DVector<f64>>> = walked
+        .iter()
+        .map(|s| {
+            let mut memory = inference.initial_state();
+            s.features
+                .iter()
+                .map(|f| DVector::from_column_slice(&inference.mean(f, &mut memory)))
+                .collect()
+        })
+        .collect();
+    let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * settings.policy_std.powi(2);
+    let prior = policy_fit::fit(
+        &states
+            .iter()
+            .zip(&means)
+            .map(|(x, m)| policy_fit::PolicySample {
+                states: x,
+                means: m,
+            })
+            .collect::<Vec<_>>(),
+        settings.strength,
+        &noise,
+    )?;
+    let refs: Vec<&Trajectory> = walked.iter().collect();
+    let cost = cost::cost(&refs, rollout.steps, &rollout.reward, terrain)?;
+    let x0_mean = states.iter().map(|x| x[0].clone()).sum::<DVector<f64>>() / states.len() as f64;
+    let x0_cov = DMatrix::identity(x0_mean.len(), x0_mean.len()) * 1e-8;
+    let solved = c_step::solve(
+        &model,
+        &cost,
+        &prior,
+        (&x0_mean, &x0_cov),
+        settings.epsilon,
+        1.0,
+        &c_step::DualSettings::default(),
+    )?;
+    let expected = |p: &lqg::LinearGaussianPolicy| {
+        lqg::expected_cost(&cost, &lqg::forward(&model, p, &x0_mean, &x0_cov))
+    };
+    step.eta = Some(solved.eta);
+    step.kl = Some(solved.kl);
+    step.predicted_gain = Some(expected(&prior) - expected(&solved.controller));
+    Ok(Solved {
+        step,
+        samples,
+        target: Some((solved.controller, walked)),
+    })
+}
+
+/// The S-step's regression on one terrain: its walking samples' features, the
+/// controller's means at their states (normalized) and its precisions.
+fn regression(
+    policy: &Policy,
+    controller: &lqg::LinearGaussianPolicy,
+    walked: &[Trajectory],
+    steps: usize,
+    device: &burn::tensor::Device,
+) -> Result<s_step::Regression> {
+    let norm = &policy.normalization;
+    let refs: Vec<&Trajectory> = walked.iter().collect();
+    let batch = TrajectoryBatch::new(&refs, steps, norm, device)?;
+    let n = walked.len();
+    let mut targets = Vec::with_capacity(steps * n * ACTION_DIM);
+    for t in 0..steps {
+        for s in walked {
+            let u = controller.mean(t, &DVector::from_column_slice(&s.states[t]));
+            targets
+                .extend((0..ACTION_DIM).map(|k| (u[k] - norm.action_mean[k]) / norm.action_std[k]));
+        }
+    }
+    let dtype = batch.features.dtype();
+    let precisions: Vec<DMatrix<f64>> = controller
+        .cov
+        .iter()
+        .map(|c| {
+            c.clone()
+                .try_inverse()
+                .context("a controller covariance is singular")
+        })
+        .collect::<Result<_>>()?;
+    Ok(s_step::Regression {
+        features: batch.features,
+        targets: Tensor::from_data(
+            TensorData::new(targets, [steps, n, ACTION_DIM]),
+            (device, dtype),
+        ),
+        factors: s_step::precision_factors(&precisions, &norm.action_std, (device, dtype))?,
+        mask: None,
+    })
+}
+
+/// Iteration `k` from `policy` (its net on an autodiff device) on `terrains`; the run's
+/// seed and `k` draw the samples.
+pub fn iteration(
+    policy: &mut Policy,
+    terrains: &[Arc<Terrain>],
+    (sim, rollout): (&SimConfig, &RolloutConfig),
+    settings: &Settings,
+    (run_seed, k): (u64, usize),
+) -> Result<IterationLog> {
+    let inference = InferencePolicy::new(policy);
+    let before = crate::simulator::control_steps_taken();
+    let solved: Vec<Solved> = terrains
+        .par_iter()
+        .enumerate()
+        .map(|(i, t)| c_step_on(&inference, t, (sim, rollout), settings, (run_seed, k, i)))
+        .collect::<Result<_>>()?;
+    let simulator_steps = (crate::simulator::control_steps_taken() - before) as usize;
+    let all = solved.iter().flat_map(|s| &s.samples);
+    let on_policy_success = crate::gps::sampling::success_fraction(all);
+    let device = policy.net.log_std.val().device();
+    let parts: Vec<(f64, s_step::Regression)> = solved
+        .iter()
+        .filter_map(|s| s.target.as_ref())
+        .map(|(controller, walked)| {
+            Ok((
+                walked.len() as f64,
+                regression(policy, controller, walked, rollout.steps, &device)?,
+            ))
+        })
+        .collect::<Result<_>>()?;
+    let total: f64 = parts.iter().map(|p| p.0).sum();
+    let (mut initial, mut last) = (f64::NAN, f64::NAN);
+    if total > 0.0 {
+        let loss = |net: &crate::policy::PolicyNet| {
+            parts
+                .iter()
+                .map(|(w, r)| r.loss(net).mul_scalar(w / total))
+                .reduce(|a, b| a + b)
+                .expect("at least one part")
+        };
+        let net = policy.net.clone();
+        let (net, report) = crate::gps::optimizer::minimize(&settings.s_step, net, loss)?;
+        policy.net = net;
+        initial = report.initial_loss;
+        last = report.final_loss;
+    }
+    Ok(IterationLog {
+        on_policy_success,
+        terrains: solved.into_iter().map(|s| s.step).collect(),
+        s_step_initial_loss: initial,
+        s_step_final_loss: last,
+        simulator_steps,
+    })
+}
