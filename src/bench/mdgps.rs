@@ -10,7 +10,8 @@ use std::time::Instant;
 use anyhow::{Context, Result, ensure};
 use nalgebra::{DMatrix, DVector};
 
-use crate::mdgps::{c_step, cost, dynamics, lqg, policy_fit};
+use crate::mdgps::iteration::LocalModel;
+use crate::mdgps::{cost, dynamics};
 use crate::policy::{InferencePolicy, Policy, PolicyController};
 use crate::rollout::{RolloutConfig, Trajectory, run_trial};
 use crate::seeds::{self, Purpose};
@@ -93,10 +94,25 @@ pub fn mdgps(settings: &Settings) -> Result<()> {
     );
     let steps = settings.steps;
     let t0 = Instant::now();
-    let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
-    let actions: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.actions)).collect();
-    let fit_dynamics = |strength: f64| {
-        let samples: Vec<dynamics::Sample> = states
+    let local = LocalModel::fit(
+        &inference,
+        &walked,
+        &rollout,
+        &terrain,
+        &crate::mdgps::iteration::Settings {
+            samples: settings.samples,
+            strength: settings.strength,
+            epsilon: 1.0,
+            policy_std: settings.policy_std,
+            s_step: crate::gps::OptimizerConfig::default(),
+        },
+    )?;
+    let fit_seconds = t0.elapsed().as_secs_f64();
+    let held: Vec<&Trajectory> = held_out.iter().collect();
+    let time_invariant = {
+        let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
+        let actions: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.actions)).collect();
+        let pairs: Vec<dynamics::Sample> = states
             .iter()
             .zip(&actions)
             .map(|(x, u)| dynamics::Sample {
@@ -104,78 +120,41 @@ pub fn mdgps(settings: &Settings) -> Result<()> {
                 actions: u,
             })
             .collect();
-        dynamics::fit(&samples, strength)
+        relative_error(&dynamics::fit(&pairs, 1e9)?, &held, steps)
     };
-    let model = fit_dynamics(settings.strength)?;
-    let dynamics_seconds = t0.elapsed().as_secs_f64();
-    let held: Vec<&Trajectory> = held_out.iter().collect();
     let errors = serde_json::json!({
         "prior_strength": settings.strength,
-        "per_step": relative_error(&model, &held, steps),
-        "time_invariant": relative_error(&fit_dynamics(1e9)?, &held, steps),
+        "per_step": relative_error(&local.dynamics, &held, steps),
+        "time_invariant": time_invariant,
     });
-    // The network's means along each walking sample, its memory carried.
-    let means: Vec<Vec<DVector<f64>>> = walked
-        .iter()
-        .map(|s| {
-            let mut memory = inference.initial_state();
-            s.features
-                .iter()
-                .map(|f| DVector::from_column_slice(&inference.mean(f, &mut memory)))
-                .collect()
-        })
-        .collect();
-    let t0 = Instant::now();
     let noise = DMatrix::identity(6, 6) * settings.policy_std.powi(2);
-    let policy_samples: Vec<policy_fit::PolicySample> = states
-        .iter()
-        .zip(&means)
-        .map(|(x, m)| policy_fit::PolicySample {
-            states: x,
-            means: m,
-        })
-        .collect();
-    let prior = policy_fit::fit(&policy_samples, settings.strength, &noise)?;
     // What the linear law leaves of the network's mean, as an RMS in N·m.
-    let unexplained = (prior.cov.iter().map(|c| (c - &noise).trace()).sum::<f64>()
-        / (prior.cov.len() * 6) as f64)
+    let unexplained = (local
+        .prior
+        .cov
+        .iter()
+        .map(|c| (c - &noise).trace())
+        .sum::<f64>()
+        / (local.prior.cov.len() * 6) as f64)
         .max(0.0)
         .sqrt();
-    let cost = cost::cost(&walked, steps, &rollout.reward, &terrain)?;
-    let fit_seconds = t0.elapsed().as_secs_f64();
-    let x0: Vec<DVector<f64>> = states.iter().map(|x| x[0].clone()).collect();
-    let x0_mean = x0.iter().sum::<DVector<f64>>() / x0.len() as f64;
-    // Every trial starts from the same pose: a small spread keeps the forward pass
-    // well posed.
-    let x0_cov = DMatrix::identity(x0_mean.len(), x0_mean.len()) * 1e-8;
-    let before = lqg::expected_cost(&cost, &lqg::forward(&model, &prior, &x0_mean, &x0_cov));
+    let before = local.expected_cost(&local.prior);
     let mut steps_out = Vec::new();
     for &epsilon in settings.epsilons {
         let t0 = Instant::now();
-        let step = c_step::solve(
-            &model,
-            &cost,
-            &prior,
-            (&x0_mean, &x0_cov),
-            epsilon,
-            1.0,
-            &c_step::DualSettings::default(),
-        );
+        let step = local.c_step(epsilon);
         let seconds = t0.elapsed().as_secs_f64();
         let row = match step {
-            Ok(step) => {
-                let after = lqg::expected_cost(
-                    &cost,
-                    &lqg::forward(&model, &step.controller, &x0_mean, &x0_cov),
-                );
+            Ok((step, gain)) => {
+                let x0 = &local.x0_mean;
                 let shift = (0..steps)
-                    .map(|t| (step.controller.mean(t, &x0_mean) - prior.mean(t, &x0_mean)).norm())
+                    .map(|t| (step.controller.mean(t, x0) - local.prior.mean(t, x0)).norm())
                     .sum::<f64>()
                     / steps as f64;
                 serde_json::json!({
                     "epsilon": epsilon, "eta": step.eta, "kl": step.kl,
                     "converged": step.converged, "tries": step.tries,
-                    "predicted_improvement": before - after,
+                    "predicted_improvement": gain,
                     "mean_action_shift_at_x0_mean": shift, "seconds": seconds,
                 })
             }
@@ -198,7 +177,7 @@ pub fn mdgps(settings: &Settings) -> Result<()> {
         "linearization_unexplained_rms_nm": unexplained,
         "expected_cost_of_linearization_up_to_a_constant": before,
         "c_steps": steps_out,
-        "seconds": {"samples": sample_seconds, "dynamics": dynamics_seconds, "fits_and_cost": fit_seconds},
+        "seconds": {"samples": sample_seconds, "fits_and_cost": fit_seconds},
     });
     println!("{summary}");
     Ok(())

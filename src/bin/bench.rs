@@ -193,7 +193,7 @@ enum What {
     /// A few on-policy mirror-descent GPS iterations from a checkpoint on the first
     /// training terrains, with the validation terrains' success after each.
     MdgpsIterations {
-        #[arg(long, default_value = "models/reference/deep50/init.bpk")]
+        #[arg(long, default_value = "models/reference/deep50-paper/init.bpk")]
         checkpoint: std::path::PathBuf,
         #[arg(long, default_value_t = 10)]
         terrains: usize,

@@ -74,6 +74,95 @@ fn vectors(rows: &[impl AsRef<[f64]>]) -> Vec<DVector<f64>> {
         .collect()
 }
 
+/// A terrain's local models, fitted to the samples that walked there: the dynamics,
+/// the policy's linearization π̄, the return's quadratic cost and the start's Gaussian.
+pub struct LocalModel {
+    pub dynamics: dynamics::LinearGaussianDynamics,
+    pub prior: lqg::LinearGaussianPolicy,
+    pub cost: lqg::QuadraticCost,
+    pub x0_mean: DVector<f64>,
+    pub x0_cov: DMatrix<f64>,
+}
+
+/// The network's mean actions along a sample, its memory carried from the start.
+pub fn network_means(inference: &InferencePolicy, sample: &Trajectory) -> Vec<DVector<f64>> {
+    let mut memory = inference.initial_state();
+    sample
+        .features
+        .iter()
+        .map(|f| DVector::from_column_slice(&inference.mean(f, &mut memory)))
+        .collect()
+}
+
+impl LocalModel {
+    /// Fits the models to `walked` (at least 2 whole trials) with the prior strength and
+    /// action noise of `settings`.
+    pub fn fit(
+        inference: &InferencePolicy,
+        walked: &[&Trajectory],
+        rollout: &RolloutConfig,
+        terrain: &Terrain,
+        settings: &Settings,
+    ) -> Result<Self> {
+        let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
+        let actions: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.actions)).collect();
+        let pairs: Vec<dynamics::Sample> = states
+            .iter()
+            .zip(&actions)
+            .map(|(x, u)| dynamics::Sample {
+                states: x,
+                actions: u,
+            })
+            .collect();
+        let means: Vec<Vec<DVector<f64>>> =
+            walked.iter().map(|s| network_means(inference, s)).collect();
+        let along: Vec<policy_fit::PolicySample> = states
+            .iter()
+            .zip(&means)
+            .map(|(x, m)| policy_fit::PolicySample {
+                states: x,
+                means: m,
+            })
+            .collect();
+        let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * settings.policy_std.powi(2);
+        let x0_mean =
+            states.iter().map(|x| x[0].clone()).sum::<DVector<f64>>() / states.len() as f64;
+        // Every trial starts from the same pose: a small spread keeps the forward pass
+        // well posed.
+        let x0_cov = DMatrix::identity(x0_mean.len(), x0_mean.len()) * 1e-8;
+        Ok(Self {
+            dynamics: dynamics::fit(&pairs, settings.strength)?,
+            prior: policy_fit::fit(&along, settings.strength, &noise)?,
+            cost: cost::cost(walked, rollout.steps, &rollout.reward, terrain)?,
+            x0_mean,
+            x0_cov,
+        })
+    }
+
+    /// The expected cost of `controller` under the fitted dynamics (up to a constant).
+    pub fn expected_cost(&self, controller: &lqg::LinearGaussianPolicy) -> f64 {
+        lqg::expected_cost(
+            &self.cost,
+            &lqg::forward(&self.dynamics, controller, &self.x0_mean, &self.x0_cov),
+        )
+    }
+
+    /// The C-step at the bound `epsilon`, and the gain in return it predicts over π̄.
+    pub fn c_step(&self, epsilon: f64) -> Result<(c_step::CStep, f64)> {
+        let step = c_step::solve(
+            &self.dynamics,
+            &self.cost,
+            &self.prior,
+            (&self.x0_mean, &self.x0_cov),
+            epsilon,
+            1.0,
+            &c_step::DualSettings::default(),
+        )?;
+        let gain = self.expected_cost(&self.prior) - self.expected_cost(&step.controller);
+        Ok((step, gain))
+    }
+}
+
 /// The C-step on one terrain from `policy`'s samples there.
 fn c_step_on(
     inference: &InferencePolicy,
@@ -114,61 +203,12 @@ fn c_step_on(
             target: None,
         });
     }
-    let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
-    let actions: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.actions)).collect();
-    let model = dynamics::fit(
-        &states
-            .iter()
-            .zip(&actions)
-            .map(|(x, u)| dynamics::Sample {
-                states: x,
-                actions: u,
-            })
-            .collect::<Vec<_>>(),
-        settings.strength,
-    )?;
-    let means: Vec<Vec<DVector<f64>>> = walked
-        .iter()
-        .map(|s| {
-            let mut memory = inference.initial_state();
-            s.features
-                .iter()
-                .map(|f| DVector::from_column_slice(&inference.mean(f, &mut memory)))
-                .collect()
-        })
-        .collect();
-    let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * settings.policy_std.powi(2);
-    let prior = policy_fit::fit(
-        &states
-            .iter()
-            .zip(&means)
-            .map(|(x, m)| policy_fit::PolicySample {
-                states: x,
-                means: m,
-            })
-            .collect::<Vec<_>>(),
-        settings.strength,
-        &noise,
-    )?;
     let refs: Vec<&Trajectory> = walked.iter().collect();
-    let cost = cost::cost(&refs, rollout.steps, &rollout.reward, terrain)?;
-    let x0_mean = states.iter().map(|x| x[0].clone()).sum::<DVector<f64>>() / states.len() as f64;
-    let x0_cov = DMatrix::identity(x0_mean.len(), x0_mean.len()) * 1e-8;
-    let solved = c_step::solve(
-        &model,
-        &cost,
-        &prior,
-        (&x0_mean, &x0_cov),
-        settings.epsilon,
-        1.0,
-        &c_step::DualSettings::default(),
-    )?;
-    let expected = |p: &lqg::LinearGaussianPolicy| {
-        lqg::expected_cost(&cost, &lqg::forward(&model, p, &x0_mean, &x0_cov))
-    };
+    let local = LocalModel::fit(inference, &refs, rollout, terrain, settings)?;
+    let (solved, gain) = local.c_step(settings.epsilon)?;
     step.eta = Some(solved.eta);
     step.kl = Some(solved.kl);
-    step.predicted_gain = Some(expected(&prior) - expected(&solved.controller));
+    step.predicted_gain = Some(gain);
     Ok(Solved {
         step,
         samples,
