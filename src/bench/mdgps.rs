@@ -105,6 +105,7 @@ pub fn mdgps(settings: &Settings) -> Result<()> {
             epsilon: 1.0,
             policy_std: settings.policy_std,
             s_step: crate::gps::OptimizerConfig::default(),
+            target: crate::mdgps::iteration::Target::Controller,
         },
     )?;
     let fit_seconds = t0.elapsed().as_secs_f64();
@@ -259,6 +260,7 @@ pub fn iterations(settings: &IterationSettings) -> Result<()> {
             "epsilon": settings.step.epsilon,
             "strength": settings.step.strength,
             "s_step_iterations": settings.step.s_step.iterations,
+            "target": settings.step.target,
             "return": settings.reward.name(),
             "iterations": rows,
         })

@@ -215,9 +215,19 @@ enum What {
         /// Validation trials per terrain after each iteration.
         #[arg(long, default_value_t = 5)]
         eval_trials: usize,
+        /// What the S-step regresses onto: the C-step controller's mean (`controller`,
+        /// as Berkeley GPS) or the network's own plus the C-step's change (`change`).
+        #[arg(long, value_enum, default_value = "controller")]
+        target: TargetArg,
         #[command(flatten)]
         reward: gps_biped::cli::RewardArgs,
     },
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum TargetArg {
+    Controller,
+    Change,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -346,6 +356,7 @@ fn main() -> ExitCode {
             policy_std,
             s_step_iterations,
             eval_trials,
+            target,
             reward,
         } => bench::mdgps::iterations(&bench::mdgps::IterationSettings {
             checkpoint: &checkpoint,
@@ -359,6 +370,10 @@ fn main() -> ExitCode {
                 s_step: gps_biped::gps::OptimizerConfig {
                     iterations: s_step_iterations,
                     ..gps_biped::gps::OptimizerConfig::default()
+                },
+                target: match target {
+                    TargetArg::Controller => gps_biped::mdgps::iteration::Target::Controller,
+                    TargetArg::Change => gps_biped::mdgps::iteration::Target::Change,
                 },
             },
             eval_trials,

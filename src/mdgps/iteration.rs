@@ -37,6 +37,19 @@ pub struct Settings {
     /// The samples' action noise, N·m.
     pub policy_std: f64,
     pub s_step: crate::gps::OptimizerConfig,
+    pub target: Target,
+}
+
+/// What the S-step regresses the network onto at a sample's state `x`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Target {
+    /// The C-step controller's mean `K x + k` (Berkeley GPS): at ε → 0 this is π̄'s
+    /// mean, the network's linear fit, not the network.
+    Controller,
+    /// The network's own mean plus the C-step's change of π̄ there,
+    /// `μ_θ(x) + (K x + k) − (K̄ x + k̄)`: at ε → 0 the network itself.
+    Change,
 }
 
 /// One terrain's C-step.
@@ -65,7 +78,12 @@ pub struct IterationLog {
 struct Solved {
     step: TerrainStep,
     samples: Vec<Trajectory>,
-    target: Option<(lqg::LinearGaussianPolicy, Vec<Trajectory>)>,
+    /// The C-step's controller, π̄, and the samples that walked.
+    target: Option<(
+        lqg::LinearGaussianPolicy,
+        lqg::LinearGaussianPolicy,
+        Vec<Trajectory>,
+    )>,
 }
 
 fn vectors(rows: &[impl AsRef<[f64]>]) -> Vec<DVector<f64>> {
@@ -212,27 +230,37 @@ fn c_step_on(
     Ok(Solved {
         step,
         samples,
-        target: Some((solved.controller, walked)),
+        target: Some((solved.controller, local.prior, walked)),
     })
 }
 
 /// The S-step's regression on one terrain: its walking samples' features, the
 /// controller's means at their states (normalized) and its precisions.
 fn regression(
-    policy: &Policy,
-    controller: &lqg::LinearGaussianPolicy,
+    (policy, inference): (&Policy, &InferencePolicy),
+    (controller, prior): (&lqg::LinearGaussianPolicy, &lqg::LinearGaussianPolicy),
     walked: &[Trajectory],
-    steps: usize,
+    (steps, target): (usize, Target),
     device: &burn::tensor::Device,
 ) -> Result<s_step::Regression> {
     let norm = &policy.normalization;
     let refs: Vec<&Trajectory> = walked.iter().collect();
     let batch = TrajectoryBatch::new(&refs, steps, norm, device)?;
     let n = walked.len();
+    let means: Vec<Vec<DVector<f64>>> = match target {
+        Target::Controller => Vec::new(),
+        Target::Change => walked.iter().map(|s| network_means(inference, s)).collect(),
+    };
     let mut targets = Vec::with_capacity(steps * n * ACTION_DIM);
+    // Time-major, as the batch: t indexes every sample's means and states.
+    #[allow(clippy::needless_range_loop)]
     for t in 0..steps {
-        for s in walked {
-            let u = controller.mean(t, &DVector::from_column_slice(&s.states[t]));
+        for (i, s) in walked.iter().enumerate() {
+            let x = DVector::from_column_slice(&s.states[t]);
+            let u = match target {
+                Target::Controller => controller.mean(t, &x),
+                Target::Change => &means[i][t] + controller.mean(t, &x) - prior.mean(t, &x),
+            };
             targets
                 .extend((0..ACTION_DIM).map(|k| (u[k] - norm.action_mean[k]) / norm.action_std[k]));
         }
@@ -281,10 +309,16 @@ pub fn iteration(
     let parts: Vec<(f64, s_step::Regression)> = solved
         .iter()
         .filter_map(|s| s.target.as_ref())
-        .map(|(controller, walked)| {
+        .map(|(controller, prior, walked)| {
             Ok((
                 walked.len() as f64,
-                regression(policy, controller, walked, rollout.steps, &device)?,
+                regression(
+                    (policy, &inference),
+                    (controller, prior),
+                    walked,
+                    (rollout.steps, settings.target),
+                    &device,
+                )?,
             ))
         })
         .collect::<Result<_>>()?;
