@@ -18,12 +18,15 @@
 //!   and the expected cost.
 //! - [`c_step`]: the dual search on η that holds the KL at its bound ε, and the step
 //!   multiplier's rule.
-//!
 //! - [`s_step`]: the S-step, the network's mean regressed onto the controllers' means
 //!   weighted by their precision (through time for a recurrent network), warm-started.
+//! - [`iteration`]: one on-policy iteration joining them per terrain, measured from the
+//!   command line by `bench mdgps-iterations` (`experiments/results/mdgps/README.md`:
+//!   as built, every iteration lowers deep 50's validation success).
 //!
-//! Not built yet: the iteration that joins these per terrain, the recurrent
-//! variant, the wiring into `train` (`gps.algorithm = "mdgps"`) and its grid.
+//! Not built yet: the step rule and a success guard in the loop, the recurrent
+//! variant's state augmentation, the wiring into `train` (`gps.algorithm = "mdgps"`,
+//! resume, curves) and its grid.
 
 pub mod c_step;
 pub mod cost;
