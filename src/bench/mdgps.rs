@@ -10,7 +10,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, ensure};
 use nalgebra::{DMatrix, DVector};
 
-use crate::mdgps::iteration::LocalModel;
+use crate::mdgps::iteration::{LocalModel, fit_dynamics};
 use crate::mdgps::{cost, dynamics};
 use crate::policy::{InferencePolicy, Policy, PolicyController};
 use crate::rollout::{RolloutConfig, Trajectory, run_trial};
@@ -110,19 +110,7 @@ pub fn mdgps(settings: &Settings) -> Result<()> {
     )?;
     let fit_seconds = t0.elapsed().as_secs_f64();
     let held: Vec<&Trajectory> = held_out.iter().collect();
-    let time_invariant = {
-        let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
-        let actions: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.actions)).collect();
-        let pairs: Vec<dynamics::Sample> = states
-            .iter()
-            .zip(&actions)
-            .map(|(x, u)| dynamics::Sample {
-                states: x,
-                actions: u,
-            })
-            .collect();
-        relative_error(&dynamics::fit(&pairs, 1e9)?, &held, steps)
-    };
+    let time_invariant = relative_error(&fit_dynamics(&walked, 1e9)?, &held, steps);
     let errors = serde_json::json!({
         "prior_strength": settings.strength,
         "per_step": relative_error(&local.dynamics, &held, steps),

@@ -144,23 +144,26 @@ impl StepRule {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mdgps::lqg::tests::problem;
+    use crate::mdgps::lqg::tests::{Problem, problem};
+
+    fn solve_at(p: &Problem, epsilon: f64, start: f64) -> Result<CStep> {
+        solve(
+            &p.dynamics,
+            &p.cost,
+            &p.prior,
+            (&p.x0_mean, &p.x0_cov),
+            epsilon,
+            start,
+            &DualSettings::default(),
+        )
+    }
 
     #[test]
     fn the_dual_meets_the_kl_bound_to_within_ten_percent() {
         let p = problem(8, 0.05);
         for epsilon in [0.01, 0.1, 1.0, 5.0] {
             for start in [1e-3, 1.0, 1e4] {
-                let step = solve(
-                    &p.dynamics,
-                    &p.cost,
-                    &p.prior,
-                    (&p.x0_mean, &p.x0_cov),
-                    epsilon,
-                    start,
-                    &DualSettings::default(),
-                )
-                .unwrap();
+                let step = solve_at(&p, epsilon, start).unwrap();
                 assert!(step.converged, "ε {epsilon} from η {start}: KL {}", step.kl);
                 assert!(
                     (step.kl - epsilon).abs() < 0.1 * epsilon,
@@ -180,16 +183,7 @@ mod tests {
     fn a_larger_bound_buys_a_lower_expected_cost() {
         let p = problem(8, 0.05);
         let cost_at = |epsilon: f64| {
-            let step = solve(
-                &p.dynamics,
-                &p.cost,
-                &p.prior,
-                (&p.x0_mean, &p.x0_cov),
-                epsilon,
-                1.0,
-                &DualSettings::default(),
-            )
-            .unwrap();
+            let step = solve_at(&p, epsilon, 1.0).unwrap();
             let m = lqg::forward(&p.dynamics, &step.controller, &p.x0_mean, &p.x0_cov);
             lqg::expected_cost(&p.cost, &m)
         };
@@ -218,18 +212,7 @@ mod tests {
     fn a_bad_bound_is_refused() {
         let p = problem(2, 0.05);
         for epsilon in [0.0, -1.0, f64::NAN, f64::INFINITY] {
-            assert!(
-                solve(
-                    &p.dynamics,
-                    &p.cost,
-                    &p.prior,
-                    (&p.x0_mean, &p.x0_cov),
-                    epsilon,
-                    1.0,
-                    &DualSettings::default()
-                )
-                .is_err()
-            );
+            assert!(solve_at(&p, epsilon, 1.0).is_err(), "ε {epsilon}");
         }
     }
 }

@@ -112,6 +112,24 @@ pub fn network_means(inference: &InferencePolicy, sample: &Trajectory) -> Vec<DV
         .collect()
 }
 
+/// The dynamics fitted to `walked` (whole trials) with a prior of `strength` samples.
+pub fn fit_dynamics(
+    walked: &[&Trajectory],
+    strength: f64,
+) -> Result<dynamics::LinearGaussianDynamics> {
+    let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
+    let actions: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.actions)).collect();
+    let pairs: Vec<dynamics::Sample> = states
+        .iter()
+        .zip(&actions)
+        .map(|(x, u)| dynamics::Sample {
+            states: x,
+            actions: u,
+        })
+        .collect();
+    dynamics::fit(&pairs, strength)
+}
+
 impl LocalModel {
     /// Fits the models to `walked` (at least 2 whole trials) with the prior strength and
     /// action noise of `settings`.
@@ -123,15 +141,6 @@ impl LocalModel {
         settings: &Settings,
     ) -> Result<Self> {
         let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
-        let actions: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.actions)).collect();
-        let pairs: Vec<dynamics::Sample> = states
-            .iter()
-            .zip(&actions)
-            .map(|(x, u)| dynamics::Sample {
-                states: x,
-                actions: u,
-            })
-            .collect();
         let means: Vec<Vec<DVector<f64>>> =
             walked.iter().map(|s| network_means(inference, s)).collect();
         let along: Vec<policy_fit::PolicySample> = states
@@ -149,7 +158,7 @@ impl LocalModel {
         // well posed.
         let x0_cov = DMatrix::identity(x0_mean.len(), x0_mean.len()) * 1e-8;
         Ok(Self {
-            dynamics: dynamics::fit(&pairs, settings.strength)?,
+            dynamics: fit_dynamics(walked, settings.strength)?,
             prior: policy_fit::fit(&along, settings.strength, &noise)?,
             cost: cost::cost(walked, rollout.steps, &rollout.reward, terrain)?,
             x0_mean,
