@@ -183,6 +183,9 @@ pub struct IterationSettings<'a> {
     pub step: crate::mdgps::iteration::Settings,
     pub eval_trials: usize,
     pub reward: crate::task::RewardConfig,
+    /// Undo a step whose policy's own samples walk less than the policy before it
+    /// (beyond two standard errors of the difference), and halve ε.
+    pub guard: bool,
 }
 
 pub fn iterations(settings: &IterationSettings) -> Result<()> {
@@ -220,20 +223,46 @@ pub fn iterations(settings: &IterationSettings) -> Result<()> {
     };
     let mut rows = vec![serde_json::json!({"iteration": 0, "val_success": validation(&policy)?})];
     println!("{}", rows[0]);
+    let mut step = settings.step.clone();
+    // With the guard: the last accepted policy and how its own samples walked.
+    let mut accepted: Option<(crate::policy::PolicyNet, f64)> = None;
     for k in 1..=settings.iterations {
         let t0 = Instant::now();
+        let before = policy.net.clone();
         let log = crate::mdgps::iteration::iteration(
             &mut policy,
             &train,
             (&sim, &rollout),
-            &settings.step,
+            &step,
             (0, k),
         )?;
+        // This iteration's samples are the previous step's policy's: if it walks less
+        // than the policy before it, beyond the two draws' noise, that step is undone
+        // (and this one with it) and the bound halved.
+        let mut guard = serde_json::Value::Null;
+        if settings.guard {
+            let n = (settings.terrains * step.samples) as f64;
+            match &accepted {
+                Some((net, walked))
+                    if log.on_policy_success
+                        < walked - 2.0 * (2.0 * walked * (1.0 - walked) / n).sqrt() =>
+                {
+                    policy.net = net.clone();
+                    step.epsilon /= 2.0;
+                    guard = serde_json::json!({"undone": true, "epsilon": step.epsilon});
+                }
+                _ => {
+                    accepted = Some((before, log.on_policy_success));
+                    guard = serde_json::json!({"undone": false, "epsilon": step.epsilon});
+                }
+            }
+        }
         let seconds = t0.elapsed().as_secs_f64();
         let row = serde_json::json!({
             "iteration": k,
             "val_success": validation(&policy)?,
             "seconds": seconds,
+            "guard": guard,
             "log": log,
         });
         println!("{row}");
@@ -249,6 +278,7 @@ pub fn iterations(settings: &IterationSettings) -> Result<()> {
             "strength": settings.step.strength,
             "s_step_iterations": settings.step.s_step.iterations,
             "target": settings.step.target,
+            "guard": settings.guard,
             "return": settings.reward.name(),
             "iterations": rows,
         })

@@ -219,6 +219,10 @@ enum What {
         /// as Berkeley GPS) or the network's own plus the C-step's change (`change`).
         #[arg(long, value_enum, default_value = "controller")]
         target: TargetArg,
+        /// Undo a step whose policy's own samples walk less than the one before it
+        /// (beyond two standard errors), and halve ε.
+        #[arg(long)]
+        guard: bool,
         #[command(flatten)]
         reward: gps_biped::cli::RewardArgs,
     },
@@ -357,6 +361,7 @@ fn main() -> ExitCode {
             s_step_iterations,
             eval_trials,
             target,
+            guard,
             reward,
         } => bench::mdgps::iterations(&bench::mdgps::IterationSettings {
             checkpoint: &checkpoint,
@@ -378,6 +383,7 @@ fn main() -> ExitCode {
             },
             eval_trials,
             reward: reward.config(),
+            guard,
         }),
         What::Reward {
             controller,
