@@ -8,9 +8,11 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result, ensure};
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DMatrix;
 
-use crate::mdgps::iteration::{LocalModel, fit_dynamics};
+use crate::biped::ACTION_DIM;
+
+use crate::mdgps::iteration::{LocalModel, fit_dynamics, vectors};
 use crate::mdgps::{cost, dynamics};
 use crate::policy::{InferencePolicy, Policy, PolicyController};
 use crate::rollout::{RolloutConfig, Trajectory, run_trial};
@@ -32,12 +34,6 @@ pub struct Settings<'a> {
     pub epsilons: &'a [f64],
     pub steps: usize,
     pub reward: crate::task::RewardConfig,
-}
-
-fn vectors(rows: &[impl AsRef<[f64]>]) -> Vec<DVector<f64>> {
-    rows.iter()
-        .map(|r| DVector::from_column_slice(r.as_ref()))
-        .collect()
 }
 
 /// `Σ ‖x̂_{t+1} − x_{t+1}‖ / Σ ‖x_{t+1} − x_t‖` over the held-out samples' steps: the
@@ -97,16 +93,9 @@ pub fn mdgps(settings: &Settings) -> Result<()> {
     let local = LocalModel::fit(
         &inference,
         &walked,
-        &rollout,
-        &terrain,
-        &crate::mdgps::iteration::Settings {
-            samples: settings.samples,
-            strength: settings.strength,
-            epsilon: 1.0,
-            policy_std: settings.policy_std,
-            s_step: crate::gps::OptimizerConfig::default(),
-            target: crate::mdgps::iteration::Target::Controller,
-        },
+        (&rollout, &terrain),
+        settings.strength,
+        settings.policy_std,
     )?;
     let fit_seconds = t0.elapsed().as_secs_f64();
     let held: Vec<&Trajectory> = held_out.iter().collect();
@@ -116,7 +105,7 @@ pub fn mdgps(settings: &Settings) -> Result<()> {
         "per_step": relative_error(&local.dynamics, &held, steps),
         "time_invariant": time_invariant,
     });
-    let noise = DMatrix::identity(6, 6) * settings.policy_std.powi(2);
+    let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * settings.policy_std.powi(2);
     // What the linear law leaves of the network's mean, as an RMS in N·m.
     let unexplained = (local
         .prior
@@ -124,7 +113,7 @@ pub fn mdgps(settings: &Settings) -> Result<()> {
         .iter()
         .map(|c| (c - &noise).trace())
         .sum::<f64>()
-        / (local.prior.cov.len() * 6) as f64)
+        / (local.prior.cov.len() * ACTION_DIM) as f64)
         .max(0.0)
         .sqrt();
     let before = local.expected_cost(&local.prior);

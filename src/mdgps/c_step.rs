@@ -59,17 +59,19 @@ pub fn solve(
         epsilon > 0.0 && epsilon.is_finite(),
         "the KL bound must be positive, got {epsilon}"
     );
+    // The controller at η and its mean KL per step to the prior.
+    let at = |eta: f64| -> Result<(LinearGaussianPolicy, f64)> {
+        let controller = lqg::backward(dynamics, cost, prior, eta)?;
+        let marginals = lqg::forward(dynamics, &controller, x0_mean, x0_cov);
+        let kl = lqg::kl_per_step(&controller, prior, &marginals)?;
+        Ok((controller, kl.iter().sum::<f64>() / kl.len().max(1) as f64))
+    };
     let (mut low, mut high) = (settings.eta_min, settings.eta_max);
     let mut eta = eta.clamp(low, high);
     // The feasible try (KL ≤ ε) with the smallest η so far: the fallback.
     let mut best: Option<CStep> = None;
     for tries in 1..=settings.max_tries {
-        let attempt = lqg::backward(dynamics, cost, prior, eta).and_then(|controller| {
-            let marginals = lqg::forward(dynamics, &controller, x0_mean, x0_cov);
-            let kl = lqg::kl_per_step(&controller, prior, &marginals)?;
-            Ok((controller, kl.iter().sum::<f64>() / kl.len().max(1) as f64))
-        });
-        let Ok((controller, kl)) = attempt else {
+        let Ok((controller, kl)) = at(eta) else {
             // Q_uu not positive definite: η is too small.
             low = eta;
             eta = (low * high).sqrt().min(10.0 * low);
@@ -103,13 +105,13 @@ pub fn solve(
     match best {
         Some(step) => Ok(step),
         None => {
-            // Nothing within the bound: the policy's linearization itself (KL 0).
+            // Nothing within the bound: the policy's linearization itself, all but.
             let eta = settings.eta_max;
-            let controller = lqg::backward(dynamics, cost, prior, eta)?;
+            let (controller, kl) = at(eta)?;
             Ok(CStep {
+                kl,
                 controller,
                 eta,
-                kl: 0.0,
                 converged: false,
                 tries: settings.max_tries,
             })

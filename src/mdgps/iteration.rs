@@ -78,15 +78,12 @@ pub struct IterationLog {
 struct Solved {
     step: TerrainStep,
     samples: Vec<Trajectory>,
-    /// The C-step's controller, π̄, and the samples that walked.
-    target: Option<(
-        lqg::LinearGaussianPolicy,
-        lqg::LinearGaussianPolicy,
-        Vec<Trajectory>,
-    )>,
+    /// The C-step's controller, the local models and the samples that walked.
+    target: Option<(lqg::LinearGaussianPolicy, LocalModel, Vec<Trajectory>)>,
 }
 
-fn vectors(rows: &[impl AsRef<[f64]>]) -> Vec<DVector<f64>> {
+/// A trajectory's rows (states, actions) as vectors.
+pub fn vectors(rows: &[impl AsRef<[f64]>]) -> Vec<DVector<f64>> {
     rows.iter()
         .map(|r| DVector::from_column_slice(r.as_ref()))
         .collect()
@@ -100,6 +97,8 @@ pub struct LocalModel {
     pub cost: lqg::QuadraticCost,
     pub x0_mean: DVector<f64>,
     pub x0_cov: DMatrix<f64>,
+    /// The network's mean actions along each sample, which π̄ was fitted to.
+    pub means: Vec<Vec<DVector<f64>>>,
 }
 
 /// The network's mean actions along a sample, its memory carried from the start.
@@ -131,14 +130,14 @@ pub fn fit_dynamics(
 }
 
 impl LocalModel {
-    /// Fits the models to `walked` (at least 2 whole trials) with the prior strength and
-    /// action noise of `settings`.
+    /// Fits the models to `walked` (at least 2 whole trials) with a prior of `strength`
+    /// samples, for a policy acting with `policy_std` N·m of noise.
     pub fn fit(
         inference: &InferencePolicy,
         walked: &[&Trajectory],
-        rollout: &RolloutConfig,
-        terrain: &Terrain,
-        settings: &Settings,
+        (rollout, terrain): (&RolloutConfig, &Terrain),
+        strength: f64,
+        policy_std: f64,
     ) -> Result<Self> {
         let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
         let means: Vec<Vec<DVector<f64>>> =
@@ -151,18 +150,20 @@ impl LocalModel {
                 means: m,
             })
             .collect();
-        let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * settings.policy_std.powi(2);
+        let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * policy_std.powi(2);
         let x0_mean =
             states.iter().map(|x| x[0].clone()).sum::<DVector<f64>>() / states.len() as f64;
         // Every trial starts from the same pose: a small spread keeps the forward pass
         // well posed.
         let x0_cov = DMatrix::identity(x0_mean.len(), x0_mean.len()) * 1e-8;
+        let prior = policy_fit::fit(&along, strength, &noise)?;
         Ok(Self {
-            dynamics: fit_dynamics(walked, settings.strength)?,
-            prior: policy_fit::fit(&along, settings.strength, &noise)?,
+            dynamics: fit_dynamics(walked, strength)?,
+            prior,
             cost: cost::cost(walked, rollout.steps, &rollout.reward, terrain)?,
             x0_mean,
             x0_cov,
+            means,
         })
     }
 
@@ -231,7 +232,13 @@ fn c_step_on(
         });
     }
     let refs: Vec<&Trajectory> = walked.iter().collect();
-    let local = LocalModel::fit(inference, &refs, rollout, terrain, settings)?;
+    let local = LocalModel::fit(
+        inference,
+        &refs,
+        (rollout, terrain),
+        settings.strength,
+        settings.policy_std,
+    )?;
     let (solved, gain) = local.c_step(settings.epsilon)?;
     step.eta = Some(solved.eta);
     step.kl = Some(solved.kl);
@@ -239,15 +246,15 @@ fn c_step_on(
     Ok(Solved {
         step,
         samples,
-        target: Some((solved.controller, local.prior, walked)),
+        target: Some((solved.controller, local, walked)),
     })
 }
 
 /// The S-step's regression on one terrain: its walking samples' features, the
 /// controller's means at their states (normalized) and its precisions.
 fn regression(
-    (policy, inference): (&Policy, &InferencePolicy),
-    (controller, prior): (&lqg::LinearGaussianPolicy, &lqg::LinearGaussianPolicy),
+    policy: &Policy,
+    (controller, local): (&lqg::LinearGaussianPolicy, &LocalModel),
     walked: &[Trajectory],
     (steps, target): (usize, Target),
     device: &burn::tensor::Device,
@@ -256,10 +263,6 @@ fn regression(
     let refs: Vec<&Trajectory> = walked.iter().collect();
     let batch = TrajectoryBatch::new(&refs, steps, norm, device)?;
     let n = walked.len();
-    let means: Vec<Vec<DVector<f64>>> = match target {
-        Target::Controller => Vec::new(),
-        Target::Change => walked.iter().map(|s| network_means(inference, s)).collect(),
-    };
     let mut targets = Vec::with_capacity(steps * n * ACTION_DIM);
     // Time-major, as the batch: t indexes every sample's means and states.
     #[allow(clippy::needless_range_loop)]
@@ -268,7 +271,9 @@ fn regression(
             let x = DVector::from_column_slice(&s.states[t]);
             let u = match target {
                 Target::Controller => controller.mean(t, &x),
-                Target::Change => &means[i][t] + controller.mean(t, &x) - prior.mean(t, &x),
+                Target::Change => {
+                    &local.means[i][t] + controller.mean(t, &x) - local.prior.mean(t, &x)
+                }
             };
             targets
                 .extend((0..ACTION_DIM).map(|k| (u[k] - norm.action_mean[k]) / norm.action_std[k]));
@@ -318,12 +323,12 @@ pub fn iteration(
     let parts: Vec<(f64, s_step::Regression)> = solved
         .iter()
         .filter_map(|s| s.target.as_ref())
-        .map(|(controller, prior, walked)| {
+        .map(|(controller, local, walked)| {
             Ok((
                 walked.len() as f64,
                 regression(
-                    (policy, &inference),
-                    (controller, prior),
+                    policy,
+                    (controller, local),
                     walked,
                     (rollout.steps, settings.target),
                     &device,
