@@ -243,8 +243,14 @@ mod tests {
         product_into(&mut c, true, a, b);
         let want_plus_one: Vec<f64> = want.iter().map(|v| v + 1.0).collect();
         assert!(close(&c, &want_plus_one));
-        let row_major = View::row_major(&data, 6, 10);
-        assert_eq!(row_major.row_stride, 10);
+        // Row-major operands, the layout the recurrent layer passes.
+        let (a, b) = (
+            View::row_major(&data, 6, 10),
+            View::row_major(&data[5..], 10, 3),
+        );
+        let mut c = vec![0.0; 18];
+        product_into(&mut c, false, a, b);
+        assert!(close(&c, &by_definition(&a, &b)));
     }
 
     #[test]
