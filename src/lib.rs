@@ -29,7 +29,8 @@
 //! | what the return ranks | [`breakdown`] | a controller's return by term and by how its trials ended (walked, fell, stopped), and the break-even fall rates |
 //! | many trainings | [`grid`] | grids of configs × terrains × seeds, resumable, and the Figure-2 report |
 //! | the paper's future work | [`gps::curriculum`], [`policy::dropout`] | incremental training over terrains, and dropout on the hidden units; [`grid::compare`] pairs them with the paper's grid |
-//! | mirror-descent GPS (begun) | [`mdgps`] | the paper's proposed successor; so far the dynamics fitted to samples under a pooled prior |
+//! | mirror-descent GPS | [`mdgps`] | the paper's proposed successor: dynamics and the policy's linearization fitted to its samples, the KL-bounded C-step, the S-step's regression, and the run ([`mdgps::train()`]) |
+//! | which search | [`training`] | the run a config describes, by `gps.algorithm`: importance-sampled GPS or mirror-descent GPS, from the same θ⁰ |
 //!
 //! Around them: [`seeds`] derives every random stream from (run seed, purpose, index);
 //! [`data`] finds the committed data at run time; [`backend`] picks Burn's device;
@@ -85,4 +86,5 @@ pub mod simulator;
 pub mod task;
 pub mod tensorboard;
 pub mod terrain;
+pub mod training;
 pub mod usage;

@@ -21,6 +21,11 @@ pub struct RunMetrics {
 }
 
 impl RunMetrics {
+    /// A mirror-descent GPS run's metrics (drawn in their own panels).
+    pub fn is_mdgps(&self) -> bool {
+        self.steps.iter().any(|s| s.1.contains_key("mdgps/epsilon"))
+    }
+
     /// Reads `metrics.jsonl` from a run's log directory (or the file itself); a line that
     /// is not a JSON object with a `step` is an error naming the file and the line.
     pub fn load(path: &Path) -> Result<Self> {
@@ -131,6 +136,71 @@ const PANELS: [Panel; 6] = [
     },
 ];
 
+/// Mirror-descent GPS's panels (`gps.algorithm = "mdgps"`), in place of the eight above.
+const MDGPS_PANELS: [Panel; 8] = [
+    Panel {
+        title: "success rate",
+        series: &[
+            ("eval/train_success", "train"),
+            ("eval/val_success", "validation"),
+            ("eval/test_success", "test"),
+        ],
+        log_scale: false,
+        fraction: true,
+    },
+    Panel {
+        title: "θ's own samples that walked; steps undone (1)",
+        series: &[
+            ("mdgps/on_policy_success", "walked"),
+            ("mdgps/undone", "undone"),
+        ],
+        log_scale: false,
+        fraction: true,
+    },
+    Panel {
+        title: "C-step: mean KL per step and its bound ε",
+        series: &[("mdgps/kl", "KL"), ("mdgps/epsilon", "ε")],
+        log_scale: true,
+        fraction: false,
+    },
+    Panel {
+        title: "C-step: the dual's η",
+        series: &[("mdgps/eta", "η")],
+        log_scale: true,
+        fraction: false,
+    },
+    Panel {
+        title: "C-step: predicted gain in return per terrain",
+        series: &[("mdgps/predicted_gain", "predicted")],
+        log_scale: false,
+        fraction: false,
+    },
+    Panel {
+        title: "S-step: weighted regression loss",
+        series: &[
+            ("mdgps/s_step_initial_loss", "before"),
+            ("mdgps/s_step_final_loss", "after"),
+        ],
+        log_scale: true,
+        fraction: false,
+    },
+    Panel {
+        title: "terrains whose C-step ran",
+        series: &[("mdgps/terrains_stepped", "terrains")],
+        log_scale: false,
+        fraction: false,
+    },
+    Panel {
+        title: "seconds",
+        series: &[
+            ("time/iteration_seconds", "iteration"),
+            ("time/eval_seconds", "evaluate"),
+        ],
+        log_scale: false,
+        fraction: false,
+    },
+];
+
 /// The picture's size in pixels.
 pub const SIZE: (u32, u32) = (1200, 1600);
 
@@ -163,16 +233,20 @@ where
         .max(1) as f64;
     let ticks = (last_step as usize + 1).min(12);
     let areas = root.split_evenly((4, 2));
-    for (area, first) in areas[PANELS.len()..].iter().zip([true, false]) {
-        weight_profile(area, runs, first)?;
+    if !runs.iter().any(RunMetrics::is_mdgps) {
+        for (area, first) in areas[PANELS.len()..].iter().zip([true, false]) {
+            weight_profile(area, runs, first)?;
+        }
     }
-    for (area, panel) in areas.iter().zip(PANELS) {
+    let mdgps = runs.iter().any(RunMetrics::is_mdgps);
+    let panels: &[Panel] = if mdgps { &MDGPS_PANELS } else { &PANELS };
+    for (area, panel) in areas.iter().zip(panels) {
         let Panel {
             title,
             series,
             log_scale: log,
             fraction,
-        } = panel;
+        } = *panel;
         let points: Vec<Vec<Vec<(f64, f64)>>> = runs
             .iter()
             .map(|r| series.iter().map(|(tag, _)| r.series(tag)).collect())
@@ -211,32 +285,46 @@ where
                 .draw()
                 .map_err(err)?;
             for (r, run) in runs.iter().enumerate() {
-                let color = Palette99::pick(r).to_rgba();
-                let wr = run.series("gps/wr");
-                chart
-                    .draw_series(LineSeries::new(wr.clone(), color.stroke_width(2)))
-                    .map_err(err)?
-                    .label(format!("{}: w_r", run.name))
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2))
-                    });
-                let accepted = run.series("gps/accepted");
-                for (s, a) in accepted {
-                    let Some(&(_, w)) = wr.iter().find(|p| p.0 == s) else {
+                for (j, (tag, label)) in series.iter().enumerate() {
+                    let color = Palette99::pick(if runs.len() == 1 { j } else { r }).to_rgba();
+                    let data: Vec<(f64, f64)> =
+                        run.series(tag).into_iter().filter(|p| p.1 > 0.0).collect();
+                    if data.is_empty() {
                         continue;
-                    };
-                    if a > 0.5 {
-                        chart
-                            .draw_series(std::iter::once(Circle::new((s, w), 5, color.filled())))
-                            .map_err(err)?;
-                    } else {
-                        chart
-                            .draw_series(std::iter::once(Cross::new(
-                                (s, w),
-                                5,
-                                color.stroke_width(2),
-                            )))
-                            .map_err(err)?;
+                    }
+                    let width = 2 + u32::from(j == 0);
+                    chart
+                        .draw_series(LineSeries::new(data.clone(), color.stroke_width(width)))
+                        .map_err(err)?
+                        .label(format!("{}: {label}", run.name))
+                        .legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(width))
+                        });
+                    // Each importance-sampled iteration's acceptance, on w_r.
+                    if *tag != "gps/wr" {
+                        continue;
+                    }
+                    for (s, a) in run.series("gps/accepted") {
+                        let Some(&(_, w)) = data.iter().find(|p| p.0 == s) else {
+                            continue;
+                        };
+                        if a > 0.5 {
+                            chart
+                                .draw_series(std::iter::once(Circle::new(
+                                    (s, w),
+                                    5,
+                                    color.filled(),
+                                )))
+                                .map_err(err)?;
+                        } else {
+                            chart
+                                .draw_series(std::iter::once(Cross::new(
+                                    (s, w),
+                                    5,
+                                    color.stroke_width(2),
+                                )))
+                                .map_err(err)?;
+                        }
                     }
                 }
             }

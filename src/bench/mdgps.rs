@@ -230,11 +230,10 @@ pub fn iterations(settings: &IterationSettings) -> Result<()> {
         // (and this one with it) and the bound halved.
         let mut guard = serde_json::Value::Null;
         if settings.guard {
-            let n = (settings.terrains * step.samples) as f64;
+            let n = settings.terrains * step.samples;
             match &accepted {
                 Some((net, walked))
-                    if log.on_policy_success
-                        < walked - 2.0 * (2.0 * walked * (1.0 - walked) / n).sqrt() =>
+                    if crate::mdgps::train::walks_less(log.on_policy_success, *walked, n) =>
                 {
                     policy.net = net.clone();
                     step.epsilon /= 2.0;

@@ -377,8 +377,8 @@ fn main() -> ExitCode {
                     ..gps_biped::gps::OptimizerConfig::default()
                 },
                 target: match target {
-                    TargetArg::Controller => gps_biped::mdgps::iteration::Target::Controller,
-                    TargetArg::Change => gps_biped::mdgps::iteration::Target::Change,
+                    TargetArg::Controller => gps_biped::gps::config::SStepTarget::Controller,
+                    TargetArg::Change => gps_biped::gps::config::SStepTarget::Change,
                 },
             },
             eval_trials,

@@ -9,7 +9,8 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::Parser;
 use gps_biped::backend::Backend;
-use gps_biped::gps::{TerrainChoice, TrainConfig, TrainOptions, train};
+use gps_biped::gps::{TerrainChoice, TrainConfig, TrainOptions};
+use gps_biped::training::train;
 
 #[derive(Parser, Debug)]
 #[command(about = "Train a neural network policy for the biped with guided policy search")]
@@ -81,6 +82,7 @@ fn run(args: Args) -> Result<()> {
                 "noise_parameters": net.parameters() - net.weights_and_biases(),
                 "optimizer": config.optimizer.method,
                 "recipe": config.recipe().name(),
+                "algorithm": config.gps.algorithm.name(),
                 "device": config.device.name(),
             })
         );

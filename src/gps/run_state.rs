@@ -183,6 +183,34 @@ pub struct RunState {
     /// The curriculum's order and stage (none without one).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub curriculum: Option<super::curriculum::CurriculumState>,
+    /// Mirror-descent GPS's state between iterations (none for importance-sampled GPS).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mdgps: Option<MdgpsState>,
+}
+
+/// What mirror-descent GPS carries from one iteration to the next; its per-iteration
+/// numbers are in [`RunState::metrics`] (`mdgps/*`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MdgpsState {
+    /// The C-step's KL bound now: `mdgps.epsilon`, halved by every undone step.
+    pub epsilon: f64,
+    /// The last policy whose own samples passed the guard, and how often they walked.
+    pub accepted: Option<Accepted>,
+    /// On-policy samples drawn so far (trajectories).
+    pub on_policy_samples: usize,
+    /// The checkpoint holding the policy after each iteration, in order.
+    pub policies: Vec<String>,
+}
+
+/// A policy the guard accepted: its checkpoint and its own samples' success.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Accepted {
+    pub checkpoint: String,
+    /// The iteration that made it (0: θ⁰).
+    pub iteration: usize,
+    pub walked: f64,
 }
 
 /// The name of the checkpoint of GPS iteration `k`'s policy (0: the initialization).
@@ -350,6 +378,15 @@ fn remove_stale_temporaries(dir: &Path) -> Result<()> {
 }
 
 impl RunState {
+    /// The checkpoint of θ* after committed step `step` (0: θ⁰).
+    pub fn policy_after(&self, step: usize) -> String {
+        match (step, &self.mdgps) {
+            (0, _) => checkpoint_name(0),
+            (k, Some(m)) => m.policies[k - 1].clone(),
+            (k, None) => self.history[k - 1].best_checkpoint.clone(),
+        }
+    }
+
     /// θ⁰'s success as logged at step 0; none if the run has not evaluated it.
     pub fn initial_success(&self) -> Option<crate::evaluation::Success> {
         let step0 = self.metrics.iter().find(|m| m.step == 0)?;

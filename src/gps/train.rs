@@ -94,6 +94,8 @@ pub struct Summary {
     pub architecture: String,
     /// The initialization's recipe: `paper` or `dagger`.
     pub recipe: String,
+    /// The policy search after θ⁰: `importance` (the paper's) or `mdgps`.
+    pub algorithm: String,
     pub train_terrains: usize,
     pub iterations: usize,
     pub train_success: f64,
@@ -138,21 +140,92 @@ impl Summary {
 /// Runs GPS as `config` says (or resumes the interrupted run in its directory) and
 /// evaluates the result.
 pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
+    // 1–3. DDP, the guiding samples and θ⁰, or the interrupted run's state and θ*.
+    let mut run = start(config, options)?;
+
+    // 4. θ*'s own samples, then the GPS iterations.
+    let gps = &run.setup.config.gps;
+    if gps.sample_initial && run.state.sampled.is_empty() && run.state.completed < gps.iterations {
+        let stream = run.setup.stream(Purpose::OnPolicySamples, 0);
+        add_policy_samples(
+            &run.setup,
+            &mut run.set,
+            &mut run.state,
+            &run.best,
+            "init",
+            stream,
+        )?;
+        run.clock.stamp(&mut run.state);
+        run.dir.commit(&run.state)?;
+    }
+    let mut last_evaluation = LastEvaluation::default();
+    for k in run.state.completed + 1..=gps.iterations {
+        let best = run.best.clone();
+        let (new_best, mut log) =
+            gps_iteration(&run.setup, &run.dir, &mut run.set, &mut run.state, best, k)?;
+        run.best = new_best;
+        let t0 = Instant::now();
+        let eval = last_evaluation.of(&run.setup, &log.best_checkpoint, &run.best)?;
+        log.eval_seconds = t0.elapsed().as_secs_f64();
+        log.train_success = eval.train.success_rate;
+        log.val_success = eval.val.success_rate;
+        log.test_success = eval.test.success_rate;
+        next_stage(
+            &run.setup,
+            &mut run.set,
+            &mut run.state,
+            k,
+            log.on_policy_success,
+        )?;
+        crate::say!(
+            "iteration {k:>3}: θ* from iteration {} walks train {:.2} val {:.2} test {:.2}",
+            run.state.best_iteration,
+            log.train_success,
+            log.val_success,
+            log.test_success
+        );
+        let record = iteration_metrics(&log, run.state.supervised_loss);
+        run.state.history.push(log);
+        run.commit_step(k, record)?;
+    }
+
+    // 5. θ*, evaluated as the paper does.
+    run.conclude(last_evaluation)
+}
+
+/// A run brought to its last committed step: its directory held, the guiding samples
+/// drawn, and θ⁰ made and committed or an interrupted run's state and θ* read back
+/// (Algorithm 1's steps 1–3, which every policy search after them shares).
+pub struct Run {
+    pub setup: Setup,
+    pub dir: RunDir,
+    pub set: SampleSet,
+    pub state: RunState,
+    /// θ*: the policy the search returns if it stops now.
+    pub best: Policy,
+    pub logger: Logger,
+    pub clock: RunClock,
+    _flushed: Option<crate::backend::FlushedDenormals>,
+}
+
+/// Steps 1–3: opens the run `config` describes (or resumes it), draws the DDP
+/// distributions' guiding samples, and makes and commits θ⁰ or reads the committed state.
+pub fn start(config: TrainConfig, options: &TrainOptions) -> Result<Run> {
     let mut clock = RunClock::start();
     let setup = Setup::prepare(config, options)?;
     // FTZ/DAZ for this run only: the caller's threads get their own setting back.
-    let _flushed = setup
+    let flushed = setup
         .config
         .flush_denormals
         .then(crate::backend::FlushedDenormals::start);
     probe_outputs(&setup)?;
-    let (run, committed) = RunDir::open(
+    let (dir, committed) = RunDir::open(
         &setup.model_dir,
         &setup.log_dir,
         &setup.config,
         options.resume,
     )?;
-    crate::io::probe_writable(run.dir(), "run directory")?;
+    crate::io::probe_writable(dir.dir(), "run directory")?;
 
     // 1–2. DDP distributions and guiding samples.
     let t0 = Instant::now();
@@ -168,89 +241,85 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     );
 
     // 3. The supervised initialization θ⁰, or the interrupted run's state and θ*.
-    let (mut state, mut best) = match committed {
-        Some(state) => resume(&setup, &run, &mut set, state)?,
+    let (mut state, best) = match committed {
+        Some(state) => resume(&setup, &dir, &mut set, state)?,
         None => {
             let (init, curriculum) = initialize_for_curriculum(&setup, &mut set)?;
             let timings = [
                 ("time/ddp_seconds", ddp_seconds),
                 ("eval/guiding_success", guiding_success),
             ];
-            commit_initialization(&setup, &run, &set, init, &timings, &clock, curriculum)?
+            commit_initialization(&setup, &dir, &set, init, &timings, &clock, curriculum)?
         }
     };
     state.config.gps.iterations = setup.config.gps.iterations;
     let mut logger = Logger::open(&setup.log_dir, &state.metrics)?;
     // The walker's pictures of every committed step (a resume draws them again).
     for step in 0..=state.completed {
-        let theta = match step {
-            0 => checkpoint_name(0),
-            k => state.history[k - 1].best_checkpoint.clone(),
-        };
         log_pictures(
             &setup,
             &mut logger,
-            &run.load_policy(&theta, &setup.eval_device)?,
+            &dir.load_policy(&state.policy_after(step), &setup.eval_device)?,
             step,
         )?;
     }
     clock.continue_from(&state);
+    Ok(Run {
+        setup,
+        dir,
+        set,
+        state,
+        best,
+        logger,
+        clock,
+        _flushed: flushed,
+    })
+}
 
-    // 4. θ*'s own samples, then the GPS iterations.
-    let gps = &setup.config.gps;
-    if gps.sample_initial && state.sampled.is_empty() && state.completed < gps.iterations {
-        let stream = setup.stream(Purpose::OnPolicySamples, 0);
-        add_policy_samples(&setup, &mut set, &mut state, &best, "init", stream)?;
-        clock.stamp(&mut state);
-        run.commit(&state)?;
-    }
-    let mut last_evaluation = LastEvaluation::default();
-    for k in state.completed + 1..=gps.iterations {
-        let (new_best, mut log) = gps_iteration(&setup, &run, &mut set, &mut state, best, k)?;
-        best = new_best;
-        let t0 = Instant::now();
-        let eval = last_evaluation.of(&setup, &log.best_checkpoint, &best)?;
-        log.eval_seconds = t0.elapsed().as_secs_f64();
-        log.train_success = eval.train.success_rate;
-        log.val_success = eval.val.success_rate;
-        log.test_success = eval.test.success_rate;
-        next_stage(&setup, &mut set, &mut state, k, log.on_policy_success)?;
-        crate::say!(
-            "iteration {k:>3}: θ* from iteration {} walks train {:.2} val {:.2} test {:.2}",
-            state.best_iteration,
-            log.train_success,
-            log.val_success,
-            log.test_success
-        );
-        let record = iteration_metrics(&log, state.supervised_loss);
-        state.metrics.push(record.clone());
-        state.history.push(log);
-        state.completed = k;
-        clock.stamp(&mut state);
-        run.commit(&state)?;
-        logger.append(&record)?;
-        log_pictures(&setup, &mut logger, &best, k)?;
+impl Run {
+    /// Commits iteration `k` (its numbers in `record`, its history already in the
+    /// state), then logs them and θ*'s pictures.
+    pub fn commit_step(&mut self, k: usize, record: Metrics) -> Result<()> {
+        self.state.metrics.push(record.clone());
+        self.state.completed = k;
+        self.clock.stamp(&mut self.state);
+        self.dir.commit(&self.state)?;
+        self.logger.append(&record)?;
+        log_pictures(&self.setup, &mut self.logger, &self.best, k)
     }
 
-    // 5. θ*, evaluated as the paper does.
-    let summary = finish(&setup, &run, &set, &state, &best, &clock, last_evaluation)?;
-    crate::io::write_atomic(
-        &run.result_path(),
-        serde_json::to_string_pretty(&summary.record())?.as_bytes(),
-    )?;
-    let curves = setup.log_dir.join("curves.png");
-    crate::plot::plot(&curves, &[crate::plot::RunMetrics::load(&setup.log_dir)?])?;
-    Ok(summary)
+    /// Step 5: θ* evaluated as the paper does, `result.json` and the curves' picture.
+    pub fn conclude(self, last_evaluation: LastEvaluation) -> Result<Summary> {
+        let summary = finish(
+            &self.setup,
+            &self.dir,
+            &self.set,
+            &self.state,
+            &self.best,
+            &self.clock,
+            last_evaluation,
+        )?;
+        crate::io::write_atomic(
+            &self.dir.result_path(),
+            serde_json::to_string_pretty(&summary.record())?.as_bytes(),
+        )?;
+        let curves = self.setup.log_dir.join("curves.png");
+        crate::plot::plot(
+            &curves,
+            &[crate::plot::RunMetrics::load(&self.setup.log_dir)?],
+        )?;
+        Ok(summary)
+    }
 }
 
 /// θ*'s evaluations while θ* stays the same checkpoint: after a rejected iteration θ*
 /// is the last one, and the protocol's fixed seeds would give the same numbers again
 /// (the evaluation is deterministic: `eval` reproduces a run's own to the bit).
 #[derive(Default)]
-struct LastEvaluation(Option<(String, Evaluations)>);
+pub struct LastEvaluation(Option<(String, Evaluations)>);
 
 impl LastEvaluation {
-    fn of(&mut self, setup: &Setup, checkpoint: &str, policy: &Policy) -> Result<Evaluations> {
+    pub fn of(&mut self, setup: &Setup, checkpoint: &str, policy: &Policy) -> Result<Evaluations> {
         match &self.0 {
             Some((name, eval)) if name == checkpoint => Ok(eval.clone()),
             _ => {
@@ -264,7 +333,7 @@ impl LastEvaluation {
 
 /// The run's time over all its sittings: wall clock and this process's CPU time, each
 /// this sitting's added to what the committed state recorded before it.
-struct RunClock {
+pub struct RunClock {
     start: Instant,
     cpu_start: f64,
     wall_before: f64,
@@ -304,7 +373,7 @@ impl RunClock {
     }
 
     /// Writes the totals so far into `state`, to be committed with it.
-    fn stamp(&self, state: &mut RunState) {
+    pub fn stamp(&self, state: &mut RunState) {
         state.seconds = self.wall_seconds();
         state.cpu_seconds = self.cpu_seconds();
     }
@@ -371,6 +440,7 @@ fn commit_initialization(
         seconds: 0.0,
         cpu_seconds: None,
         curriculum,
+        mdgps: None,
     };
     clock.stamp(&mut state);
     run.commit(&state)?;
@@ -533,11 +603,7 @@ fn finish(
     clock: &RunClock,
     mut last_evaluation: LastEvaluation,
 ) -> Result<Summary> {
-    let best_checkpoint = state
-        .history
-        .last()
-        .map_or_else(|| checkpoint_name(0), |h| h.best_checkpoint.clone());
-    let reports = last_evaluation.of(setup, &best_checkpoint, best)?;
+    let reports = last_evaluation.of(setup, &state.best_checkpoint, best)?;
     let final_estimate = estimate(best, set, setup)?;
     let init = run.load_policy("init", &setup.eval_device)?;
     let initial_estimate = estimate(&init, set, setup)?;
@@ -546,6 +612,7 @@ fn finish(
         run: setup.config.name.clone(),
         architecture: architecture_name(&setup.config),
         recipe: setup.config.recipe().name().to_string(),
+        algorithm: setup.config.gps.algorithm.name().to_string(),
         train_terrains: setup.train.len(),
         iterations: state.completed,
         train_success: rate(&reports.train),
@@ -555,7 +622,10 @@ fn finish(
         final_estimate,
         best_iteration: state.best_iteration,
         initial_success: state.initial_success(),
-        on_policy_samples: set.on_policy_count(),
+        on_policy_samples: state
+            .mdgps
+            .as_ref()
+            .map_or_else(|| set.on_policy_count(), |m| m.on_policy_samples),
         seconds: clock.wall_seconds(),
         cpu_seconds: clock.cpu_seconds(),
         checkpoint: run.best_export(),

@@ -22,7 +22,7 @@ use super::CellResult;
 use super::interval::Interval;
 
 /// The finished cells of a baseline grid's record (`<record>/cells/*/result.json`).
-pub fn baseline_cells(record: &Path) -> Result<Vec<CellResult>> {
+pub fn baseline_cells(record: &Path, label: Option<&str>) -> Result<Vec<CellResult>> {
     let dir = record.join("cells");
     let mut out = Vec::new();
     let entries = std::fs::read_dir(&dir)
@@ -34,10 +34,23 @@ pub fn baseline_cells(record: &Path) -> Result<Vec<CellResult>> {
         }
         let text = std::fs::read_to_string(&path)
             .with_context(|| format!("cannot read {}", path.display()))?;
-        let result: CellResult = serde_json::from_str(&text)
+        let mut result: CellResult = serde_json::from_str(&text)
             .with_context(|| format!("{} is not a cell result", path.display()))?;
+        // A labelled baseline stands for its base config, as an unlabelled one would.
+        if let Some(label) = label {
+            match result.variant.take() {
+                Some(v) if v.label == label => result.config = v.base,
+                _ => continue,
+            }
+        }
         out.push(result);
     }
+    ensure!(
+        !out.is_empty(),
+        "the baseline record {} holds no cell{}",
+        dir.display(),
+        label.map_or(String::new(), |l| format!(" labelled '{l}'"))
+    );
     out.sort_by(|a, b| a.id.cmp(&b.id));
     Ok(out)
 }

@@ -18,7 +18,8 @@
 //!
 //! `baseline = "experiments/results/paper-grid"` (optional, at the top) names another
 //! grid's record: the report then pairs each labelled cell with that record's cell of the
-//! same config, terrains and seed ([`compare`]).
+//! same config, terrains and seed ([`compare`]); with `baseline_label = "failure-aware"`
+//! the record's cells of that label are the baselines, paired by their base config.
 //!
 //! A block with a `label` makes variants of its configs: cell `deep50-dropout-t10-s0`,
 //! reported as the config `deep50-dropout`, with `label` and `base` (`deep50`) in its
@@ -53,6 +54,7 @@ struct GridToml {
     name: Option<String>,
     record: Option<PathBuf>,
     baseline: Option<PathBuf>,
+    baseline_label: Option<String>,
     #[serde(default)]
     overrides: toml::Table,
     cells: Vec<BlockToml>,
@@ -96,6 +98,8 @@ pub struct Grid {
     pub record: Option<PathBuf>,
     /// Another grid's record its labelled cells are compared with ([`compare`]).
     pub baseline: Option<PathBuf>,
+    /// The baseline's cells of this label are its baselines (none: its unlabelled ones).
+    pub baseline_label: Option<String>,
     pub cells: Vec<Cell>,
 }
 
@@ -256,6 +260,7 @@ impl Grid {
             root,
             record: record.or(file.record),
             baseline: file.baseline,
+            baseline_label: file.baseline_label,
             cells,
         };
         grid.check_writable()?;
@@ -412,7 +417,7 @@ impl Grid {
             self.cells.len(),
             if resume { "resuming" } else { "starting" }
         );
-        let summary = crate::gps::train(
+        let summary = crate::training::train(
             cell.config.clone(),
             &crate::gps::TrainOptions {
                 resume,

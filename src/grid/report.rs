@@ -174,7 +174,7 @@ pub fn write(grid: &Grid, out: &Path) -> Result<(usize, usize)> {
     let groups = groups(&results);
     let comparison = match &grid.baseline {
         Some(record) => {
-            let baseline = super::compare::baseline_cells(record)?;
+            let baseline = super::compare::baseline_cells(record, grid.baseline_label.as_deref())?;
             Some(super::compare::compare(&results, &baseline))
         }
         None => None,

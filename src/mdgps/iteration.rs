@@ -40,17 +40,8 @@ pub struct Settings {
     pub target: Target,
 }
 
-/// What the S-step regresses the network onto at a sample's state `x`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Target {
-    /// The C-step controller's mean `K x + k` (Berkeley GPS): at ε → 0 this is π̄'s
-    /// mean, the network's linear fit, not the network.
-    Controller,
-    /// The network's own mean plus the C-step's change of π̄ there,
-    /// `μ_θ(x) + (K x + k) − (K̄ x + k̄)`: at ε → 0 the network itself.
-    Change,
-}
+/// What the S-step regresses the network onto (a config key, `mdgps.target`).
+pub use crate::gps::config::SStepTarget as Target;
 
 /// One terrain's C-step.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -317,6 +308,7 @@ pub fn iteration(
         .map(|(i, t)| c_step_on(&inference, t, (sim, rollout), settings, (run_seed, k, i)))
         .collect::<Result<_>>()?;
     let simulator_steps = (crate::simulator::control_steps_taken() - before) as usize;
+    crate::io::kill_point("mdgps S-step");
     let all = solved.iter().flat_map(|s| &s.samples);
     let on_policy_success = crate::gps::sampling::success_fraction(all);
     let device = policy.net.log_std.val().device();

@@ -21,12 +21,12 @@
 //! - [`s_step`]: the S-step, the network's mean regressed onto the controllers' means
 //!   weighted by their precision (through time for a recurrent network), warm-started.
 //! - [`iteration`]: one on-policy iteration joining them per terrain, measured from the
-//!   command line by `bench mdgps-iterations` (`experiments/results/mdgps/README.md`:
-//!   as built, every iteration lowers deep 50's validation success).
+//!   command line by `bench mdgps-iterations` (`experiments/results/mdgps/README.md`).
+//! - [`train()`]: the whole run from the same θ⁰ as importance-sampled GPS, with the
+//!   success guard, resumable at any instant (`train` with `gps.algorithm = "mdgps"`).
 //!
-//! Not built yet: the step rule and a success guard in the loop, the recurrent
-//! variant's state augmentation, the wiring into `train` (`gps.algorithm = "mdgps"`,
-//! resume, curves) and its grid.
+//! Not built yet: the step multiplier's rule in the loop, and the recurrent variant's
+//! state augmentation.
 
 pub mod c_step;
 pub mod cost;
@@ -35,3 +35,6 @@ pub mod iteration;
 pub mod lqg;
 pub mod policy_fit;
 pub mod s_step;
+pub mod train;
+
+pub use train::train;

@@ -204,7 +204,7 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
         .filter(|n| n.ends_with(".toml") && !n.starts_with("simbicon"))
         .collect();
     names.sort();
-    assert_eq!(names.len(), 27, "{names:?}");
+    assert_eq!(names.len(), 28, "{names:?}");
     for name in &names {
         let out = train(&["--config", name, "--describe"]);
         ok(&out);
@@ -218,6 +218,12 @@ fn bad_configs_and_checkpoints_give_clear_errors() {
             "paper"
         };
         assert_eq!(json["recipe"], recipe, "{name}");
+        let algorithm = if name.contains("-mdgps") {
+            "mdgps"
+        } else {
+            "importance"
+        };
+        assert_eq!(json["algorithm"], algorithm, "{name}");
     }
     let missing = dir.join("missing.bpk");
     let out = eval(&[

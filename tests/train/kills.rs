@@ -125,6 +125,7 @@ pub(crate) fn outcome(json: &serde_json::Value, models: &Path) -> serde_json::Va
         "sampled": state["sampled"],
         "metrics": state["metrics"],
         "best_checkpoint": state["best_checkpoint"],
+        "mdgps": state["mdgps"],
     })
 }
 

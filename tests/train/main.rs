@@ -3,8 +3,8 @@
 //! decoded here, independently of the writer), resume after a kill, and bad input.
 //!
 //! Its parts: [`smoke`] (the whole run), [`events`] (the event file read back),
-//! [`kills`] (resume after a kill), [`recipes`] (the options beyond the default) and
-//! [`bad_input`].
+//! [`kills`] (resume after a kill), [`recipes`] (the options beyond the default),
+//! [`mdgps`] (mirror-descent GPS) and [`bad_input`].
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -17,6 +17,7 @@ use common::{fails_with, ok, repo as root, snapshot_files};
 mod bad_input;
 mod events;
 mod kills;
+mod mdgps;
 mod recipes;
 mod smoke;
 

@@ -160,7 +160,7 @@ fn a_run_with_a_curriculum_and_dropout_keeps_its_budget_and_a_killed_one_resumes
 
 /// Kills the run that `args(dir, name)` starts at each of `instants` (each in a
 /// directory of its own under `base`), resumes it, and checks that it ends as `expected`.
-fn each_kill_resumes_to(
+pub(crate) fn each_kill_resumes_to(
     base: &Path,
     instants: &[usize],
     expected: &serde_json::Value,

@@ -97,6 +97,95 @@ pub struct GpsSettings {
     /// How θ_k is judged against θ* ([`Acceptance`]); the paper's estimate by default.
     #[serde(skip_serializing_if = "Acceptance::is_estimate")]
     pub acceptance: Acceptance,
+    /// The policy search that improves θ⁰ ([`Algorithm`]); the paper's by default.
+    #[serde(skip_serializing_if = "Algorithm::is_importance")]
+    pub algorithm: Algorithm,
+}
+
+/// The policy search after the supervised initialization θ⁰ (`gps.algorithm`); both
+/// start from the same θ⁰, so a pair of runs that differ only here compares the two.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algorithm {
+    /// The paper's importance-sampled GPS (Algorithm 1, [`crate::gps::train()`]).
+    #[default]
+    Importance,
+    /// Mirror-descent GPS (Montgomery and Levine 2016, [`crate::mdgps`]), as `[mdgps]`
+    /// sets it; `gps.iterations` counts its iterations, and the keys of Φ, w_r and
+    /// the importance-sampled acceptance are not read.
+    Mdgps,
+}
+
+impl Algorithm {
+    fn is_importance(&self) -> bool {
+        *self == Algorithm::Importance
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Algorithm::Importance => "importance",
+            Algorithm::Mdgps => "mdgps",
+        }
+    }
+}
+
+/// What mirror-descent GPS's S-step regresses the network onto at a sample's state `x`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SStepTarget {
+    /// The C-step controller's mean `K x + k` (Berkeley GPS): at ε → 0 this is π̄'s
+    /// mean, the network's linear fit, not the network.
+    Controller,
+    /// The network's own mean plus the C-step's change of π̄ there,
+    /// `μ_θ(x) + (K x + k) − (K̄ x + k̄)`: at ε → 0 the network itself.
+    Change,
+}
+
+/// Mirror-descent GPS (`[mdgps]`, read with `gps.algorithm = "mdgps"`). The defaults are
+/// the variant that did best on the validation terrains in `bench mdgps-iterations`
+/// (`experiments/results/mdgps/README.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MdgpsSettings {
+    /// On-policy samples per terrain per iteration.
+    pub samples: usize,
+    /// The prior strength of the fitted dynamics and of π̄, in samples.
+    pub strength: f64,
+    /// The C-step's bound on the mean KL per step to π̄, nats.
+    pub epsilon: f64,
+    /// The on-policy samples' action noise, N·m on every joint.
+    pub policy_std: f64,
+    pub target: SStepTarget,
+    /// The torque weight of the C-step's cost, in place of the return's (the paper's
+    /// 10⁻⁴): the torque term is 99% of walking's cost there, and at that weight the
+    /// C-step's quadratic model, which cannot see falls, trades walking for torque.
+    pub cost_torque_weight: f64,
+    /// Undo a step whose policy's own samples walk less than the last accepted
+    /// policy's, by more than two standard errors of the difference, and halve ε.
+    pub guard: bool,
+    /// The S-step's optimizer, warm-started from θ each iteration.
+    pub s_step: OptimizerConfig,
+}
+
+impl Default for MdgpsSettings {
+    fn default() -> Self {
+        Self {
+            samples: 20,
+            strength: 1.0,
+            epsilon: 0.01,
+            policy_std: 10.0,
+            target: SStepTarget::Change,
+            cost_torque_weight: 1e-5,
+            guard: true,
+            s_step: OptimizerConfig::default(),
+        }
+    }
+}
+
+impl MdgpsSettings {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 /// The rule that accepts θ_k as θ* (Algorithm 1, step 4's comparison).
@@ -144,6 +233,7 @@ impl Default for GpsSettings {
             policy_std: None,
             curriculum: None,
             acceptance: Acceptance::Estimate,
+            algorithm: Algorithm::Importance,
         }
     }
 }
@@ -186,6 +276,10 @@ pub struct TrainConfig {
     pub test_terrains: Vec<String>,
     #[serde(default)]
     pub gps: GpsSettings,
+    /// Mirror-descent GPS, with `gps.algorithm = "mdgps"` (left out of a config that
+    /// keeps the defaults, so that older runs resume unchanged).
+    #[serde(default, skip_serializing_if = "MdgpsSettings::is_default")]
+    pub mdgps: MdgpsSettings,
     /// The optimizer of Φ in each GPS iteration.
     pub optimizer: OptimizerConfig,
     /// The optimizer of the supervised initialization.
@@ -350,6 +444,53 @@ mod tests {
         assert!(e.contains("reward.failure_cost"), "{e}");
         c.reward.failure_cost = -1.0;
         assert!(c.validate().is_err());
+    }
+
+    #[test]
+    fn mdgps_is_named_by_the_algorithm_stays_out_of_default_configs_and_is_checked() {
+        let (mut c, _) = TrainConfig::load("smoke").unwrap();
+        assert_eq!(c.gps.algorithm, Algorithm::Importance);
+        let text = toml::to_string(&c).unwrap();
+        assert!(
+            !text.contains("algorithm") && !text.contains("mdgps"),
+            "{text}"
+        );
+        // [mdgps] without the algorithm that reads it is a mistake, named.
+        c.mdgps.epsilon = 0.1;
+        let e = format!("{:#}", c.validate().unwrap_err());
+        assert!(e.contains("gps.algorithm = \"mdgps\""), "{e}");
+        c.gps.algorithm = Algorithm::Mdgps;
+        c.validate().unwrap();
+        let written = toml::to_string(&c).unwrap();
+        assert!(written.contains("algorithm = \"mdgps\""), "{written}");
+        let parsed: TrainConfig = toml::from_str(&written).unwrap();
+        assert_eq!(parsed, c);
+        for (edit, key) in [
+            (
+                (|c: &mut TrainConfig| c.mdgps.samples = 1) as fn(&mut TrainConfig),
+                "mdgps.samples",
+            ),
+            (|c| c.mdgps.epsilon = 0.0, "mdgps.epsilon"),
+            (|c| c.mdgps.strength = f64::NAN, "mdgps.strength"),
+            (|c| c.mdgps.policy_std = -1.0, "mdgps.policy_std"),
+            (
+                |c| c.mdgps.cost_torque_weight = f64::INFINITY,
+                "mdgps.cost_torque_weight",
+            ),
+            (|c| c.gps.adaptive_guiding = true, "gps.adaptive_guiding"),
+            (
+                |c| c.gps.acceptance = Acceptance::OwnSuccess,
+                "gps.acceptance",
+            ),
+        ] {
+            let mut bad = c.clone();
+            edit(&mut bad);
+            let e = format!("{:#}", bad.validate().unwrap_err());
+            assert!(e.contains(key), "{key}: {e}");
+        }
+        assert!(toml::from_str::<GpsSettings>("algorithm = \"mirror\"").is_err());
+        assert!(toml::from_str::<MdgpsSettings>("target = \"network\"").is_err());
+        assert!(toml::from_str::<MdgpsSettings>("epsilonn = 1.0").is_err());
     }
 
     #[test]

@@ -13,6 +13,7 @@ impl TrainConfig {
         self.validate_sections()?;
         self.validate_initialization()?;
         self.validate_gps()?;
+        self.validate_mdgps()?;
         self.validate_rollouts()?;
         if self.policy.activation == Activation::Relu && self.optimizer.method == Method::Lbfgs {
             eprintln!(
@@ -165,6 +166,47 @@ impl TrainConfig {
             ensure!(
                 self.ddp.base == crate::ddp::biped::BaseLaw::Demonstrator,
                 "gps.adaptive_guiding needs ddp.base = \"demonstrator\" (a linearized base's distribution is stored in torques and cannot be adapted)"
+            );
+        }
+        Ok(())
+    }
+
+    /// `[mdgps]`, with `gps.algorithm = "mdgps"`: its counts and bounds, and none of the
+    /// importance-sampled loop's extensions, which it does not run.
+    fn validate_mdgps(&self) -> Result<()> {
+        if self.gps.algorithm != super::Algorithm::Mdgps {
+            ensure!(
+                self.mdgps == super::MdgpsSettings::default(),
+                "[mdgps] is read only with gps.algorithm = \"mdgps\""
+            );
+            return Ok(());
+        }
+        let m = &self.mdgps;
+        ensure!(
+            m.samples >= 2,
+            "mdgps.samples must be at least 2 (the local models are fitted to the samples that walk)"
+        );
+        for (key, v) in [
+            ("mdgps.strength", m.strength),
+            ("mdgps.epsilon", m.epsilon),
+            ("mdgps.policy_std", m.policy_std),
+            ("mdgps.cost_torque_weight", m.cost_torque_weight),
+        ] {
+            ensure!(v.is_finite() && v > 0.0, "{key} must be a positive number");
+        }
+        m.s_step.validate().context("in [mdgps.s_step]")?;
+        let g = &self.gps;
+        for (on, key) in [
+            (g.curriculum.is_some(), "gps.curriculum"),
+            (g.adaptive_guiding, "gps.adaptive_guiding"),
+            (
+                g.acceptance != super::Acceptance::Estimate,
+                "gps.acceptance",
+            ),
+        ] {
+            ensure!(
+                !on,
+                "{key} belongs to importance-sampled GPS; gps.algorithm = \"mdgps\" does not run it"
             );
         }
         Ok(())

@@ -1,0 +1,246 @@
+//! Mirror-descent GPS end to end (`gps.algorithm = "mdgps"`), from the same θ⁰ as
+//! importance-sampled GPS: the guiding samples and the supervised initialization are
+//! [`crate::gps::train::start`]'s, so a pair of runs that differ only in the algorithm
+//! starts from one network. Then `gps.iterations` times:
+//!
+//! 1. the iteration ([`super::iteration`]): on every training terrain `mdgps.samples`
+//!    noisy trials of θ, the local models fitted to those that walked, the C-step at the
+//!    bound ε; then the S-step, θ regressed onto every terrain's controller;
+//! 2. the guard (`mdgps.guard`): if θ's own samples walked less than the last accepted
+//!    policy's, by more than two standard errors of the difference, the step that made θ
+//!    is undone (and this one with it), θ goes back to the accepted policy and ε halves;
+//!    else θ is accepted with its samples' success;
+//! 3. θ, evaluated on the training, validation and test terrains, and committed.
+//!
+//! θ after the last iteration is the result. Every iteration draws its samples from the
+//! run's seed and its own number, and ends in one commit of the run state, so a run
+//! killed at any instant resumes to the uninterrupted run's result.
+//!
+//! Logged per iteration, besides `eval/*_success`: `mdgps/on_policy_success` (θ's
+//! samples before the step), the C-step's `mdgps/kl`, `mdgps/eta` and
+//! `mdgps/predicted_gain` (means over the terrains that stepped) and
+//! `mdgps/terrains_stepped`, per terrain `mdgps/kl/<terrain>` and
+//! `mdgps/walked/<terrain>`, `mdgps/epsilon` (after the guard), `mdgps/undone`, the
+//! S-step's `mdgps/s_step_initial_loss` and `mdgps/s_step_final_loss`,
+//! `mdgps/simulator_steps`, `time/iteration_seconds` and `time/eval_seconds`.
+//!
+//! Not built yet: the step multiplier's rule (predicted against actual improvement), and
+//! the recurrent network's hidden state in the planned state (its variation is noise to
+//! the C-step).
+
+use std::time::Instant;
+
+use anyhow::Result;
+
+use super::iteration::{self, IterationLog, Settings};
+use crate::gps::config::TrainConfig;
+use crate::gps::logger::Metrics;
+use crate::gps::run_state::{Accepted, MdgpsState, checkpoint_name};
+use crate::gps::train::{LastEvaluation, Run, Summary, TrainOptions, start};
+use crate::policy::Policy;
+
+/// Runs mirror-descent GPS as `config` says (or resumes the interrupted run in its
+/// directory) and evaluates the result.
+pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
+    let mut run = start(config, options)?;
+    let config = run.setup.config.clone();
+    let mut state = run.state.mdgps.clone().unwrap_or_else(|| MdgpsState {
+        epsilon: config.mdgps.epsilon,
+        accepted: None,
+        on_policy_samples: 0,
+        policies: Vec::new(),
+    });
+    with_sampling_noise(&mut run.best, config.mdgps.policy_std);
+    let mut last_evaluation = LastEvaluation::default();
+    for k in run.state.completed + 1..=config.gps.iterations {
+        let t0 = Instant::now();
+        let mut theta = run.best.clone();
+        let log = iteration::iteration(
+            &mut theta,
+            &run.setup.train,
+            (&run.setup.sim, &cost_rollout(&config)),
+            &settings(&config, state.epsilon),
+            (config.seed, k),
+        )?;
+        state.on_policy_samples += run.setup.train.len() * config.mdgps.samples;
+        let undone = guard(&run, &mut state, &mut theta, &log)?;
+        let iteration_seconds = t0.elapsed().as_secs_f64();
+
+        let name = if undone {
+            let accepted = state
+                .accepted
+                .as_ref()
+                .expect("undone against an accepted policy");
+            run.state.best_iteration = accepted.iteration;
+            accepted.checkpoint.clone()
+        } else {
+            let name = checkpoint_name(k);
+            theta.save_weights(&run.dir.checkpoint(&name))?;
+            run.state.best_iteration = k;
+            name
+        };
+        let t0 = Instant::now();
+        let eval = last_evaluation.of(&run.setup, &name, &theta)?;
+        let eval_seconds = t0.elapsed().as_secs_f64();
+        crate::say!(
+            "iteration {k:>3}: θ's samples walked {:.2}{}; θ walks train {:.2} val {:.2} test {:.2}",
+            log.on_policy_success,
+            if undone {
+                format!(
+                    ": the step is undone, θ is iteration {}'s, ε = {:.3e}",
+                    run.state.best_iteration, state.epsilon
+                )
+            } else {
+                String::new()
+            },
+            eval.train.success_rate,
+            eval.val.success_rate,
+            eval.test.success_rate
+        );
+        let mut record = metrics(k, &log, &state, undone);
+        record.values.extend([
+            ("eval/train_success".to_string(), eval.train.success_rate),
+            ("eval/val_success".to_string(), eval.val.success_rate),
+            ("eval/test_success".to_string(), eval.test.success_rate),
+            ("time/iteration_seconds".to_string(), iteration_seconds),
+            ("time/eval_seconds".to_string(), eval_seconds),
+        ]);
+        state.policies.push(name.clone());
+        run.state.best_checkpoint = name;
+        run.state.mdgps = Some(state.clone());
+        run.best = theta;
+        run.commit_step(k, record)?;
+    }
+    run.conclude(last_evaluation)
+}
+
+/// The iteration's settings at the bound `epsilon`.
+fn settings(config: &TrainConfig, epsilon: f64) -> Settings {
+    let m = &config.mdgps;
+    Settings {
+        samples: m.samples,
+        strength: m.strength,
+        epsilon,
+        policy_std: m.policy_std,
+        s_step: m.s_step,
+        target: m.target,
+    }
+}
+
+/// The rollouts the iteration samples with, their return's torque weight the C-step's
+/// (`mdgps.cost_torque_weight`); the samples' motion and success do not depend on it.
+fn cost_rollout(config: &TrainConfig) -> crate::rollout::RolloutConfig {
+    let mut reward = config.reward;
+    reward.torque_weight = config.mdgps.cost_torque_weight;
+    crate::rollout::RolloutConfig {
+        steps: config.steps,
+        reward,
+        ..crate::rollout::RolloutConfig::default()
+    }
+}
+
+/// The policy's torque noise set to the samples' (the supervised fit's is its
+/// imitation residual, tens of N·m); evaluation runs the mean, which it leaves alone.
+fn with_sampling_noise(policy: &mut Policy, std: f64) {
+    let device = policy.net.log_std.val().device();
+    policy.set_torque_std(std, &device);
+}
+
+/// Step 2: this iteration's samples are the previous step's policy's. If they walked less
+/// than the accepted policy's beyond the two draws' noise, θ goes back to the accepted
+/// policy and ε halves (returns true); else that policy is accepted with its success.
+fn guard(
+    run: &Run,
+    state: &mut MdgpsState,
+    theta: &mut Policy,
+    log: &IterationLog,
+) -> Result<bool> {
+    let config = &run.setup.config;
+    if !config.mdgps.guard {
+        return Ok(false);
+    }
+    let n = run.setup.train.len() * config.mdgps.samples;
+    if let Some(accepted) = &state.accepted
+        && walks_less(log.on_policy_success, accepted.walked, n)
+    {
+        *theta = run
+            .dir
+            .load_policy(&accepted.checkpoint, &run.setup.device)?;
+        with_sampling_noise(theta, config.mdgps.policy_std);
+        state.epsilon /= 2.0;
+        return Ok(true);
+    }
+    state.accepted = Some(Accepted {
+        checkpoint: run.state.best_checkpoint.clone(),
+        iteration: run.state.best_iteration,
+        walked: log.on_policy_success,
+    });
+    Ok(false)
+}
+
+/// The guard's test: a share `walked` of `n` samples is below the accepted policy's
+/// share `accepted` of as many by more than two standard errors of the difference.
+pub fn walks_less(walked: f64, accepted: f64, n: usize) -> bool {
+    walked < accepted - 2.0 * (2.0 * accepted * (1.0 - accepted) / n as f64).sqrt()
+}
+
+/// Iteration `k`'s numbers.
+fn metrics(k: usize, log: &IterationLog, state: &MdgpsState, undone: bool) -> Metrics {
+    let stepped: Vec<&iteration::TerrainStep> =
+        log.terrains.iter().filter(|t| t.kl.is_some()).collect();
+    let mut record = Metrics::new(
+        k,
+        &[
+            ("mdgps/on_policy_success", log.on_policy_success),
+            ("mdgps/terrains_stepped", stepped.len() as f64),
+            ("mdgps/epsilon", state.epsilon),
+            ("mdgps/undone", f64::from(u8::from(undone))),
+            ("mdgps/simulator_steps", log.simulator_steps as f64),
+        ],
+    );
+    // Where no terrain stepped, the C-step's and S-step's numbers do not exist.
+    if !stepped.is_empty() {
+        let mean = |f: fn(&iteration::TerrainStep) -> Option<f64>| {
+            stepped.iter().filter_map(|t| f(t)).sum::<f64>() / stepped.len() as f64
+        };
+        record.values.extend([
+            ("mdgps/kl".to_string(), mean(|t| t.kl)),
+            ("mdgps/eta".to_string(), mean(|t| t.eta)),
+            (
+                "mdgps/predicted_gain".to_string(),
+                mean(|t| t.predicted_gain),
+            ),
+            (
+                "mdgps/s_step_initial_loss".to_string(),
+                log.s_step_initial_loss,
+            ),
+            ("mdgps/s_step_final_loss".to_string(), log.s_step_final_loss),
+        ]);
+    }
+    for t in &log.terrains {
+        record
+            .values
+            .insert(format!("mdgps/walked/{}", t.terrain), t.walked as f64);
+        if let Some(kl) = t.kl {
+            record.values.insert(format!("mdgps/kl/{}", t.terrain), kl);
+        }
+    }
+    record
+}
+
+#[cfg(test)]
+mod tests {
+    use super::walks_less;
+
+    #[test]
+    fn the_guard_fires_beyond_two_standard_errors_of_the_difference() {
+        // 200 samples at 0.75: the difference's standard error is √(2·0.75·0.25/200)
+        // = 0.0433, so the bound is 0.75 − 0.0866 = 0.6634.
+        assert!(!walks_less(0.67, 0.75, 200));
+        assert!(walks_less(0.66, 0.75, 200));
+        // Fewer samples, a wider band.
+        assert!(!walks_less(0.60, 0.75, 20));
+        // A policy that walked every sample: any fall is beyond its (zero) noise.
+        assert!(walks_less(0.99, 1.0, 200) && !walks_less(1.0, 1.0, 200));
+    }
+}
