@@ -4,7 +4,9 @@
 //! marked; seconds per phase; the share of the new policy's importance weight on the
 //! guiding samples, the earlier policies' samples and its own; the effective number of
 //! samples; and those shares along the trajectory at the first and the last iteration.
-//! Runs are overlaid, one colour each.
+//! A mirror-descent GPS run gets its own eight: success; its samples' walking and the
+//! undone steps; the C-step's KL against ε, its η and predicted gain; the S-step's loss;
+//! the terrains that stepped; seconds. Runs are overlaid, one colour each.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -82,17 +84,20 @@ struct Panel {
     fraction: bool,
 }
 
+/// Success on the three terrain sets, the first panel of both searches' pictures.
+const SUCCESS: Panel = Panel {
+    title: "success rate",
+    series: &[
+        ("eval/train_success", "train"),
+        ("eval/val_success", "validation"),
+        ("eval/test_success", "test"),
+    ],
+    log_scale: false,
+    fraction: true,
+};
+
 const PANELS: [Panel; 6] = [
-    Panel {
-        title: "success rate",
-        series: &[
-            ("eval/train_success", "train"),
-            ("eval/val_success", "validation"),
-            ("eval/test_success", "test"),
-        ],
-        log_scale: false,
-        fraction: true,
-    },
+    SUCCESS,
     Panel {
         title: "estimated return per terrain",
         series: &[
@@ -138,16 +143,7 @@ const PANELS: [Panel; 6] = [
 
 /// Mirror-descent GPS's panels (`gps.algorithm = "mdgps"`), in place of the eight above.
 const MDGPS_PANELS: [Panel; 8] = [
-    Panel {
-        title: "success rate",
-        series: &[
-            ("eval/train_success", "train"),
-            ("eval/val_success", "validation"),
-            ("eval/test_success", "test"),
-        ],
-        log_scale: false,
-        fraction: true,
-    },
+    SUCCESS,
     Panel {
         title: "θ's own samples that walked; steps undone (1)",
         series: &[
@@ -203,6 +199,27 @@ const MDGPS_PANELS: [Panel; 8] = [
 
 /// The picture's size in pixels.
 pub const SIZE: (u32, u32) = (1200, 1600);
+
+/// One line through `data` in `chart`, with its legend entry.
+fn labelled_line<DB: DrawingBackend, CT: plotters::coord::CoordTranslate<From = (f64, f64)>>(
+    chart: &mut ChartContext<'_, DB, CT>,
+    data: &[(f64, f64)],
+    color: RGBAColor,
+    width: u32,
+    label: String,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .draw_series(LineSeries::new(data.to_vec(), color.stroke_width(width)))
+        .map_err(|e| anyhow!("drawing failed: {e:?}"))?
+        .label(label)
+        .legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(width))
+        });
+    Ok(())
+}
 
 /// Draws the runs' curves to `path` (`.png` or `.svg`), written atomically.
 pub fn plot(path: &Path, runs: &[RunMetrics]) -> Result<()> {
@@ -293,13 +310,13 @@ where
                         continue;
                     }
                     let width = 2 + u32::from(j == 0);
-                    chart
-                        .draw_series(LineSeries::new(data.clone(), color.stroke_width(width)))
-                        .map_err(err)?
-                        .label(format!("{}: {label}", run.name))
-                        .legend(move |(x, y)| {
-                            PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(width))
-                        });
+                    labelled_line(
+                        &mut chart,
+                        &data,
+                        color,
+                        width,
+                        format!("{}: {label}", run.name),
+                    )?;
                     // Each importance-sampled iteration's acceptance, on w_r.
                     if *tag != "gps/wr" {
                         continue;
@@ -360,13 +377,13 @@ where
                 }
                 // One colour per run; the series of a panel differ by their marks.
                 let width = 3 - j as u32;
-                chart
-                    .draw_series(LineSeries::new(data.clone(), color.stroke_width(width)))
-                    .map_err(err)?
-                    .label(format!("{}: {label}", run.name))
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(width))
-                    });
+                labelled_line(
+                    &mut chart,
+                    &data,
+                    color,
+                    width,
+                    format!("{}: {label}", run.name),
+                )?;
                 match j {
                     0 => chart.draw_series(data.iter().map(|p| Circle::new(*p, 4, color.filled()))),
                     1 => chart.draw_series(
