@@ -380,6 +380,7 @@ fn main() -> ExitCode {
                     TargetArg::Controller => gps_biped::gps::config::SStepTarget::Controller,
                     TargetArg::Change => gps_biped::gps::config::SStepTarget::Change,
                 },
+                multipliers: Vec::new(),
             },
             eval_trials,
             reward: reward.config(),

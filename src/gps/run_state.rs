@@ -201,6 +201,22 @@ pub struct MdgpsState {
     pub on_policy_samples: usize,
     /// The checkpoint holding the policy after each iteration, in order.
     pub policies: Vec<String>,
+    /// With `mdgps.step_rule`, each training terrain's bound multiplier and what its last
+    /// step predicted and its samples returned.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub steps: Vec<TerrainStepRule>,
+}
+
+/// One terrain's step rule between iterations.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TerrainStepRule {
+    /// The multiplier of `mdgps.epsilon` for its next C-step.
+    pub multiplier: f64,
+    /// The gain in return the last C-step predicted (none if it did not step).
+    pub predicted_gain: Option<f64>,
+    /// The mean return of the last iteration's samples that walked there.
+    pub walked_return: Option<f64>,
 }
 
 /// A policy the guard accepted: its checkpoint and its own samples' success.

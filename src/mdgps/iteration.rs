@@ -38,6 +38,8 @@ pub struct Settings {
     pub policy_std: f64,
     pub s_step: crate::gps::OptimizerConfig,
     pub target: Target,
+    /// Each terrain's multiplier of `epsilon`, by the terrains' order (none: 1).
+    pub multipliers: Vec<f64>,
 }
 
 /// What the S-step regresses the network onto (a config key, `mdgps.target`).
@@ -51,6 +53,8 @@ pub struct TerrainStep {
     pub eta: Option<f64>,
     pub kl: Option<f64>,
     pub predicted_gain: Option<f64>,
+    /// The mean return of the samples that walked (none if none did).
+    pub walked_return: Option<f64>,
 }
 
 /// What an iteration did.
@@ -208,12 +212,15 @@ fn c_step_on(
         .filter(|t| t.outcome.success)
         .cloned()
         .collect();
+    let returns: Vec<f64> = walked.iter().map(|t| t.rewards.iter().sum()).collect();
     let mut step = TerrainStep {
         terrain: terrain.name.clone(),
         walked: walked.len(),
         eta: None,
         kl: None,
         predicted_gain: None,
+        walked_return: (!returns.is_empty())
+            .then(|| returns.iter().sum::<f64>() / returns.len() as f64),
     };
     if walked.len() < 2 {
         return Ok(Solved {
@@ -230,7 +237,8 @@ fn c_step_on(
         settings.strength,
         settings.policy_std,
     )?;
-    let (solved, gain) = local.c_step(settings.epsilon)?;
+    let multiplier = settings.multipliers.get(terrain_index).copied();
+    let (solved, gain) = local.c_step(settings.epsilon * multiplier.unwrap_or(1.0))?;
     step.eta = Some(solved.eta);
     step.kl = Some(solved.kl);
     step.predicted_gain = Some(gain);

@@ -23,10 +23,10 @@
 //! - [`iteration`]: one on-policy iteration joining them per terrain, measured from the
 //!   command line by `bench mdgps-iterations` (`experiments/results/mdgps/README.md`).
 //! - [`train()`]: the whole run from the same θ⁰ as importance-sampled GPS, with the
-//!   success guard, resumable at any instant (`train` with `gps.algorithm = "mdgps"`).
+//!   success guard and optionally the step rule, resumable at any instant (`train` with
+//!   `gps.algorithm = "mdgps"`).
 //!
-//! Not built yet: the step multiplier's rule in the loop, and the recurrent variant's
-//! state augmentation.
+//! Not built yet: the recurrent variant's state augmentation.
 
 pub mod c_step;
 pub mod cost;

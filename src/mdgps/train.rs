@@ -22,11 +22,15 @@
 //! `mdgps/terrains_stepped`, per terrain `mdgps/kl/<terrain>` and
 //! `mdgps/walked/<terrain>`, `mdgps/epsilon` (after the guard), `mdgps/undone`, the
 //! S-step's `mdgps/s_step_initial_loss` and `mdgps/s_step_final_loss`,
-//! `mdgps/simulator_steps`, `time/iteration_seconds` and `time/eval_seconds`.
+//! `mdgps/simulator_steps`, `time/iteration_seconds` and `time/eval_seconds`; with
+//! `mdgps.step_rule`, each terrain's bound multiplier `mdgps/multiplier/<terrain>`.
 //!
-//! Not built yet: the step multiplier's rule (predicted against actual improvement), and
-//! the recurrent network's hidden state in the planned state (its variation is noise to
-//! the C-step).
+//! With `mdgps.step_rule` each terrain's bound is ε times a multiplier that follows
+//! its last step's predicted gain against the actual one, the change in its walking
+//! samples' mean return (the C-step's expected costs are expansions whose constants
+//! differ from one iteration's samples to the next, so they cannot say it). Not built
+//! yet: the recurrent network's hidden state in the planned state (its variation is
+//! noise to the C-step).
 
 use std::time::Instant;
 
@@ -35,7 +39,7 @@ use anyhow::Result;
 use super::iteration::{self, IterationLog, Settings};
 use crate::gps::config::TrainConfig;
 use crate::gps::logger::Metrics;
-use crate::gps::run_state::{Accepted, MdgpsState, checkpoint_name};
+use crate::gps::run_state::{Accepted, MdgpsState, TerrainStepRule, checkpoint_name};
 use crate::gps::train::{LastEvaluation, Run, Summary, TrainOptions, start};
 use crate::policy::Policy;
 
@@ -49,21 +53,26 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         accepted: None,
         on_policy_samples: 0,
         policies: Vec::new(),
+        steps: Vec::new(),
     });
     with_sampling_noise(&mut run.best, config.mdgps.policy_std);
     let mut last_evaluation = LastEvaluation::default();
     for k in run.state.completed + 1..=config.gps.iterations {
         let t0 = Instant::now();
         let mut theta = run.best.clone();
+        let step = settings(&config, &state);
         let log = iteration::iteration(
             &mut theta,
             &run.setup.train,
             (&run.setup.sim, &cost_rollout(&config)),
-            &settings(&config, state.epsilon),
+            &step,
             (config.seed, k),
         )?;
         state.on_policy_samples += run.setup.train.len() * config.mdgps.samples;
         let undone = guard(&run, &mut state, &mut theta, &log)?;
+        if config.mdgps.step_rule {
+            adapt(&mut state.steps, &log.terrains, undone);
+        }
         let iteration_seconds = t0.elapsed().as_secs_f64();
 
         let name = if undone {
@@ -98,6 +107,11 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
             eval.test.success_rate
         );
         let mut record = metrics(k, &log, &state, undone);
+        for (t, m) in log.terrains.iter().zip(&step.multipliers) {
+            record
+                .values
+                .insert(format!("mdgps/multiplier/{}", t.terrain), *m);
+        }
         record.values.extend([
             ("eval/train_success".to_string(), eval.train.success_rate),
             ("eval/val_success".to_string(), eval.val.success_rate),
@@ -114,16 +128,49 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     run.conclude(last_evaluation)
 }
 
-/// The iteration's settings at the bound `epsilon`.
-fn settings(config: &TrainConfig, epsilon: f64) -> Settings {
+/// The iteration's settings at the bound and, with the step rule, the multipliers that
+/// `state` holds.
+fn settings(config: &TrainConfig, state: &MdgpsState) -> Settings {
     let m = &config.mdgps;
+    let terrains = config.train_terrains.names().map_or(0, |n| n.len());
     Settings {
         samples: m.samples,
         strength: m.strength,
-        epsilon,
+        epsilon: state.epsilon,
         policy_std: m.policy_std,
         s_step: m.s_step,
         target: m.target,
+        multipliers: match (m.step_rule, state.steps.is_empty()) {
+            (false, _) => Vec::new(),
+            (true, true) => vec![1.0; terrains],
+            (true, false) => state.steps.iter().map(|r| r.multiplier).collect(),
+        },
+    }
+}
+
+/// The step rule after an iteration: each terrain's multiplier follows its last step's
+/// predicted gain against the gain shown, the change in its walking samples' mean return
+/// from the iteration before to this one, whose samples are that step's policy's. An
+/// undone step's prediction is dropped: the next samples are the accepted policy's.
+fn adapt(rules: &mut Vec<TerrainStepRule>, steps: &[iteration::TerrainStep], undone: bool) {
+    if rules.is_empty() {
+        let start = TerrainStepRule {
+            multiplier: 1.0,
+            predicted_gain: None,
+            walked_return: None,
+        };
+        *rules = vec![start; steps.len()];
+    }
+    let rule = super::c_step::StepRule::default();
+    for (r, s) in rules.iter_mut().zip(steps) {
+        if let (Some(predicted), Some(before), Some(now)) =
+            (r.predicted_gain, r.walked_return, s.walked_return)
+            && predicted > 0.0
+        {
+            r.multiplier = rule.next(r.multiplier, predicted, now - before);
+        }
+        r.predicted_gain = if undone { None } else { s.predicted_gain };
+        r.walked_return = s.walked_return;
     }
 }
 
@@ -230,7 +277,64 @@ fn metrics(k: usize, log: &IterationLog, state: &MdgpsState, undone: bool) -> Me
 
 #[cfg(test)]
 mod tests {
-    use super::walks_less;
+    use super::*;
+
+    fn step(predicted: Option<f64>, walked_return: Option<f64>) -> iteration::TerrainStep {
+        iteration::TerrainStep {
+            terrain: "t".into(),
+            walked: 5,
+            eta: None,
+            kl: None,
+            predicted_gain: predicted,
+            walked_return,
+        }
+    }
+
+    #[test]
+    fn the_step_rule_follows_each_terrains_predicted_and_actual_gain() {
+        let mut rules = Vec::new();
+        // The first iteration only records what its step predicts and its samples return.
+        adapt(
+            &mut rules,
+            &[
+                step(Some(100.0), Some(-5000.0)),
+                step(Some(100.0), Some(-4000.0)),
+            ],
+            false,
+        );
+        assert_eq!(
+            rules.iter().map(|r| r.multiplier).collect::<Vec<_>>(),
+            [1.0, 1.0]
+        );
+        // The next samples show the first terrain's step delivered three quarters of its
+        // prediction (the multiplier doubles: 100 / (2 · 25)) and the second's lost 100
+        // (it halves, to the bound).
+        adapt(
+            &mut rules,
+            &[
+                step(Some(50.0), Some(-4925.0)),
+                step(Some(80.0), Some(-4100.0)),
+            ],
+            false,
+        );
+        assert!((rules[0].multiplier - 2.0).abs() < 1e-12, "{rules:?}");
+        assert_eq!(rules[1].multiplier, 0.5, "{rules:?}");
+        // Then the first terrain's step delivers nothing (halved), and that iteration is
+        // undone: its own prediction is not judged by the accepted policy's samples.
+        adapt(
+            &mut rules,
+            &[step(Some(40.0), Some(-4925.0)), step(None, None)],
+            true,
+        );
+        assert!((rules[0].multiplier - 1.0).abs() < 1e-12, "{rules:?}");
+        adapt(
+            &mut rules,
+            &[step(None, Some(-9000.0)), step(None, None)],
+            false,
+        );
+        assert!((rules[0].multiplier - 1.0).abs() < 1e-12, "{rules:?}");
+        assert_eq!(rules[1].multiplier, 0.5);
+    }
 
     #[test]
     fn the_guard_fires_beyond_two_standard_errors_of_the_difference() {

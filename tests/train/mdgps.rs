@@ -5,7 +5,8 @@ use super::*;
 use crate::recipes::each_kill_resumes_to;
 
 /// The smoke config on 50-step trials under `dir`, as a three-iteration MDGPS run of 4
-/// samples per iteration, or (`mdgps` false) as the paper's GPS with the same θ⁰.
+/// samples per iteration with the step rule, or (`mdgps` false) as the paper's GPS with
+/// the same θ⁰.
 fn short_config(dir: &Path, mdgps: bool) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
     let config = smoke_config(dir, "");
@@ -13,8 +14,8 @@ fn short_config(dir: &Path, mdgps: bool) -> PathBuf {
         .unwrap()
         .replace("steps = 200\n", "steps = 50\n");
     if mdgps {
-        text =
-            text.replace("[gps]\n", "[gps]\nalgorithm = \"mdgps\"\n") + "\n[mdgps]\nsamples = 4\n";
+        text = text.replace("[gps]\n", "[gps]\nalgorithm = \"mdgps\"\n")
+            + "\n[mdgps]\nsamples = 4\nstep_rule = true\n";
     }
     std::fs::write(&config, text).unwrap();
     config
@@ -63,8 +64,8 @@ fn mdgps_starts_from_the_papers_theta0_steps_within_its_bound_and_a_killed_run_r
         initialization(&twin.join("models/smoke"))
     );
 
-    // Every iteration's C-step ran on the terrain, and met its KL bound; the S-step
-    // lowered its regression loss.
+    // Every iteration's C-step ran on the terrain, and met its KL bound (times the step
+    // rule's multiplier); the S-step lowered its regression loss.
     let state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(models.join("state.json")).unwrap()).unwrap();
     let metrics = state["metrics"].as_array().unwrap();
@@ -73,14 +74,22 @@ fn mdgps_starts_from_the_papers_theta0_steps_within_its_bound_and_a_killed_run_r
         let v = &m["values"];
         let value = |key: &str| v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"));
         assert_eq!(value("mdgps/terrains_stepped"), 1.0, "{v}");
-        let (kl, epsilon) = (value("mdgps/kl"), value("mdgps/epsilon"));
+        let (kl, epsilon) = (
+            value("mdgps/kl"),
+            value("mdgps/epsilon") * value("mdgps/multiplier/train-00"),
+        );
         assert!(kl > 0.5 * epsilon && kl < 1.5 * epsilon, "{v}");
         assert!(
             value("mdgps/s_step_final_loss") < value("mdgps/s_step_initial_loss"),
             "{v}"
         );
         assert_eq!(value("mdgps/simulator_steps"), 4.0 * 50.0, "{v}");
+        // The step rule's multiplier: 1 until a step has been judged, within its bounds.
+        let multiplier = value("mdgps/multiplier/train-00");
+        assert!((0.5..=3.0).contains(&multiplier), "{v}");
     }
+    assert_eq!(metrics[1]["values"]["mdgps/multiplier/train-00"], 1.0);
+    assert_eq!(metrics[2]["values"]["mdgps/multiplier/train-00"], 1.0);
     // The curves: in TensorBoard and in the picture.
     let scalars = read_scalars(&event_file(&whole.join("runs/smoke")));
     let kl_steps: Vec<i64> = scalars

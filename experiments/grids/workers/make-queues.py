@@ -31,7 +31,9 @@ locks = [open(f"runs/queue-{w}.txt.lock", "w") for w in (0, 1)]
 for lock in locks:
     fcntl.flock(lock, fcntl.LOCK_EX)
 
-CELL = re.compile(r"(.+?)(?:-(curriculum|dropout))?-t(\d+)-s(\d+)$")
+# A cell id: its network, its label (a variant of the network; none for the baseline), its
+# terrains and its seed.
+CELL = re.compile(r"(.+?)(?:-(curriculum|dropout|failure-aware|mdgps-paper-return|mdgps))?-t(\d+)-s(\d+)$")
 
 
 def cells(grid):

@@ -163,6 +163,10 @@ pub struct MdgpsSettings {
     /// Undo a step whose policy's own samples walk less than the last accepted
     /// policy's, by more than two standard errors of the difference, and halve ε.
     pub guard: bool,
+    /// Adapt each terrain's bound by the step rule: its multiplier of ε (in [0.5, 3])
+    /// follows the last step's predicted gain against the gain its samples' mean return
+    /// showed (Berkeley MDGPS's rule, with Monte Carlo returns for the actual gain).
+    pub step_rule: bool,
     /// The S-step's optimizer, warm-started from θ each iteration.
     pub s_step: OptimizerConfig,
 }
@@ -177,6 +181,7 @@ impl Default for MdgpsSettings {
             target: SStepTarget::Change,
             cost_torque_weight: 1e-5,
             guard: true,
+            step_rule: false,
             s_step: OptimizerConfig::default(),
         }
     }
