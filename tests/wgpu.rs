@@ -1,6 +1,5 @@
 //! The wgpu backend computes the same losses as the CPU backend (`--features wgpu`; on
 //! a machine without a GPU, Mesa's Vulkan CPU driver, lavapipe, runs it).
-#![cfg(feature = "wgpu")]
 
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use gps_biped::backend::Backend;
