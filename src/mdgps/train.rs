@@ -58,6 +58,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
     with_sampling_noise(&mut run.best, config.mdgps.policy_std);
     let mut last_evaluation = LastEvaluation::default();
     for k in run.state.completed + 1..=config.gps.iterations {
+        // 1. The iteration: θ's samples, the local models, the C-step, the S-step.
         let t0 = Instant::now();
         let mut theta = run.best.clone();
         let step = settings(&config, &state);
@@ -69,56 +70,25 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
             (config.seed, k),
         )?;
         state.on_policy_samples += run.setup.train.len() * config.mdgps.samples;
+        // 2. The guard, and the step rule.
         let undone = guard(&run, &mut state, &mut theta, &log)?;
         if config.mdgps.step_rule {
             adapt(&mut state.steps, &log.terrains, undone);
         }
         let iteration_seconds = t0.elapsed().as_secs_f64();
-
-        let name = if undone {
-            let accepted = state
-                .accepted
-                .as_ref()
-                .expect("undone against an accepted policy");
-            run.state.best_iteration = accepted.iteration;
-            accepted.checkpoint.clone()
-        } else {
-            let name = checkpoint_name(k);
-            theta.save_weights(&run.dir.checkpoint(&name))?;
-            run.state.best_iteration = k;
-            name
-        };
+        // 3. θ, saved (unless it is the accepted policy again), evaluated and committed.
+        let name = save(&mut run, &state, &theta, undone, k)?;
         let t0 = Instant::now();
         let eval = last_evaluation.of(&run.setup, &name, &theta)?;
-        let eval_seconds = t0.elapsed().as_secs_f64();
-        crate::say!(
-            "iteration {k:>3}: θ's samples walked {:.2}{}; θ walks train {:.2} val {:.2} test {:.2}",
-            log.on_policy_success,
-            if undone {
-                format!(
-                    ": the step is undone, θ is iteration {}'s, ε = {:.3e}",
-                    run.state.best_iteration, state.epsilon
-                )
-            } else {
-                String::new()
-            },
-            eval.train.success_rate,
-            eval.val.success_rate,
-            eval.test.success_rate
+        let seconds = [iteration_seconds, t0.elapsed().as_secs_f64()];
+        announce(
+            k,
+            &log,
+            undone,
+            (run.state.best_iteration, state.epsilon),
+            &eval,
         );
-        let mut record = metrics(k, &log, &state, undone);
-        for (t, m) in log.terrains.iter().zip(&step.multipliers) {
-            record
-                .values
-                .insert(format!("mdgps/multiplier/{}", t.terrain), *m);
-        }
-        record.values.extend([
-            ("eval/train_success".to_string(), eval.train.success_rate),
-            ("eval/val_success".to_string(), eval.val.success_rate),
-            ("eval/test_success".to_string(), eval.test.success_rate),
-            ("time/iteration_seconds".to_string(), iteration_seconds),
-            ("time/eval_seconds".to_string(), eval_seconds),
-        ]);
+        let record = metrics(k, (&log, &step), &state, undone, &eval, seconds);
         state.policies.push(name.clone());
         run.state.best_checkpoint = name;
         run.state.mdgps = Some(state.clone());
@@ -126,6 +96,51 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         run.commit_step(k, record)?;
     }
     run.conclude(last_evaluation)
+}
+
+/// θ's checkpoint after iteration `k`: a new one, or with an undone step the accepted
+/// policy's; θ*'s iteration follows.
+fn save(
+    run: &mut Run,
+    state: &MdgpsState,
+    theta: &Policy,
+    undone: bool,
+    k: usize,
+) -> Result<String> {
+    if undone {
+        let accepted = state
+            .accepted
+            .as_ref()
+            .expect("undone against an accepted policy");
+        run.state.best_iteration = accepted.iteration;
+        return Ok(accepted.checkpoint.clone());
+    }
+    let name = checkpoint_name(k);
+    theta.save_weights(&run.dir.checkpoint(&name))?;
+    run.state.best_iteration = k;
+    Ok(name)
+}
+
+/// Iteration `k`'s line.
+fn announce(
+    k: usize,
+    log: &IterationLog,
+    undone: bool,
+    (theta_iteration, epsilon): (usize, f64),
+    eval: &crate::gps::setup::Evaluations,
+) {
+    let undone = if undone {
+        format!(": the step is undone, θ is iteration {theta_iteration}'s, ε = {epsilon:.3e}")
+    } else {
+        String::new()
+    };
+    crate::say!(
+        "iteration {k:>3}: θ's samples walked {:.2}{undone}; θ walks train {:.2} val {:.2} test {:.2}",
+        log.on_policy_success,
+        eval.train.success_rate,
+        eval.val.success_rate,
+        eval.test.success_rate
+    );
 }
 
 /// The iteration's settings at the bound and, with the step rule, the multipliers that
@@ -231,8 +246,16 @@ pub fn walks_less(walked: f64, accepted: f64, n: usize) -> bool {
     walked < accepted - 2.0 * (2.0 * accepted * (1.0 - accepted) / n as f64).sqrt()
 }
 
-/// Iteration `k`'s numbers.
-fn metrics(k: usize, log: &IterationLog, state: &MdgpsState, undone: bool) -> Metrics {
+/// Iteration `k`'s numbers: the iteration's and its settings', the guard's, θ's
+/// evaluation and the seconds of the iteration and of the evaluation.
+fn metrics(
+    k: usize,
+    (log, step): (&IterationLog, &Settings),
+    state: &MdgpsState,
+    undone: bool,
+    eval: &crate::gps::setup::Evaluations,
+    [iteration_seconds, eval_seconds]: [f64; 2],
+) -> Metrics {
     let stepped: Vec<&iteration::TerrainStep> =
         log.terrains.iter().filter(|t| t.kl.is_some()).collect();
     let mut record = Metrics::new(
@@ -272,6 +295,18 @@ fn metrics(k: usize, log: &IterationLog, state: &MdgpsState, undone: bool) -> Me
             record.values.insert(format!("mdgps/kl/{}", t.terrain), kl);
         }
     }
+    for (t, m) in log.terrains.iter().zip(&step.multipliers) {
+        record
+            .values
+            .insert(format!("mdgps/multiplier/{}", t.terrain), *m);
+    }
+    record.values.extend([
+        ("eval/train_success".to_string(), eval.train.success_rate),
+        ("eval/val_success".to_string(), eval.val.success_rate),
+        ("eval/test_success".to_string(), eval.test.success_rate),
+        ("time/iteration_seconds".to_string(), iteration_seconds),
+        ("time/eval_seconds".to_string(), eval_seconds),
+    ]);
     record
 }
 
