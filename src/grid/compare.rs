@@ -621,6 +621,42 @@ mod tests {
     }
 
     #[test]
+    fn a_labelled_baseline_stands_for_its_base_config_and_pairs_with_a_variant() {
+        let dir = std::env::temp_dir().join(format!("gps-baseline-label-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        let plain = cell("deep50", None, 0, [0.9, 0.9, 0.8]);
+        let aware = CellResult {
+            id: "deep50-failure-aware-t10-s0".into(),
+            ..cell("deep50", Some("failure-aware"), 0, [0.5, 0.6, 0.7])
+        };
+        for c in [&plain, &aware] {
+            let d = dir.join("cells").join(&c.id);
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(d.join("result.json"), serde_json::to_string(c).unwrap()).unwrap();
+        }
+        // Unlabelled, the record's baselines are its plain cells.
+        let all = baseline_cells(&dir, None).unwrap();
+        assert_eq!(all.len(), 2);
+        let labelled = baseline_cells(&dir, Some("failure-aware")).unwrap();
+        assert_eq!(labelled.len(), 1);
+        assert_eq!(
+            (labelled[0].config.as_str(), labelled[0].variant.is_none()),
+            ("deep50", true)
+        );
+        // A variant of deep 50 pairs with the labelled cell, not the plain one.
+        let variant = CellResult {
+            id: "deep50-mdgps-t10-s0".into(),
+            ..cell("deep50", Some("mdgps"), 0, [0.6, 0.7, 0.9])
+        };
+        let (pairs, _) = compare(std::slice::from_ref(&variant), &labelled);
+        assert_eq!(pairs.len(), 1);
+        assert_eq!(pairs[0].baseline, [0.5, 0.6, 0.7]);
+        let e = baseline_cells(&dir, Some("dropout")).unwrap_err();
+        assert!(format!("{e:#}").contains("labelled 'dropout'"), "{e:#}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn every_series_stays_inside_its_own_row_in_order() {
         for n in 1..=20 {
             let offsets: Vec<f64> = (0..n).map(|s| series_offset(s, n)).collect();
