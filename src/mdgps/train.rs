@@ -61,7 +61,7 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         // 1. The iteration: θ's samples, the local models, the C-step, the S-step.
         let t0 = Instant::now();
         let mut theta = run.best.clone();
-        let step = settings(&config, &state);
+        let step = settings(&config, &state, run.setup.train.len());
         let log = iteration::iteration(
             &mut theta,
             &run.setup.train,
@@ -144,10 +144,9 @@ fn announce(
 }
 
 /// The iteration's settings at the bound and, with the step rule, the multipliers that
-/// `state` holds.
-fn settings(config: &TrainConfig, state: &MdgpsState) -> Settings {
+/// `state` holds for the run's `terrains` training terrains.
+fn settings(config: &TrainConfig, state: &MdgpsState, terrains: usize) -> Settings {
     let m = &config.mdgps;
-    let terrains = config.train_terrains.names().map_or(0, |n| n.len());
     Settings {
         samples: m.samples,
         strength: m.strength,
