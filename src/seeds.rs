@@ -52,10 +52,12 @@ pub enum Purpose {
     /// Dropout's masks in the optimization of Φ in GPS iteration `index` (0: a
     /// supervised fit by LBFGS on the whole batch).
     Dropout,
+    /// The samples of DDP's KL mode in round `index` (run seed [`DDP_SEED`]).
+    DdpKlRounds,
 }
 
 impl Purpose {
-    pub const ALL: [Purpose; 10] = [
+    pub const ALL: [Purpose; 11] = [
         Purpose::GuidingSamples,
         Purpose::OnPolicySamples,
         Purpose::ResampleBest,
@@ -66,6 +68,7 @@ impl Purpose {
         Purpose::DdpScoring,
         Purpose::DdpDynamicsFit,
         Purpose::Dropout,
+        Purpose::DdpKlRounds,
     ];
 
     fn tag(self) -> u64 {
@@ -80,6 +83,7 @@ impl Purpose {
             Purpose::DdpScoring => "ddp-scoring",
             Purpose::DdpDynamicsFit => "ddp-dynamics-fit",
             Purpose::Dropout => "dropout",
+            Purpose::DdpKlRounds => "ddp-kl-rounds",
         })
     }
 }

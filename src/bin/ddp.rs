@@ -16,6 +16,7 @@ use gps_biped::ddp::biped::{
 };
 use gps_biped::ddp::cache;
 use gps_biped::gps::GpsSettings;
+use gps_biped::mdgps::kl_ddp::{self, Settings as KlSettings};
 use gps_biped::policy::{InferencePolicy, Policy};
 use gps_biped::render::{check_path, render};
 use gps_biped::rollout::{RolloutConfig, Trajectory};
@@ -102,8 +103,34 @@ struct Args {
     /// successes lost) and add them to the JSON; DDP runs without the cache.
     #[arg(long)]
     candidates: bool,
+    /// Then improve the distribution by DDP's KL mode: this many rounds of KL-bounded
+    /// steps from its own noisy samples (0: off). The samples are drawn from the result.
+    #[arg(long, default_value_t = 0)]
+    kl_rounds: usize,
+    /// Noisy samples of each law per KL round.
+    #[arg(long, default_value_t = KlSettings::default().samples)]
+    kl_samples: usize,
+    /// The KL mode's bound on the mean KL per step at the start, nats.
+    #[arg(long, default_value_t = KlSettings::default().epsilon)]
+    kl_epsilon: f64,
+    /// The torque weight of the KL mode's cost (default: the return's).
+    #[arg(long)]
+    kl_torque_weight: Option<f64>,
     #[command(flatten)]
     reward: gps_biped::cli::RewardArgs,
+}
+
+impl Args {
+    /// The KL mode's settings, if it is on.
+    fn kl(&self) -> Option<KlSettings> {
+        (self.kl_rounds > 0).then(|| KlSettings {
+            rounds: self.kl_rounds,
+            samples: self.kl_samples,
+            epsilon: self.kl_epsilon,
+            cost_torque_weight: self.kl_torque_weight,
+            ..KlSettings::default()
+        })
+    }
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -131,6 +158,10 @@ fn check(args: &Args) -> Result<()> {
         check_path(p)?;
     }
     gps_biped::rollout::check_steps(args.steps).context("--steps")?;
+    if let Some(kl) = args.kl() {
+        kl.validate()
+            .context("--kl-rounds, --kl-samples, --kl-epsilon, --kl-torque-weight")?;
+    }
     if let Some(path) = &args.toward {
         ensure!(
             args.weight > 0.0 && args.weight.is_finite(),
@@ -254,6 +285,30 @@ fn run(args: Args) -> Result<()> {
         None => (solved.dist.clone(), None),
         Some(path) => adapt_toward(path, &solved.dist, &args, &task, &mut report)?,
     };
+    let (start, dist, kl) = match args.kl() {
+        None => (None, dist, None),
+        Some(settings) => {
+            let improved = kl_ddp::improve(
+                &dist,
+                &task.terrain,
+                (&task.sim, &task.rollout),
+                &settings,
+                &mut print_round,
+            )?;
+            // The starting law on the same out-of-sample noise as the result: paired.
+            let start = out_of_sample_samples(&dist, &args, &task)?;
+            let (rate, mean) = success_and_return(&start);
+            println!(
+                "KL mode: {} steps accepted; the starting law's samples walk {rate:.3}, mean return {mean:.1}",
+                improved.accepted
+            );
+            (
+                Some(start),
+                improved.dist,
+                Some((improved.rounds, improved.accepted)),
+            )
+        }
+    };
     if let Some(path) = &args.out {
         dist.save(path)
             .with_context(|| format!("cannot save {}", path.display()))?;
@@ -293,9 +348,35 @@ fn run(args: Args) -> Result<()> {
         "line_search": task.settings.solver.line_search,
         "accepted_steps": history.iter().filter(|i| i.alpha > 0.0).count(),
         "candidates": args.candidates.then_some(&solved.candidates),
+        "kl": kl.map(|(rounds, accepted)| serde_json::json!({
+            "rounds": rounds,
+            "accepted_steps": accepted,
+            "start_sample_success_rate": start.as_deref().map(|s| success_and_return(s).0),
+            "start_sample_mean_return": start.as_deref().map(|s| success_and_return(s).1),
+            "paired_gain": start.as_deref().map(|s| paired_gain(&checked.samples, s)),
+        })),
     });
     println!("{summary}");
     Ok(())
+}
+
+fn print_round(r: &kl_ddp::Round) {
+    let opt = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.4}"));
+    let candidate = r.candidate.map_or("–".to_string(), |c| {
+        format!("{:.1} ({} walked)", c.mean_return, c.walked)
+    });
+    println!(
+        "KL round {:>2}: accepted law {:>9.1} ({} walked)  candidate {candidate}  {}  next: ε {:.4}  KL {}  η {}  predicted gain {}  {:.1} s",
+        r.round,
+        r.incumbent.mean_return,
+        r.incumbent.walked,
+        if r.accepted { "accepted" } else { "kept" },
+        r.epsilon,
+        opt(r.kl),
+        opt(r.eta),
+        opt(r.predicted_gain),
+        r.seconds
+    );
 }
 
 fn print_iteration(it: &gps_biped::ddp::Iteration) {
@@ -441,17 +522,27 @@ struct OutOfSample {
     demo_mean_return: f64,
 }
 
+/// `dist`'s samples on the out-of-sample noise.
+fn out_of_sample_samples(
+    dist: &LinearGaussian,
+    args: &Args,
+    task: &Task,
+) -> Result<Vec<Trajectory>> {
+    let stream = seeds::stream(args.seed, seeds::Purpose::GuidingSamples, 0);
+    guiding_samples(
+        dist,
+        &task.terrain,
+        &task.sim,
+        &task.rollout,
+        args.samples,
+        stream,
+    )
+}
+
 impl OutOfSample {
     fn measure(dist: &LinearGaussian, args: &Args, task: &Task) -> Result<Self> {
         let stream = seeds::stream(args.seed, seeds::Purpose::GuidingSamples, 0);
-        let samples = guiding_samples(
-            dist,
-            &task.terrain,
-            &task.sim,
-            &task.rollout,
-            args.samples,
-            stream,
-        )?;
+        let samples = out_of_sample_samples(dist, args, task)?;
         let demo = simbicon_trials(
             &task.terrain,
             task.gait,
@@ -480,6 +571,20 @@ impl OutOfSample {
             demo_mean_return,
         })
     }
+}
+
+/// The mean and standard error of `after`'s returns minus `before`'s, trial by trial
+/// (both drawn on the same noise).
+fn paired_gain(after: &[Trajectory], before: &[Trajectory]) -> serde_json::Value {
+    let d: Vec<f64> = after
+        .iter()
+        .zip(before)
+        .map(|(a, b)| a.total_reward() - b.total_reward())
+        .collect();
+    let n = d.len() as f64;
+    let mean = d.iter().sum::<f64>() / n;
+    let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    serde_json::json!({ "mean": mean, "standard_error": (var / n).sqrt() })
 }
 
 fn successes(trials: &[Trajectory]) -> usize {

@@ -134,6 +134,38 @@ impl LinearGaussian {
         DMatrix::from_row_slice(self.action_dim, self.action_dim, &self.cov_chol[t])
     }
 
+    /// Σ_t, the action covariance at step t.
+    pub fn cov(&self, t: usize) -> DMatrix<f64> {
+        let l = self.chol(t);
+        &l * l.transpose()
+    }
+
+    /// The same distribution with its mean at step t moved by `G_t x + g_t`
+    /// (`change[t] = (G_t, g_t)`), its nominal states and covariances kept: the C-step's
+    /// change of a law, applied to it.
+    pub fn with_mean_change(&self, change: &[(DMatrix<f64>, DVector<f64>)]) -> Result<Self> {
+        ensure!(
+            change.len() == self.horizon(),
+            "a change of {} steps for a law of {}",
+            change.len(),
+            self.horizon()
+        );
+        let mut moved = self.clone();
+        for (t, (g, offset)) in change.iter().enumerate() {
+            ensure!(
+                g.shape() == (self.action_dim, self.state_dim) && offset.len() == self.action_dim,
+                "the change at step {t} has the wrong shape"
+            );
+            let x_hat = DVector::from_column_slice(&self.states[t]);
+            moved.gains[t] = row_major(&(self.gain(t) + g));
+            moved.actions[t] = (DVector::from_column_slice(&self.actions[t]) + g * x_hat + offset)
+                .as_slice()
+                .to_vec();
+        }
+        moved.validate()?;
+        Ok(moved)
+    }
+
     /// The mean action at step t for state x (the offset from the demonstrator's
     /// torques, if the law has one).
     pub fn mean(&self, t: usize, x: &[f64]) -> DVector<f64> {
@@ -289,6 +321,31 @@ mod tests {
         let quad = (s22 * e1 * e1 - 2.0 * s12 * e1 * e2 + s11 * e2 * e2) / det;
         let expected = -0.5 * quad - 0.5 * (det * (2.0 * std::f64::consts::PI).powi(2)).ln();
         assert!((d.log_prob(0, &x, &u) - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_mean_change_moves_the_mean_by_it_and_keeps_the_covariance() {
+        let d = dist();
+        let g = DMatrix::from_row_slice(2, 2, &[0.7, -0.1, 0.0, 2.0]);
+        let offset = DVector::from_vec(vec![-1.5, 0.25]);
+        let moved = d.with_mean_change(&[(g.clone(), offset.clone())]).unwrap();
+        for x in [[1.5, 0.0], [-3.0, 4.0], [0.0, 0.0]] {
+            let xv = DVector::from_column_slice(&x);
+            let expected = d.mean(0, &x) + &g * &xv + &offset;
+            assert!((moved.mean(0, &x) - expected).amax() < 1e-12, "at {x:?}");
+        }
+        assert_eq!(moved.cov(0), d.cov(0));
+        assert_eq!(moved.states, d.states);
+        // Σ = L Lᵀ by hand.
+        let c = d.cov(0);
+        assert!((c[(0, 0)] - 4.0).abs() < 1e-12 && (c[(0, 1)] - 1.2).abs() < 1e-12);
+        assert!(d.with_mean_change(&[]).is_err());
+        assert!(
+            d.with_mean_change(&[(DMatrix::zeros(1, 2), DVector::zeros(2))])
+                .is_err()
+        );
+        let bad = DVector::from_vec(vec![f64::NAN, 0.0]);
+        assert!(d.with_mean_change(&[(DMatrix::zeros(2, 2), bad)]).is_err());
     }
 
     #[test]

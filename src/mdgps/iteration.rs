@@ -134,9 +134,24 @@ impl LocalModel {
         strength: f64,
         policy_std: f64,
     ) -> Result<Self> {
-        let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
         let means: Vec<Vec<DVector<f64>>> =
             walked.iter().map(|s| network_means(inference, s)).collect();
+        let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * policy_std.powi(2);
+        Self::from_means(walked, means, (rollout, terrain), strength, &|_| {
+            noise.clone()
+        })
+    }
+
+    /// Fits the models to `walked` (at least 2 whole trials) for a policy whose mean
+    /// actions along them are `means` and whose action noise at step t is `noise(t)`.
+    pub fn from_means(
+        walked: &[&Trajectory],
+        means: Vec<Vec<DVector<f64>>>,
+        (rollout, terrain): (&RolloutConfig, &Terrain),
+        strength: f64,
+        noise: &dyn Fn(usize) -> DMatrix<f64>,
+    ) -> Result<Self> {
+        let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
         let along: Vec<policy_fit::PolicySample> = states
             .iter()
             .zip(&means)
@@ -145,13 +160,15 @@ impl LocalModel {
                 means: m,
             })
             .collect();
-        let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * policy_std.powi(2);
         let x0_mean =
             states.iter().map(|x| x[0].clone()).sum::<DVector<f64>>() / states.len() as f64;
         // Every trial starts from the same pose: a small spread keeps the forward pass
         // well posed.
         let x0_cov = DMatrix::identity(x0_mean.len(), x0_mean.len()) * 1e-8;
-        let prior = policy_fit::fit(&along, strength, &noise)?;
+        let mut prior = policy_fit::fit(&along, strength, &DMatrix::zeros(ACTION_DIM, ACTION_DIM))?;
+        for (t, cov) in prior.cov.iter_mut().enumerate() {
+            *cov += noise(t);
+        }
         Ok(Self {
             dynamics: fit_dynamics(walked, strength)?,
             prior,

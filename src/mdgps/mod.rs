@@ -22,6 +22,8 @@
 //!   weighted by their precision (through time for a recurrent network), warm-started.
 //! - [`iteration`]: one on-policy iteration joining them per terrain, measured from the
 //!   command line by `bench mdgps-iterations` (`experiments/results/mdgps/README.md`).
+//! - [`kl_ddp`]: DDP's KL mode, the same C-step applied to SIMBICON's offset law from its
+//!   own noisy samples (`ddp --kl-rounds R`).
 //! - [`train()`]: the whole run from the same θ⁰ as importance-sampled GPS, with the
 //!   success guard and optionally the step rule, resumable at any instant (`train` with
 //!   `gps.algorithm = "mdgps"`).
@@ -32,6 +34,7 @@ pub mod c_step;
 pub mod cost;
 pub mod dynamics;
 pub mod iteration;
+pub mod kl_ddp;
 pub mod lqg;
 pub mod policy_fit;
 pub mod s_step;
