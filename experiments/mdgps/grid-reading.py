@@ -136,6 +136,18 @@ def main():
         print(f"| {k} | {st.mean(s['train']):+.3f} | {st.mean(s['val']):+.3f} | {own} | {loss} |")
     print(f"\nsteps undone by the guard: {undone} in {len(pairs)} cells")
 
+    # Early stopping on validation: each cell's θ after the iteration whose validation
+    # success is highest (the earliest of ties), judged on test only.
+    stop_test, stop_it = [], []
+    for c, t in pairs:
+        rows = metrics(os.path.join(RES, "mdgps", "grid", "cells", c["id"]))
+        best = max(rows, key=lambda r: (r["eval/val_success"], -r.get("step", 0)))
+        stop_it.append(best.get("step", 0))
+        stop_test.append((best["eval/test_success"], t["test_success"], c["initial_success"]["test"]))
+    print(f"\nstopped at the best validation iteration (median {st.median(stop_it)}; at 0 in "
+          f"{sum(1 for k in stop_it if k == 0)} of {len(stop_it)}): test − IS-GPS "
+          f"{interval([a - b for a, b, _ in stop_test])}, test − θ⁰ {interval([a - z for a, _, z in stop_test])}")
+
     paper = [c for c in md["cells"] if c["variant"]["label"] == "mdgps-paper-return"]
     for c in paper:
         twin = next((x for x in cells if x["variant"]["base"] == c["variant"]["base"] and x["seed"] == c["seed"]), None)
