@@ -573,18 +573,11 @@ impl OutOfSample {
     }
 }
 
-/// The mean and standard error of `after`'s returns minus `before`'s, trial by trial
-/// (both drawn on the same noise).
+/// The paired gain in return of `after` over `before` (drawn on the same noise).
 fn paired_gain(after: &[Trajectory], before: &[Trajectory]) -> serde_json::Value {
-    let d: Vec<f64> = after
-        .iter()
-        .zip(before)
-        .map(|(a, b)| a.total_reward() - b.total_reward())
-        .collect();
-    let n = d.len() as f64;
-    let mean = d.iter().sum::<f64>() / n;
-    let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    serde_json::json!({ "mean": mean, "standard_error": (var / n).sqrt() })
+    let (mean, standard_error) =
+        kl_ddp::paired_gain(&kl_ddp::returns(after), &kl_ddp::returns(before));
+    serde_json::json!({ "mean": mean, "standard_error": standard_error })
 }
 
 fn successes(trials: &[Trajectory]) -> usize {

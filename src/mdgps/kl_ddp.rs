@@ -111,25 +111,29 @@ enum Verdict {
     Worse,
 }
 
-fn verdict(candidate: &[f64], incumbent: &[f64], walked: [usize; 2]) -> Verdict {
-    let d: Vec<f64> = candidate
-        .iter()
-        .zip(incumbent)
-        .map(|(c, i)| c - i)
-        .collect();
+/// The mean and standard error of `after − before`, trial by trial: the paired gain of
+/// two laws' returns drawn on the same noise.
+pub fn paired_gain(after: &[f64], before: &[f64]) -> (f64, f64) {
+    let d: Vec<f64> = after.iter().zip(before).map(|(a, b)| a - b).collect();
     let n = d.len() as f64;
     let mean = d.iter().sum::<f64>() / n;
     let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, (var / n).sqrt())
+}
+
+fn verdict(candidate: &[f64], incumbent: &[f64], walked: [usize; 2]) -> Verdict {
+    let (mean, standard_error) = paired_gain(candidate, incumbent);
     if walked[0] < walked[1] || mean <= 0.0 {
         Verdict::Worse
-    } else if mean > (var / n).sqrt() {
+    } else if mean > standard_error {
         Verdict::Better
     } else {
         Verdict::Unclear
     }
 }
 
-fn returns(samples: &[Trajectory]) -> Vec<f64> {
+/// Each sample's return.
+pub fn returns(samples: &[Trajectory]) -> Vec<f64> {
     samples.iter().map(Trajectory::total_reward).collect()
 }
 
@@ -427,6 +431,9 @@ mod tests {
         let incumbent = [-5000.0, -5100.0, -4900.0, -5050.0];
         // Differences 10, 12, 8, 10: mean 10, standard error 0.8.
         let steady = [-4990.0, -5088.0, -4892.0, -5040.0];
+        let (mean, se) = paired_gain(&steady, &incumbent);
+        // Sample variance of 10, 12, 8, 10: 8/3; standard error √(8/3 / 4).
+        assert!((mean - 10.0).abs() < 1e-9 && (se - (2.0f64 / 3.0).sqrt()).abs() < 1e-9);
         assert_eq!(verdict(&steady, &incumbent, [4, 4]), Verdict::Better);
         // One more fall, however much it gains.
         assert_eq!(verdict(&steady, &incumbent, [3, 4]), Verdict::Worse);
