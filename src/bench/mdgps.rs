@@ -12,8 +12,7 @@ use nalgebra::DMatrix;
 
 use crate::biped::ACTION_DIM;
 
-use crate::mdgps::iteration::{LocalModel, fit_dynamics, vectors};
-use crate::mdgps::{cost, dynamics};
+use crate::mdgps::iteration::{LocalModel, fit_dynamics, relative_error};
 use crate::policy::{InferencePolicy, Policy, PolicyController};
 use crate::rollout::{RolloutConfig, Trajectory, run_trial};
 use crate::seeds::{self, Purpose};
@@ -34,24 +33,6 @@ pub struct Settings<'a> {
     pub epsilons: &'a [f64],
     pub steps: usize,
     pub reward: crate::task::RewardConfig,
-}
-
-/// `Σ ‖x̂_{t+1} − x_{t+1}‖ / Σ ‖x_{t+1} − x_t‖` over the held-out samples' steps: the
-/// one-step error against the step's own size (0: exact; 1: no better than "no change").
-fn relative_error(
-    model: &dynamics::LinearGaussianDynamics,
-    held_out: &[&Trajectory],
-    steps: usize,
-) -> f64 {
-    let (mut err, mut size) = (0.0, 0.0);
-    for s in held_out {
-        let (xs, us) = (vectors(&s.states), vectors(&s.actions));
-        for t in 0..steps.min(cost::live_steps(s)).min(model.f.len()) {
-            err += (model.predict(t, &xs[t], &us[t]) - &xs[t + 1]).norm();
-            size += (&xs[t + 1] - &xs[t]).norm();
-        }
-    }
-    err / size.max(f64::MIN_POSITIVE)
 }
 
 pub fn mdgps(settings: &Settings) -> Result<()> {

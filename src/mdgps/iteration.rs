@@ -55,6 +55,9 @@ pub struct TerrainStep {
     pub predicted_gain: Option<f64>,
     /// The mean return of the samples that walked (none if none did).
     pub walked_return: Option<f64>,
+    /// The fitted dynamics' one-step error on the samples that fell, before their fall
+    /// (held out: only those that walked are fitted), against the steps' own size.
+    pub dynamics_error: Option<f64>,
 }
 
 /// What an iteration did.
@@ -104,6 +107,24 @@ pub fn network_means(inference: &InferencePolicy, sample: &Trajectory) -> Vec<DV
         .iter()
         .map(|f| DVector::from_column_slice(&inference.mean(f, &mut memory)))
         .collect()
+}
+
+/// `Σ ‖x̂_{t+1} − x_{t+1}‖ / Σ ‖x_{t+1} − x_t‖` over the held-out samples' steps: the
+/// one-step error against the step's own size (0: exact; 1: no better than "no change").
+pub fn relative_error(
+    model: &dynamics::LinearGaussianDynamics,
+    held_out: &[&Trajectory],
+    steps: usize,
+) -> f64 {
+    let (mut err, mut size) = (0.0, 0.0);
+    for s in held_out {
+        let (xs, us) = (vectors(&s.states), vectors(&s.actions));
+        for t in 0..steps.min(cost::live_steps(s)).min(model.f.len()) {
+            err += (model.predict(t, &xs[t], &us[t]) - &xs[t + 1]).norm();
+            size += (&xs[t + 1] - &xs[t]).norm();
+        }
+    }
+    err / size.max(f64::MIN_POSITIVE)
 }
 
 /// The dynamics fitted to `walked` (whole trials) with a prior of `strength` samples.
@@ -238,6 +259,7 @@ fn c_step_on(
         predicted_gain: None,
         walked_return: (!returns.is_empty())
             .then(|| returns.iter().sum::<f64>() / returns.len() as f64),
+        dynamics_error: None,
     };
     if walked.len() < 2 {
         return Ok(Solved {
@@ -254,6 +276,9 @@ fn c_step_on(
         settings.strength,
         settings.policy_std,
     )?;
+    let fell: Vec<&Trajectory> = samples.iter().filter(|t| !t.outcome.success).collect();
+    step.dynamics_error =
+        (!fell.is_empty()).then(|| relative_error(&local.dynamics, &fell, rollout.steps));
     let multiplier = settings.multipliers.get(terrain_index).copied();
     let (solved, gain) = local.c_step(settings.epsilon * multiplier.unwrap_or(1.0))?;
     step.eta = Some(solved.eta);
@@ -376,4 +401,77 @@ pub fn iteration(
         s_step_final_loss: last,
         simulator_steps,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::biped::STATE_DIM;
+    use crate::mdgps::dynamics::LinearGaussianDynamics;
+    use crate::rollout::Outcome;
+    use crate::task::Failure;
+
+    /// A trial of the known linear system `x' = 0.9 x + B u + c` over `len` steps,
+    /// failing at `failure`.
+    fn trial(len: usize, failure: Option<usize>) -> (Trajectory, LinearGaussianDynamics) {
+        let (n, m) = (STATE_DIM, ACTION_DIM);
+        let b = DMatrix::from_fn(n, m, |i, j| 0.01 * ((i + 2 * j) % 3) as f64);
+        let c = DVector::from_fn(n, |i, _| 0.1 * (i % 4) as f64);
+        let mut fxu = DMatrix::zeros(n, n + m);
+        fxu.view_mut((0, 0), (n, n))
+            .copy_from(&(DMatrix::identity(n, n) * 0.9));
+        fxu.view_mut((0, n), (n, m)).copy_from(&b);
+        let actions: Vec<[f64; ACTION_DIM]> = (0..len)
+            .map(|t| std::array::from_fn(|k| 5.0 * ((t * 13 + k * 5) as f64).cos()))
+            .collect();
+        let mut states = vec![[1.0; STATE_DIM]];
+        for u in &actions {
+            let x = DVector::from_column_slice(states.last().unwrap());
+            let next = fxu.view((0, 0), (n, n)) * x + &b * DVector::from_column_slice(u) + &c;
+            states.push(std::array::from_fn(|i| next[i]));
+        }
+        let model = LinearGaussianDynamics {
+            fxu: vec![fxu; len],
+            f: vec![c; len],
+            cov: vec![DMatrix::identity(n, n); len],
+        };
+        let trajectory = Trajectory {
+            terrain: "linear".into(),
+            noise_seed: 0,
+            control_dt: 0.01,
+            states,
+            features: vec![[0.0; crate::task::FEATURE_DIM]; len],
+            actions,
+            rewards: vec![0.0; len],
+            foot_contacts: vec![[true, true]; len],
+            outcome: Outcome {
+                success: failure.is_none(),
+                failure: failure.map(|s| (Failure::TrunkTilt, s)),
+                distance: 0.0,
+                mean_speed: 0.0,
+            },
+        };
+        (trajectory, model)
+    }
+
+    #[test]
+    fn the_dynamics_error_is_zero_for_the_true_model_and_one_for_no_change() {
+        let (s, exact) = trial(30, Some(20));
+        assert!(relative_error(&exact, &[&s], 30) < 1e-12);
+        let n = STATE_DIM;
+        let mut still = exact.clone();
+        for (fxu, f) in still.fxu.iter_mut().zip(&mut still.f) {
+            fxu.fill(0.0);
+            fxu.view_mut((0, 0), (n, n)).fill_with_identity();
+            f.fill(0.0);
+        }
+        assert!((relative_error(&still, &[&s], 30) - 1.0).abs() < 1e-12);
+        // Only the steps before the failure count: a model wrong from step 20 on is exact.
+        let mut late = exact.clone();
+        for f in &mut late.f[20..] {
+            f.fill(7.0);
+        }
+        assert!(relative_error(&late, &[&s], 30) < 1e-12);
+        assert!(relative_error(&late, &[&trial(30, None).0], 30) > 0.1);
+    }
 }

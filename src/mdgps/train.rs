@@ -285,6 +285,13 @@ fn metrics(
             ),
             ("mdgps/s_step_final_loss".to_string(), log.s_step_final_loss),
         ]);
+        let errors: Vec<f64> = stepped.iter().filter_map(|t| t.dynamics_error).collect();
+        if !errors.is_empty() {
+            record.values.insert(
+                "mdgps/dynamics_error".to_string(),
+                errors.iter().sum::<f64>() / errors.len() as f64,
+            );
+        }
     }
     for t in &log.terrains {
         record
@@ -321,6 +328,7 @@ mod tests {
             kl: None,
             predicted_gain: predicted,
             walked_return,
+            dynamics_error: None,
         }
     }
 
