@@ -181,8 +181,8 @@ const MDGPS_PANELS: [Panel; 8] = [
         fraction: false,
     },
     Panel {
-        title: "terrains whose C-step ran",
-        series: &[("mdgps/terrains_stepped", "terrains")],
+        title: "dynamics: one-step error on the samples that fell (1: no better than none)",
+        series: &[("mdgps/dynamics_error", "error")],
         log_scale: false,
         fraction: false,
     },
