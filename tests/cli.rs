@@ -547,8 +547,16 @@ fn bad_inputs_are_refused_before_any_work_and_change_no_file() {
         (ddp, vec!["--temperature", "0"], "ddp.temperature"),
         (ddp, vec!["--temperature=-1e-3"], "ddp.temperature"),
         (ddp, vec!["--kl-rounds", "1"], "at least 2 rounds"),
-        (ddp, vec!["--kl-rounds", "3", "--kl-samples", "1"], "at least 2 samples"),
-        (ddp, vec!["--kl-rounds", "3", "--kl-epsilon", "0"], "epsilon must be positive"),
+        (
+            ddp,
+            vec!["--kl-rounds", "3", "--kl-samples", "1"],
+            "at least 2 samples",
+        ),
+        (
+            ddp,
+            vec!["--kl-rounds", "3", "--kl-epsilon", "0"],
+            "epsilon must be positive",
+        ),
     ] {
         let out = run(program, &args);
         let stderr = String::from_utf8_lossy(&out.stderr);
