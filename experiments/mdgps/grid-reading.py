@@ -24,9 +24,10 @@ NAMES = {
     "rnn20": "recurrent 20", "rnn20-relu": "recurrent 20 ReLU",
     "rnn50": "recurrent 50", "rnn50-relu": "recurrent 50 ReLU",
 }
-T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306,
-       9: 2.262, 10: 2.228, 11: 2.201, 14: 2.145, 17: 2.110, 20: 2.086, 23: 2.069,
-       26: 2.056, 29: 2.045, 32: 2.037, 35: 2.030}
+# Student's t 97.5% quantiles as the grid's report tabulates them (src/grid/interval.rs):
+# to 20 degrees of freedom, then 2.09, which errs wide.
+T95 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+       2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086]
 
 
 def interval(xs):
@@ -34,7 +35,7 @@ def interval(xs):
     m = sum(xs) / n
     if n < 2:
         return f"{m:+.3f}"
-    t = T95.get(n - 1) or T95[min(T95, key=lambda k: abs(k - (n - 1)))]
+    t = T95[n - 2] if n - 1 <= len(T95) else 2.09
     h = t * st.stdev(xs) / math.sqrt(n)
     return f"{m:+.3f} [{m - h:+.3f}, {m + h:+.3f}]"
 
