@@ -300,12 +300,13 @@ fn run(args: Args) -> Result<()> {
             let (rate, mean) = success_and_return(&start);
             println!(
                 "KL mode: {} steps accepted; the starting law's samples walk {rate:.3}, mean return {mean:.1}",
-                improved.accepted
+                improved.accepted()
             );
+            let accepted = improved.accepted();
             (
                 Some(start),
                 improved.dist,
-                Some((improved.rounds, improved.accepted)),
+                Some((improved.rounds, accepted)),
             )
         }
     };

@@ -157,7 +157,13 @@ pub struct Round {
 pub struct Improved {
     pub dist: LinearGaussian,
     pub rounds: Vec<Round>,
-    pub accepted: usize,
+}
+
+impl Improved {
+    /// The steps taken.
+    pub fn accepted(&self) -> usize {
+        self.rounds.iter().filter(|r| r.accepted).count()
+    }
 }
 
 /// The law's mean torques along a sample: SIMBICON's, replayed on it (none without a
@@ -251,7 +257,7 @@ pub fn improve(
     let mut accepted = dist.clone();
     let mut candidate: Option<LinearGaussian> = None;
     let mut epsilon = settings.epsilon;
-    let (mut rounds, mut steps) = (Vec::new(), 0);
+    let mut rounds = Vec::new();
     for r in 0..settings.rounds {
         let clock = Instant::now();
         let stream = seeds::stream(seeds::DDP_SEED, seeds::Purpose::DdpKlRounds, r as u64);
@@ -284,7 +290,6 @@ pub fn improve(
                     round.accepted = true;
                     accepted = c;
                     basis = samples;
-                    steps += 1;
                 }
                 Verdict::Unclear => {}
                 Verdict::Worse => epsilon /= 2.0,
@@ -310,7 +315,6 @@ pub fn improve(
     Ok(Improved {
         dist: accepted,
         rounds,
-        accepted: steps,
     })
 }
 
@@ -412,10 +416,6 @@ mod tests {
         assert!(
             improved.rounds[2].kl.is_none(),
             "the last round solves nothing"
-        );
-        assert_eq!(
-            improved.accepted,
-            improved.rounds.iter().filter(|r| r.accepted).count()
         );
         for t in 0..h {
             assert_eq!(improved.dist.cov(t), dist.cov(t));
