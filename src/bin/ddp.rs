@@ -17,6 +17,7 @@ use gps_biped::ddp::biped::{
 use gps_biped::ddp::cache;
 use gps_biped::gps::GpsSettings;
 use gps_biped::mdgps::kl_ddp::{self, Settings as KlSettings};
+use gps_biped::mdgps::verdict;
 use gps_biped::policy::{InferencePolicy, Policy};
 use gps_biped::render::{check_path, render};
 use gps_biped::rollout::{RolloutConfig, Trajectory};
@@ -577,7 +578,7 @@ impl OutOfSample {
 /// The paired gain in return of `after` over `before` (drawn on the same noise).
 fn paired_gain(after: &[Trajectory], before: &[Trajectory]) -> serde_json::Value {
     let (mean, standard_error) =
-        kl_ddp::paired_gain(&kl_ddp::returns(after), &kl_ddp::returns(before));
+        verdict::paired_gain(&verdict::returns(after), &verdict::returns(before));
     serde_json::json!({ "mean": mean, "standard_error": standard_error })
 }
 

@@ -18,6 +18,7 @@ use burn::tensor::{Tensor, TensorData};
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
+use super::verdict::{Scores, Verdict, paired_gain};
 use super::{c_step, cost, dynamics, lqg, policy_fit, s_step};
 use crate::biped::ACTION_DIM;
 use crate::policy::{InferencePolicy, Policy, PolicyController, TrajectoryBatch};
@@ -70,6 +71,10 @@ pub struct IterationLog {
     pub s_step_initial_loss: f64,
     pub s_step_final_loss: f64,
     pub simulator_steps: usize,
+    /// The on-policy samples' returns and walking, terrain by terrain: what the check of
+    /// the step (`mdgps.verify`) compares the new policy's against.
+    #[serde(skip)]
+    pub scores: Scores,
 }
 
 /// A terrain's C-step result and the samples it was fitted to.
@@ -224,15 +229,17 @@ impl LocalModel {
     }
 }
 
-/// The C-step on one terrain from `policy`'s samples there.
-fn c_step_on(
+/// `n` noisy trials of `inference` on the run's `terrain_index`-th training terrain, on
+/// iteration `k`'s noise: the noise of that iteration's samples, which the check of its
+/// step (`mdgps.verify`) draws the new policy on again.
+fn draw(
     inference: &InferencePolicy,
     terrain: &Arc<Terrain>,
     (sim, rollout): (&SimConfig, &RolloutConfig),
-    settings: &Settings,
+    n: usize,
     (run_seed, k, terrain_index): (u64, usize, usize),
-) -> Result<Solved> {
-    let samples: Vec<Trajectory> = (0..settings.samples)
+) -> Result<Vec<Trajectory>> {
+    (0..n)
         .map(|i| {
             let index = ((k as u64) << 32) | ((terrain_index as u64) << 16) | i as u64;
             let s = crate::seeds::stream(run_seed, crate::seeds::Purpose::OnPolicySamples, index);
@@ -244,7 +251,24 @@ fn c_step_on(
                 s,
             )
         })
-        .collect::<Result<_>>()?;
+        .collect()
+}
+
+/// The C-step on one terrain from `policy`'s samples there.
+fn c_step_on(
+    inference: &InferencePolicy,
+    terrain: &Arc<Terrain>,
+    (sim, rollout): (&SimConfig, &RolloutConfig),
+    settings: &Settings,
+    (run_seed, k, terrain_index): (u64, usize, usize),
+) -> Result<Solved> {
+    let samples = draw(
+        inference,
+        terrain,
+        (sim, rollout),
+        settings.samples,
+        (run_seed, k, terrain_index),
+    )?;
     let walked: Vec<Trajectory> = samples
         .iter()
         .filter(|t| t.outcome.success)
@@ -360,7 +384,8 @@ pub fn iteration(
     let simulator_steps = (crate::simulator::control_steps_taken() - before) as usize;
     crate::io::kill_point("mdgps S-step");
     let all = solved.iter().flat_map(|s| &s.samples);
-    let on_policy_success = crate::gps::sampling::success_fraction(all);
+    let on_policy_success = crate::gps::sampling::success_fraction(all.clone());
+    let scores = Scores::of(all);
     let device = policy.net.log_std.val().device();
     let parts: Vec<(f64, s_step::Regression)> = solved
         .iter()
@@ -399,6 +424,45 @@ pub fn iteration(
         terrains: solved.into_iter().map(|s| s.step).collect(),
         s_step_initial_loss: initial,
         s_step_final_loss: last,
+        simulator_steps,
+        scores,
+    })
+}
+
+/// The simulator's check of iteration `k`'s step (`mdgps.verify`): `candidate`, the
+/// policy the S-step made, drawn on the noise of the iteration's samples of the policy
+/// before it, on every training terrain, and judged against their `incumbent` scores.
+#[derive(Debug, Clone)]
+pub struct Check {
+    pub verdict: Verdict,
+    /// The paired gain in return per trial and its standard error.
+    pub gain: (f64, f64),
+    /// The candidate's share of trials that walked.
+    pub walked: f64,
+    pub simulator_steps: usize,
+}
+
+/// Draws `candidate` as iteration `k` drew its samples and judges it against them.
+pub fn check(
+    candidate: &Policy,
+    terrains: &[Arc<Terrain>],
+    (sim, rollout): (&SimConfig, &RolloutConfig),
+    (samples, incumbent): (usize, &Scores),
+    (run_seed, k): (u64, usize),
+) -> Result<Check> {
+    let inference = InferencePolicy::new(candidate);
+    let before = crate::simulator::control_steps_taken();
+    let drawn: Vec<Vec<Trajectory>> = terrains
+        .par_iter()
+        .enumerate()
+        .map(|(i, t)| draw(&inference, t, (sim, rollout), samples, (run_seed, k, i)))
+        .collect::<Result<_>>()?;
+    let simulator_steps = (crate::simulator::control_steps_taken() - before) as usize;
+    let scores = Scores::of(drawn.iter().flatten());
+    Ok(Check {
+        verdict: scores.judged_against(incumbent),
+        gain: paired_gain(&scores.returns, &incumbent.returns),
+        walked: scores.walked as f64 / scores.returns.len().max(1) as f64,
         simulator_steps,
     })
 }
@@ -473,5 +537,51 @@ mod tests {
         }
         assert!(relative_error(&late, &[&s], 30) < 1e-12);
         assert!(relative_error(&late, &[&trial(30, None).0], 30) > 0.1);
+    }
+
+    #[test]
+    fn the_check_draws_the_new_policy_on_the_noise_of_the_iterations_samples() {
+        use crate::policy::PolicyConfig;
+        use crate::policy::tests::random_policy;
+        use crate::terrain::TerrainSpec;
+
+        let device = burn::tensor::Device::flex();
+        let policy = random_policy(PolicyConfig::preset("deep20").unwrap(), &device, 1);
+        let terrains: Vec<Arc<Terrain>> = (0..2)
+            .map(|i| Arc::new(Terrain::generate("t", i, TerrainSpec::default())))
+            .collect();
+        let sim = SimConfig::default();
+        let rollout = RolloutConfig {
+            steps: 30,
+            ..RolloutConfig::default()
+        };
+        let inference = InferencePolicy::new(&policy);
+        let (seed, k) = (7, 3);
+        let drawn: Vec<Trajectory> = (0..terrains.len())
+            .flat_map(|i| {
+                draw(&inference, &terrains[i], (&sim, &rollout), 3, (seed, k, i)).unwrap()
+            })
+            .collect();
+        let scores = Scores::of(&drawn);
+        assert!(scores.returns.iter().any(|r| *r != scores.returns[0]));
+        // The same policy on the same noise: the same trials, a gain of exactly nothing,
+        // which is not a step.
+        let checked = |k| {
+            check(
+                &policy,
+                &terrains,
+                (&sim, &rollout),
+                (3, &scores),
+                (seed, k),
+            )
+        };
+        let same = checked(k).unwrap();
+        assert_eq!(same.gain, (0.0, 0.0));
+        assert_eq!(same.verdict, Verdict::Worse);
+        let steps: usize = drawn.iter().map(|t| t.actions.len()).sum();
+        // At least: other tests of this process may simulate meanwhile.
+        assert!(same.simulator_steps >= steps);
+        // Another iteration's noise: other trials.
+        assert!(checked(k + 1).unwrap().gain.1 > 0.0);
     }
 }

@@ -26,6 +26,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
 use super::iteration::LocalModel;
+use super::verdict::{Verdict, returns, verdict};
 use crate::ddp::LinearGaussian;
 use crate::ddp::biped::guiding_samples;
 use crate::rollout::{RolloutConfig, Trajectory};
@@ -96,45 +97,6 @@ impl Scored {
                 / samples.len().max(1) as f64,
         }
     }
-}
-
-/// The verdict on a candidate against the incumbent, from their samples on the same
-/// noise.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Verdict {
-    /// It walks at least as often and its paired gain in return is above one standard
-    /// error: taken.
-    Better,
-    /// Neither shown better nor worse: the incumbent is kept at the same bound.
-    Unclear,
-    /// It walks less often, or its paired gain is below 0: the bound halves.
-    Worse,
-}
-
-/// The mean and standard error of `after − before`, trial by trial: the paired gain of
-/// two laws' returns drawn on the same noise.
-pub fn paired_gain(after: &[f64], before: &[f64]) -> (f64, f64) {
-    let d: Vec<f64> = after.iter().zip(before).map(|(a, b)| a - b).collect();
-    let n = d.len() as f64;
-    let mean = d.iter().sum::<f64>() / n;
-    let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, (var / n).sqrt())
-}
-
-fn verdict(candidate: &[f64], incumbent: &[f64], walked: [usize; 2]) -> Verdict {
-    let (mean, standard_error) = paired_gain(candidate, incumbent);
-    if walked[0] < walked[1] || mean <= 0.0 {
-        Verdict::Worse
-    } else if mean > standard_error {
-        Verdict::Better
-    } else {
-        Verdict::Unclear
-    }
-}
-
-/// Each sample's return.
-pub fn returns(samples: &[Trajectory]) -> Vec<f64> {
-    samples.iter().map(Trajectory::total_reward).collect()
 }
 
 /// One round.
@@ -424,24 +386,6 @@ mod tests {
         // Seeded: the same rounds again.
         let (again, _) = run();
         assert_eq!(again.dist, improved.dist);
-    }
-
-    #[test]
-    fn a_candidate_must_walk_as_often_and_gain_beyond_a_standard_error() {
-        let incumbent = [-5000.0, -5100.0, -4900.0, -5050.0];
-        // Differences 10, 12, 8, 10: mean 10, standard error 0.8.
-        let steady = [-4990.0, -5088.0, -4892.0, -5040.0];
-        let (mean, se) = paired_gain(&steady, &incumbent);
-        // Sample variance of 10, 12, 8, 10: 8/3; standard error √(8/3 / 4).
-        assert!((mean - 10.0).abs() < 1e-9 && (se - (2.0f64 / 3.0).sqrt()).abs() < 1e-9);
-        assert_eq!(verdict(&steady, &incumbent, [4, 4]), Verdict::Better);
-        // One more fall, however much it gains.
-        assert_eq!(verdict(&steady, &incumbent, [3, 4]), Verdict::Worse);
-        // Differences 100, −90, 95, −85: mean 5, standard error about 54.
-        let noisy = [-4900.0, -5190.0, -4805.0, -5135.0];
-        assert_eq!(verdict(&noisy, &incumbent, [4, 4]), Verdict::Unclear);
-        assert_eq!(verdict(&incumbent, &incumbent, [4, 4]), Verdict::Worse);
-        assert_eq!(verdict(&incumbent, &steady, [4, 4]), Verdict::Worse);
     }
 
     #[test]

@@ -24,9 +24,11 @@
 //!   command line by `bench mdgps-iterations` (`experiments/results/mdgps/README.md`).
 //! - [`kl_ddp`]: DDP's KL mode, the same C-step applied to SIMBICON's offset law from its
 //!   own noisy samples (`ddp --kl-rounds R`).
+//! - [`verdict`]: the simulator's verdict on a step, the candidate and the incumbent
+//!   drawn on the same noise; the KL mode's rounds and `mdgps.verify`'s check take it.
 //! - [`train()`]: the whole run from the same θ⁰ as importance-sampled GPS, with the
-//!   success guard and optionally the step rule, resumable at any instant (`train` with
-//!   `gps.algorithm = "mdgps"`).
+//!   success guard and optionally the step rule and the check, resumable at any instant
+//!   (`train` with `gps.algorithm = "mdgps"`).
 //!
 //! Not built yet: the recurrent variant's state augmentation.
 
@@ -39,5 +41,6 @@ pub mod lqg;
 pub mod policy_fit;
 pub mod s_step;
 pub mod train;
+pub mod verdict;
 
 pub use train::train;

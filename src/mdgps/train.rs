@@ -10,6 +10,10 @@
 //!    policy's, by more than two standard errors of the difference, the step that made θ
 //!    is undone (and this one with it), θ goes back to the accepted policy and ε halves;
 //!    else θ is accepted with its samples' success;
+//! 2b. the check (`mdgps.verify`): the new θ drawn on the noise of the iteration's
+//!    samples on every training terrain ([`super::verdict`]); unless it walks as often
+//!    and gains more than a standard error of the paired difference, θ stays the policy
+//!    before the step, and ε halves where it walked less or gained nothing;
 //! 3. θ, evaluated on the training, validation and test terrains, and committed.
 //!
 //! θ after the last iteration is the result. Every iteration draws its samples from the
@@ -23,7 +27,9 @@
 //! `mdgps/walked/<terrain>`, `mdgps/epsilon` (after the guard), `mdgps/undone`, the
 //! S-step's `mdgps/s_step_initial_loss` and `mdgps/s_step_final_loss`,
 //! `mdgps/simulator_steps`, `time/iteration_seconds` and `time/eval_seconds`; with
-//! `mdgps.step_rule`, each terrain's bound multiplier `mdgps/multiplier/<terrain>`.
+//! `mdgps.step_rule`, each terrain's bound multiplier `mdgps/multiplier/<terrain>`; with
+//! `mdgps.verify`, the check's `mdgps/check_gain`, `mdgps/check_standard_error`,
+//! `mdgps/check_walked` and `mdgps/rejected`.
 //!
 //! With `mdgps.step_rule` each terrain's bound is ε times a multiplier that follows
 //! its last step's predicted gain against the actual one, the change in its walking
@@ -36,7 +42,8 @@ use std::time::Instant;
 
 use anyhow::Result;
 
-use super::iteration::{self, IterationLog, Settings};
+use super::iteration::{self, Check, IterationLog, Settings};
+use super::verdict::Verdict;
 use crate::gps::config::TrainConfig;
 use crate::gps::logger::Metrics;
 use crate::gps::run_state::{Accepted, MdgpsState, TerrainStepRule, checkpoint_name};
@@ -70,25 +77,40 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
             (config.seed, k),
         )?;
         state.on_policy_samples += run.setup.train.len() * config.mdgps.samples;
-        // 2. The guard, and the step rule.
+        // 2. The guard, the check and the step rule.
         let undone = guard(&run, &mut state, &mut theta, &log)?;
+        let check = match config.mdgps.verify && !undone {
+            true => Some(verify(&run, &mut state, &mut theta, &log, k)?),
+            false => None,
+        };
+        let rejected = check.as_ref().is_some_and(|c| c.verdict != Verdict::Better);
         if config.mdgps.step_rule {
-            adapt(&mut state.steps, &log.terrains, undone);
+            adapt(&mut state.steps, &log.terrains, undone || rejected);
         }
         let iteration_seconds = t0.elapsed().as_secs_f64();
-        // 3. θ, saved (unless it is the accepted policy again), evaluated and committed.
-        let name = save(&mut run, &state, &theta, undone, k)?;
+        // 3. θ, saved (unless it is a policy saved before), evaluated and committed.
+        let name = match rejected {
+            true => run.state.best_checkpoint.clone(),
+            false => save(&mut run, &state, &theta, undone, k)?,
+        };
         let t0 = Instant::now();
         let eval = last_evaluation.of(&run.setup, &name, &theta)?;
         let seconds = [iteration_seconds, t0.elapsed().as_secs_f64()];
         announce(
             k,
-            &log,
+            (&log, check.as_ref()),
             undone,
             (run.state.best_iteration, state.epsilon),
             &eval,
         );
-        let record = metrics(k, (&log, &step), &state, undone, &eval, seconds);
+        let record = metrics(
+            k,
+            (&log, &step, check.as_ref()),
+            &state,
+            undone,
+            &eval,
+            seconds,
+        );
         state.policies.push(name.clone());
         run.state.best_checkpoint = name;
         run.state.mdgps = Some(state.clone());
@@ -121,10 +143,38 @@ fn save(
     Ok(name)
 }
 
+/// Step 2's check (`mdgps.verify`): θ, the S-step's policy, drawn on the noise of
+/// iteration `k`'s samples of the policy before it. Unless it is shown better, θ goes
+/// back to that policy, and where it walked less or gained nothing ε halves.
+fn verify(
+    run: &Run,
+    state: &mut MdgpsState,
+    theta: &mut Policy,
+    log: &IterationLog,
+    k: usize,
+) -> Result<Check> {
+    let config = &run.setup.config;
+    let check = iteration::check(
+        theta,
+        &run.setup.train,
+        (&run.setup.sim, &cost_rollout(config)),
+        (config.mdgps.samples, &log.scores),
+        (config.seed, k),
+    )?;
+    state.on_policy_samples += run.setup.train.len() * config.mdgps.samples;
+    if check.verdict != Verdict::Better {
+        *theta = run.best.clone();
+    }
+    if check.verdict == Verdict::Worse {
+        state.epsilon /= 2.0;
+    }
+    Ok(check)
+}
+
 /// Iteration `k`'s line.
 fn announce(
     k: usize,
-    log: &IterationLog,
+    (log, check): (&IterationLog, Option<&Check>),
     undone: bool,
     (theta_iteration, epsilon): (usize, f64),
     eval: &crate::gps::setup::Evaluations,
@@ -134,8 +184,14 @@ fn announce(
     } else {
         String::new()
     };
+    let checked = check.map_or(String::new(), |c| {
+        format!(
+            "; the step's samples walked {:.2}, gain {:.1} ± {:.1}: {:?}",
+            c.walked, c.gain.0, c.gain.1, c.verdict
+        )
+    });
     crate::say!(
-        "iteration {k:>3}: θ's samples walked {:.2}{undone}; θ walks train {:.2} val {:.2} test {:.2}",
+        "iteration {k:>3}: θ's samples walked {:.2}{undone}{checked}; θ walks train {:.2} val {:.2} test {:.2}",
         log.on_policy_success,
         eval.train.success_rate,
         eval.val.success_rate,
@@ -249,7 +305,7 @@ pub fn walks_less(walked: f64, accepted: f64, n: usize) -> bool {
 /// evaluation and the seconds of the iteration and of the evaluation.
 fn metrics(
     k: usize,
-    (log, step): (&IterationLog, &Settings),
+    (log, step, check): (&IterationLog, &Settings, Option<&Check>),
     state: &MdgpsState,
     undone: bool,
     eval: &crate::gps::setup::Evaluations,
@@ -264,9 +320,23 @@ fn metrics(
             ("mdgps/terrains_stepped", stepped.len() as f64),
             ("mdgps/epsilon", state.epsilon),
             ("mdgps/undone", f64::from(u8::from(undone))),
-            ("mdgps/simulator_steps", log.simulator_steps as f64),
+            (
+                "mdgps/simulator_steps",
+                (log.simulator_steps + check.map_or(0, |c| c.simulator_steps)) as f64,
+            ),
         ],
     );
+    if let Some(c) = check {
+        record.values.extend([
+            ("mdgps/check_gain".to_string(), c.gain.0),
+            ("mdgps/check_standard_error".to_string(), c.gain.1),
+            ("mdgps/check_walked".to_string(), c.walked),
+            (
+                "mdgps/rejected".to_string(),
+                f64::from(u8::from(c.verdict != Verdict::Better)),
+            ),
+        ]);
+    }
     // Where no terrain stepped, the C-step's and S-step's numbers do not exist.
     if !stepped.is_empty() {
         let mean = |f: fn(&iteration::TerrainStep) -> Option<f64>| {

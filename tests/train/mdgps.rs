@@ -5,7 +5,7 @@ use super::*;
 use crate::recipes::each_kill_resumes_to;
 
 /// The smoke config on 50-step trials under `dir`, as a three-iteration MDGPS run of 4
-/// samples per iteration with the step rule, or (`mdgps` false) as the paper's GPS with
+/// samples per iteration with the step rule and the simulator's check of each step, or (`mdgps` false) as the paper's GPS with
 /// the same θ⁰.
 fn short_config(dir: &Path, mdgps: bool) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
@@ -15,7 +15,7 @@ fn short_config(dir: &Path, mdgps: bool) -> PathBuf {
         .replace("steps = 200\n", "steps = 50\n");
     if mdgps {
         text = text.replace("[gps]\n", "[gps]\nalgorithm = \"mdgps\"\n")
-            + "\n[mdgps]\nsamples = 4\nstep_rule = true\n";
+            + "\n[mdgps]\nsamples = 4\nstep_rule = true\nverify = true\n";
     }
     std::fs::write(&config, text).unwrap();
     config
@@ -56,8 +56,8 @@ fn mdgps_starts_from_the_papers_theta0_steps_within_its_bound_and_a_killed_run_r
     let expected = outcome(&json, &models);
     assert_eq!(json["algorithm"], "mdgps", "{json}");
     assert_eq!(json["iterations"], 3, "{json}");
-    // 3 iterations × 1 terrain × 4 samples.
-    assert_eq!(json["on_policy_samples"], 12, "{json}");
+    // 3 iterations × 1 terrain × 4 samples, and as many for the checks of the steps.
+    assert_eq!(json["on_policy_samples"], 24, "{json}");
     // Both searches start from the same network: a pair of runs compares them alone.
     assert_eq!(
         initialization(&models),
@@ -70,23 +70,40 @@ fn mdgps_starts_from_the_papers_theta0_steps_within_its_bound_and_a_killed_run_r
         serde_json::from_str(&std::fs::read_to_string(models.join("state.json")).unwrap()).unwrap();
     let metrics = state["metrics"].as_array().unwrap();
     assert_eq!(metrics.len(), 4, "θ⁰ and three iterations");
+    // The bound a C-step solved at: the one the iteration before left (the guard and the
+    // check halve it after the step), from [mdgps]'s default.
+    let mut bound = 0.01;
     for m in &metrics[1..] {
         let v = &m["values"];
         let value = |key: &str| v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"));
         assert_eq!(value("mdgps/terrains_stepped"), 1.0, "{v}");
         let (kl, epsilon) = (
             value("mdgps/kl"),
-            value("mdgps/epsilon") * value("mdgps/multiplier/train-00"),
+            bound * value("mdgps/multiplier/train-00"),
         );
+        bound = value("mdgps/epsilon");
         assert!(kl > 0.5 * epsilon && kl < 1.5 * epsilon, "{v}");
         assert!(
             value("mdgps/s_step_final_loss") < value("mdgps/s_step_initial_loss"),
             "{v}"
         );
-        assert_eq!(value("mdgps/simulator_steps"), 4.0 * 50.0, "{v}");
+        assert_eq!(value("mdgps/simulator_steps"), 2.0 * 4.0 * 50.0, "{v}");
+        assert!((0.0..=1.0).contains(&value("mdgps/check_walked")), "{v}");
         // The step rule's multiplier: 1 until a step has been judged, within its bounds.
         let multiplier = value("mdgps/multiplier/train-00");
         assert!((0.5..=3.0).contains(&multiplier), "{v}");
+    }
+    // A step the check rejected leaves θ the policy before it.
+    let policies = state["mdgps"]["policies"].as_array().unwrap();
+    for (k, m) in metrics[1..].iter().enumerate() {
+        if m["values"]["mdgps/rejected"] == 1.0 {
+            let before = if k == 0 {
+                "init".into()
+            } else {
+                policies[k - 1].clone()
+            };
+            assert_eq!(policies[k], before, "{policies:?}");
+        }
     }
     assert_eq!(metrics[1]["values"]["mdgps/multiplier/train-00"], 1.0);
     assert_eq!(metrics[2]["values"]["mdgps/multiplier/train-00"], 1.0);

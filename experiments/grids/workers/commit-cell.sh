@@ -4,13 +4,15 @@
 # again, in the same commit, each grid whose `baseline` that record is, since their pairs
 # read it. Serialized by
 # /tmp/git.lock, which any other commit made while workers run should take too
-# (flock /tmp/git.lock git commit ...).
+# (flock /tmp/git.lock git commit ...). BIN names the frozen build that trained the cell
+# (default runs/bin-acc).
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 file=$1 idx=$2
 exec 9>/tmp/git.lock
 flock 9
-g=runs/bin-acc/grid
+bin=${BIN:-runs/bin-acc}
+g=$bin/grid
 # Reports read only the records, so a newer build may write them while the cells keep the
 # build that trains them: runs/bin-report/grid where present (copied there by hand).
 r=$g
@@ -37,7 +39,7 @@ print(f"{sys.argv[2]}: {r['id']}, {f(r['train_success'])}/{f(r['val_success'])}/
 PY
 )
 # The build that trained it (setup.sh's record), so a cell's numbers name their code.
-if [[ -s runs/bin-acc/COMMIT ]]; then msg="$msg; build $(cat runs/bin-acc/COMMIT)"; fi
+if [[ -s $bin/COMMIT ]]; then msg="$msg; build $(cat "$bin/COMMIT")"; fi
 git add -- "${paths[@]}"
 git commit -q -m "$msg" -- "${paths[@]}"
 echo "committed: $msg"

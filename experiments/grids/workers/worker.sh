@@ -5,7 +5,8 @@
 # worker runs. With runs/deadline (a Unix time: when the sitting ends) it takes the first
 # cell whose estimate ends before then, else the first.
 # runs/current-CORE names the cell in training (next.sh puts it back on the queue);
-# runs/stop-CORE stops the worker after its cell.
+# runs/stop-CORE stops the worker after its cell. A line may name the frozen build that
+# trains it (`bin=runs/bin-NAME`, setup.sh NAME); else runs/bin-acc.
 set -u
 cd "$(dirname "$0")/../../.."
 core=$1
@@ -23,12 +24,14 @@ while [[ ! -e runs/stop-$core ]]; do
     sed -i "${pick}d" "$q")
   [[ -z "$line" ]] && break
   read -r file idx _ <<< "$line"
+  bin=$(grep -oE 'bin=[^ ]+' <<< "$line" | head -1 | cut -d= -f2)
+  bin=${bin:-runs/bin-acc}
   name=$(basename "$file" .toml)
   echo "$(date -u +%FT%TZ) start $line" >> "$log"
   echo "$line" > runs/current-$core
-  taskset -c "$core" runs/bin-acc/grid run "$file" --task-index "$idx" >> "runs/logs/$name-$idx.log" 2>&1
+  taskset -c "$core" "$bin/grid" run "$file" --task-index "$idx" >> "runs/logs/$name-$idx.log" 2>&1
   rc=$?
   echo "$(date -u +%FT%TZ) end $file $idx rc=$rc" >> "$log"
   rm -f runs/current-$core
-  if [[ $rc -eq 0 ]]; then experiments/grids/workers/commit-cell.sh "$file" "$idx" >> "$log" 2>&1; else echo "$line" >> runs/failed.txt; fi
+  if [[ $rc -eq 0 ]]; then BIN=$bin experiments/grids/workers/commit-cell.sh "$file" "$idx" >> "$log" 2>&1; else echo "$line" >> runs/failed.txt; fi
 done

@@ -167,6 +167,12 @@ pub struct MdgpsSettings {
     /// follows the last step's predicted gain against the gain its samples' mean return
     /// showed (Berkeley MDGPS's rule, with Monte Carlo returns for the actual gain).
     pub step_rule: bool,
+    /// Take a step only where the simulator shows it, as DDP's KL mode does: the
+    /// S-step's policy, drawn on the noise of the iteration's samples on every training
+    /// terrain, must walk as often and raise their return (the C-step's) by more than one
+    /// standard error of the paired difference; else θ stays, and ε halves where it
+    /// walked less or gained nothing.
+    pub verify: bool,
     /// The S-step's optimizer, warm-started from θ each iteration.
     pub s_step: OptimizerConfig,
 }
@@ -182,6 +188,7 @@ impl Default for MdgpsSettings {
             cost_torque_weight: 1e-5,
             guard: true,
             step_rule: false,
+            verify: false,
             s_step: OptimizerConfig::default(),
         }
     }
