@@ -12,7 +12,7 @@ use nalgebra::DMatrix;
 
 use crate::biped::ACTION_DIM;
 
-use crate::mdgps::iteration::{LocalModel, fit_dynamics, relative_error};
+use crate::mdgps::iteration::{LocalModel, fit_dynamics, relative_error, vectors};
 use crate::policy::{InferencePolicy, Policy, PolicyController};
 use crate::rollout::{RolloutConfig, Trajectory, run_trial};
 use crate::seeds::{self, Purpose};
@@ -75,15 +75,21 @@ pub fn mdgps(settings: &Settings) -> Result<()> {
         &inference,
         &walked,
         (&rollout, &terrain),
-        settings.strength,
-        settings.policy_std,
+        (settings.strength, settings.policy_std),
+        false,
     )?;
     let fit_seconds = t0.elapsed().as_secs_f64();
     let held: Vec<&Trajectory> = held_out.iter().collect();
-    let time_invariant = relative_error(&fit_dynamics(&walked, 1e9)?, &held, steps);
+    let planned: Vec<_> = held.iter().map(|s| vectors(&s.states)).collect();
+    let time_invariant = relative_error(
+        &fit_dynamics(&walked, &local.planned, 1e9)?,
+        &held,
+        &planned,
+        steps,
+    );
     let errors = serde_json::json!({
         "prior_strength": settings.strength,
-        "per_step": relative_error(&local.dynamics, &held, steps),
+        "per_step": relative_error(&local.dynamics, &held, &planned, steps),
         "time_invariant": time_invariant,
     });
     let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * settings.policy_std.powi(2);

@@ -381,6 +381,7 @@ fn main() -> ExitCode {
                     TargetArg::Change => gps_biped::gps::config::SStepTarget::Change,
                 },
                 multipliers: Vec::new(),
+                memory_in_state: false,
             },
             eval_trials,
             reward: reward.config(),

@@ -86,6 +86,42 @@ pub fn cost(
     Ok(out)
 }
 
+/// `cost` on `[x; h; u]` for `x` of `n` entries and `h` of `free` more that the return
+/// does not read (the network's memory in the planned state): their rows and columns
+/// are zero, so the cost of `[x; h; u]` is that of `[x; u]` whatever `h`.
+pub fn with_free_states(cost: &QuadraticCost, n: usize, free: usize) -> QuadraticCost {
+    if free == 0 {
+        return cost.clone();
+    }
+    let d = cost.cv.first().map_or(n, |c| c.len());
+    // Entry i of [x; u] is entry at(i) of [x; h; u].
+    let at = |i: usize| if i < n { i } else { i + free };
+    QuadraticCost {
+        cm: cost
+            .cm
+            .iter()
+            .map(|c| {
+                let mut out = DMatrix::zeros(d + free, d + free);
+                for (i, j) in (0..d).flat_map(|i| (0..d).map(move |j| (i, j))) {
+                    out[(at(i), at(j))] = c[(i, j)];
+                }
+                out
+            })
+            .collect(),
+        cv: cost
+            .cv
+            .iter()
+            .map(|c| {
+                let mut out = DVector::zeros(d + free);
+                for i in 0..d {
+                    out[at(i)] = c[i];
+                }
+                out
+            })
+            .collect(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -198,5 +234,34 @@ mod tests {
         assert!((&only_fallen.cv[5] - mean).amax() < 1e-9);
         let at_once = trial(&terrain, 6, Some(0));
         assert!(cost(&[&at_once], 6, &reward, &terrain).is_err());
+    }
+
+    #[test]
+    fn free_states_cost_nothing_and_leave_the_cost_of_the_rest() {
+        let terrain = terrain();
+        let s = trial(&terrain, 3, None);
+        let biped = cost(&[&s], 3, &RewardConfig::default(), &terrain).unwrap();
+        let free = 4;
+        let padded = with_free_states(&biped, STATE_DIM, free);
+        for t in 0..3 {
+            let (x, u) = (s.states[t], s.actions[t]);
+            let with = |h: f64| {
+                DVector::from_iterator(
+                    STATE_DIM + free + ACTION_DIM,
+                    x.iter()
+                        .copied()
+                        .chain(std::iter::repeat_n(h, free))
+                        .chain(u.iter().copied()),
+                )
+            };
+            let want = model(&biped, t, &z_of(&x, &u));
+            for h in [0.0, 3.0, -40.0] {
+                let got = model(&padded, t, &with(h));
+                assert!(
+                    (got - want).abs() < 1e-9 * want.abs().max(1.0),
+                    "{got} vs {want}"
+                );
+            }
+        }
     }
 }

@@ -41,6 +41,8 @@ pub struct Settings {
     pub target: Target,
     /// Each terrain's multiplier of `epsilon`, by the terrains' order (none: 1).
     pub multipliers: Vec<f64>,
+    /// Plan the recurrent network's memory with the biped's state ([`planned_states`]).
+    pub memory_in_state: bool,
 }
 
 /// What the S-step regresses the network onto (a config key, `mdgps.target`).
@@ -85,6 +87,9 @@ struct Solved {
     target: Option<(lqg::LinearGaussianPolicy, LocalModel, Vec<Trajectory>)>,
 }
 
+/// Each sample's vectors (planned states, mean actions), step by step.
+pub type Sequences = Vec<Vec<DVector<f64>>>;
+
 /// A trajectory's rows (states, actions) as vectors.
 pub fn vectors(rows: &[impl AsRef<[f64]>]) -> Vec<DVector<f64>> {
     rows.iter()
@@ -102,42 +107,87 @@ pub struct LocalModel {
     pub x0_cov: DMatrix<f64>,
     /// The network's mean actions along each sample, which π̄ was fitted to.
     pub means: Vec<Vec<DVector<f64>>>,
+    /// Each sample's planned states ([`planned_states`]), which the models are in.
+    pub planned: Vec<Vec<DVector<f64>>>,
 }
 
 /// The network's mean actions along a sample, its memory carried from the start.
 pub fn network_means(inference: &InferencePolicy, sample: &Trajectory) -> Vec<DVector<f64>> {
+    network_along(inference, sample).0
+}
+
+/// The network's mean actions along a sample and its memory entering each step and
+/// after the last (a recurrent network's; empty vectors for a feed-forward one).
+fn network_along(
+    inference: &InferencePolicy,
+    sample: &Trajectory,
+) -> (Vec<DVector<f64>>, Vec<DVector<f64>>) {
     let mut memory = inference.initial_state();
-    sample
+    let mut memories = vec![memory.clone()];
+    let means = sample
         .features
         .iter()
-        .map(|f| DVector::from_column_slice(&inference.mean(f, &mut memory)))
+        .map(|f| {
+            let mean = DVector::from_column_slice(&inference.mean(f, &mut memory));
+            memories.push(memory.clone());
+            mean
+        })
+        .collect();
+    (means, memories)
+}
+
+/// A sample's states as the C-step plans them: the biped's, each followed, with `memory`
+/// (`mdgps.memory_in_state`), by the recurrent network's memory entering that step, so
+/// that the dynamics, π̄ and the controller see it (the paper's suggestion) where
+/// otherwise its variation is noise in π̄. The memory's own dynamics are the network's,
+/// fitted with the biped's from the samples.
+pub fn planned_states(
+    inference: &InferencePolicy,
+    sample: &Trajectory,
+    memory: bool,
+) -> Vec<DVector<f64>> {
+    let states = vectors(&sample.states);
+    if !memory {
+        return states;
+    }
+    let (_, memories) = network_along(inference, sample);
+    states
+        .iter()
+        .zip(&memories)
+        .map(|(x, h)| DVector::from_iterator(x.len() + h.len(), x.iter().chain(h).copied()))
         .collect()
 }
 
-/// `Σ ‖x̂_{t+1} − x_{t+1}‖ / Σ ‖x_{t+1} − x_t‖` over the held-out samples' steps: the
-/// one-step error against the step's own size (0: exact; 1: no better than "no change").
+/// `Σ ‖x̂_{t+1} − x_{t+1}‖ / Σ ‖x_{t+1} − x_t‖` over the held-out samples' steps, with
+/// `planned` their planned states: the one-step error in the biped's state against the
+/// step's own size (0: exact; 1: no better than "no change").
 pub fn relative_error(
     model: &dynamics::LinearGaussianDynamics,
     held_out: &[&Trajectory],
+    planned: &[Vec<DVector<f64>>],
     steps: usize,
 ) -> f64 {
     let (mut err, mut size) = (0.0, 0.0);
-    for s in held_out {
-        let (xs, us) = (vectors(&s.states), vectors(&s.actions));
+    for (s, zs) in held_out.iter().zip(planned) {
+        let us = vectors(&s.actions);
+        let n = s.states[0].len();
         for t in 0..steps.min(cost::live_steps(s)).min(model.f.len()) {
-            err += (model.predict(t, &xs[t], &us[t]) - &xs[t + 1]).norm();
-            size += (&xs[t + 1] - &xs[t]).norm();
+            let next = zs[t + 1].rows(0, n);
+            err += (model.predict(t, &zs[t], &us[t]).rows(0, n) - next).norm();
+            size += (next - zs[t].rows(0, n)).norm();
         }
     }
     err / size.max(f64::MIN_POSITIVE)
 }
 
-/// The dynamics fitted to `walked` (whole trials) with a prior of `strength` samples.
+/// The dynamics fitted to `walked` (whole trials) in their `planned` states with a prior
+/// of `strength` samples.
 pub fn fit_dynamics(
     walked: &[&Trajectory],
+    planned: &[Vec<DVector<f64>>],
     strength: f64,
 ) -> Result<dynamics::LinearGaussianDynamics> {
-    let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
+    let states = planned;
     let actions: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.actions)).collect();
     let pairs: Vec<dynamics::Sample> = states
         .iter()
@@ -152,32 +202,42 @@ pub fn fit_dynamics(
 
 impl LocalModel {
     /// Fits the models to `walked` (at least 2 whole trials) with a prior of `strength`
-    /// samples, for a policy acting with `policy_std` N·m of noise.
+    /// samples, for a policy acting with `policy_std` N·m of noise, in the planned states
+    /// with the network's `memory` or without.
     pub fn fit(
         inference: &InferencePolicy,
         walked: &[&Trajectory],
         (rollout, terrain): (&RolloutConfig, &Terrain),
-        strength: f64,
-        policy_std: f64,
+        (strength, policy_std): (f64, f64),
+        memory: bool,
     ) -> Result<Self> {
         let means: Vec<Vec<DVector<f64>>> =
             walked.iter().map(|s| network_means(inference, s)).collect();
+        let planned = walked
+            .iter()
+            .map(|s| planned_states(inference, s, memory))
+            .collect();
         let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * policy_std.powi(2);
-        Self::from_means(walked, means, (rollout, terrain), strength, &|_| {
-            noise.clone()
-        })
+        Self::from_means(
+            walked,
+            (planned, means),
+            (rollout, terrain),
+            strength,
+            &|_| noise.clone(),
+        )
     }
 
-    /// Fits the models to `walked` (at least 2 whole trials) for a policy whose mean
-    /// actions along them are `means` and whose action noise at step t is `noise(t)`.
+    /// Fits the models to `walked` (at least 2 whole trials) in their `planned` states,
+    /// for a policy whose mean actions along them are `means` and whose action noise at
+    /// step t is `noise(t)`.
     pub fn from_means(
         walked: &[&Trajectory],
-        means: Vec<Vec<DVector<f64>>>,
+        (planned, means): (Sequences, Sequences),
         (rollout, terrain): (&RolloutConfig, &Terrain),
         strength: f64,
         noise: &dyn Fn(usize) -> DMatrix<f64>,
     ) -> Result<Self> {
-        let states: Vec<Vec<DVector<f64>>> = walked.iter().map(|s| vectors(&s.states)).collect();
+        let states = &planned;
         let along: Vec<policy_fit::PolicySample> = states
             .iter()
             .zip(&means)
@@ -195,13 +255,16 @@ impl LocalModel {
         for (t, cov) in prior.cov.iter_mut().enumerate() {
             *cov += noise(t);
         }
+        let biped = cost::cost(walked, rollout.steps, &rollout.reward, terrain)?;
+        let memory = x0_mean.len() - walked[0].states[0].len();
         Ok(Self {
-            dynamics: fit_dynamics(walked, strength)?,
+            dynamics: fit_dynamics(walked, &planned, strength)?,
             prior,
-            cost: cost::cost(walked, rollout.steps, &rollout.reward, terrain)?,
+            cost: cost::with_free_states(&biped, walked[0].states[0].len(), memory),
             x0_mean,
             x0_cov,
             means,
+            planned,
         })
     }
 
@@ -297,12 +360,16 @@ fn c_step_on(
         inference,
         &refs,
         (rollout, terrain),
-        settings.strength,
-        settings.policy_std,
+        (settings.strength, settings.policy_std),
+        settings.memory_in_state,
     )?;
     let fell: Vec<&Trajectory> = samples.iter().filter(|t| !t.outcome.success).collect();
+    let planned: Vec<_> = fell
+        .iter()
+        .map(|s| planned_states(inference, s, settings.memory_in_state))
+        .collect();
     step.dynamics_error =
-        (!fell.is_empty()).then(|| relative_error(&local.dynamics, &fell, rollout.steps));
+        (!fell.is_empty()).then(|| relative_error(&local.dynamics, &fell, &planned, rollout.steps));
     let multiplier = settings.multipliers.get(terrain_index).copied();
     let (solved, gain) = local.c_step(settings.epsilon * multiplier.unwrap_or(1.0))?;
     step.eta = Some(solved.eta);
@@ -332,12 +399,12 @@ fn regression(
     // Time-major, as the batch: t indexes every sample's means and states.
     #[allow(clippy::needless_range_loop)]
     for t in 0..steps {
-        for (i, s) in walked.iter().enumerate() {
-            let x = DVector::from_column_slice(&s.states[t]);
+        for i in 0..walked.len() {
+            let x = &local.planned[i][t];
             let u = match target {
-                Target::Controller => controller.mean(t, &x),
+                Target::Controller => controller.mean(t, x),
                 Target::Change => {
-                    &local.means[i][t] + controller.mean(t, &x) - local.prior.mean(t, &x)
+                    &local.means[i][t] + controller.mean(t, x) - local.prior.mean(t, x)
                 }
             };
             targets
@@ -520,8 +587,10 @@ mod tests {
 
     #[test]
     fn the_dynamics_error_is_zero_for_the_true_model_and_one_for_no_change() {
+        let planned = |s: &Trajectory| vec![vectors(&s.states)];
         let (s, exact) = trial(30, Some(20));
-        assert!(relative_error(&exact, &[&s], 30) < 1e-12);
+        let walking = trial(30, None).0;
+        assert!(relative_error(&exact, &[&s], &planned(&s), 30) < 1e-12);
         let n = STATE_DIM;
         let mut still = exact.clone();
         for (fxu, f) in still.fxu.iter_mut().zip(&mut still.f) {
@@ -529,14 +598,14 @@ mod tests {
             fxu.view_mut((0, 0), (n, n)).fill_with_identity();
             f.fill(0.0);
         }
-        assert!((relative_error(&still, &[&s], 30) - 1.0).abs() < 1e-12);
+        assert!((relative_error(&still, &[&s], &planned(&s), 30) - 1.0).abs() < 1e-12);
         // Only the steps before the failure count: a model wrong from step 20 on is exact.
         let mut late = exact.clone();
         for f in &mut late.f[20..] {
             f.fill(7.0);
         }
-        assert!(relative_error(&late, &[&s], 30) < 1e-12);
-        assert!(relative_error(&late, &[&trial(30, None).0], 30) > 0.1);
+        assert!(relative_error(&late, &[&s], &planned(&s), 30) < 1e-12);
+        assert!(relative_error(&late, &[&walking], &planned(&walking), 30) > 0.1);
     }
 
     #[test]
@@ -583,5 +652,52 @@ mod tests {
         assert!(same.simulator_steps >= steps);
         // Another iteration's noise: other trials.
         assert!(checked(k + 1).unwrap().gain.1 > 0.0);
+    }
+
+    #[test]
+    fn a_recurrent_networks_memory_joins_the_planned_state_and_the_c_step_keeps_its_bound() {
+        use crate::policy::PolicyConfig;
+        use crate::policy::tests::random_policy;
+        use crate::terrain::TerrainSpec;
+
+        let device = burn::tensor::Device::flex();
+        let config = PolicyConfig::preset("rnn20").unwrap();
+        let policy = random_policy(config, &device, 2);
+        let terrain = Arc::new(Terrain::generate("t", 3, TerrainSpec::default()));
+        let rollout = RolloutConfig {
+            steps: 20,
+            ..RolloutConfig::default()
+        };
+        let inference = InferencePolicy::new(&policy);
+        let samples = draw(
+            &inference,
+            &terrain,
+            (&SimConfig::default(), &rollout),
+            6,
+            (1, 1, 0),
+        )
+        .unwrap();
+        let refs: Vec<&Trajectory> = samples.iter().collect();
+        assert!(refs.iter().all(|s| cost::live_steps(s) > 0));
+        let fit = |memory| {
+            LocalModel::fit(&inference, &refs, (&rollout, &terrain), (1.0, 10.0), memory).unwrap()
+        };
+        let (plain, with_memory) = (fit(false), fit(true));
+        assert_eq!(plain.x0_mean.len(), STATE_DIM);
+        assert_eq!(with_memory.x0_mean.len(), STATE_DIM + config.hidden);
+        // The memory's part is the network's: its initial memory first, then what each
+        // step leaves, which moves.
+        let h0 = inference.initial_state();
+        assert_eq!(with_memory.planned[0][0].rows(STATE_DIM, config.hidden), h0);
+        assert_ne!(with_memory.planned[0][5].rows(STATE_DIM, config.hidden), h0);
+        assert_eq!(
+            with_memory.dynamics.fxu[0].ncols(),
+            STATE_DIM + config.hidden + ACTION_DIM
+        );
+        // The C-step in the larger state meets its bound as in the biped's own.
+        for local in [&plain, &with_memory] {
+            let (step, _) = local.c_step(0.01).unwrap();
+            assert!((step.kl - 0.01).abs() < 0.001, "KL {}", step.kl);
+        }
     }
 }

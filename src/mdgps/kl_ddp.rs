@@ -25,7 +25,7 @@ use anyhow::{Result, ensure};
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use super::iteration::LocalModel;
+use super::iteration::{LocalModel, vectors};
 use super::verdict::{Verdict, returns, verdict};
 use crate::ddp::LinearGaussian;
 use crate::ddp::biped::guiding_samples;
@@ -166,9 +166,10 @@ fn step(
         return Ok(None);
     }
     let means = walked.iter().map(|s| law_means(dist, terrain, s)).collect();
+    let states = walked.iter().map(|s| vectors(&s.states)).collect();
     let local = LocalModel::from_means(
         &walked,
-        means,
+        (states, means),
         (cost_rollout, terrain),
         settings.strength,
         &|t| dist.cov(t),

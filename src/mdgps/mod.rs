@@ -30,7 +30,9 @@
 //!   success guard and optionally the step rule and the check, resumable at any instant
 //!   (`train` with `gps.algorithm = "mdgps"`).
 //!
-//! Not built yet: the recurrent variant's state augmentation.
+//! A recurrent network's memory enters the C-step as noise in π̄'s covariance, or with
+//! `mdgps.memory_in_state` as part of the planned state
+//! ([`iteration::planned_states`]).
 
 pub mod c_step;
 pub mod cost;

@@ -9,11 +9,11 @@
 //! 2. the guard (`mdgps.guard`): if θ's own samples walked less than the last accepted
 //!    policy's, by more than two standard errors of the difference, the step that made θ
 //!    is undone (and this one with it), θ goes back to the accepted policy and ε halves;
-//!    else θ is accepted with its samples' success;
-//! 2b. the check (`mdgps.verify`): the new θ drawn on the noise of the iteration's
-//!    samples on every training terrain ([`super::verdict`]); unless it walks as often
-//!    and gains more than a standard error of the paired difference, θ stays the policy
-//!    before the step, and ε halves where it walked less or gained nothing;
+//!    else θ is accepted with its samples' success. Then the check (`mdgps.verify`):
+//!    the new θ drawn on the noise of the iteration's samples on every training terrain
+//!    ([`super::verdict`]); unless it walks as often and gains more than a standard
+//!    error of the paired difference, θ stays the policy before the step, and ε halves
+//!    where it walked less or gained nothing;
 //! 3. θ, evaluated on the training, validation and test terrains, and committed.
 //!
 //! θ after the last iteration is the result. Every iteration draws its samples from the
@@ -34,9 +34,9 @@
 //! With `mdgps.step_rule` each terrain's bound is ε times a multiplier that follows
 //! its last step's predicted gain against the actual one, the change in its walking
 //! samples' mean return (the C-step's expected costs are expansions whose constants
-//! differ from one iteration's samples to the next, so they cannot say it). Not built
-//! yet: the recurrent network's hidden state in the planned state (its variation is
-//! noise to the C-step).
+//! differ from one iteration's samples to the next, so they cannot say it). With
+//! `mdgps.memory_in_state` a recurrent network's memory joins the biped's state in the
+//! C-step ([`iteration::planned_states`]).
 
 use std::time::Instant;
 
@@ -215,6 +215,7 @@ fn settings(config: &TrainConfig, state: &MdgpsState, terrains: usize) -> Settin
             (true, true) => vec![1.0; terrains],
             (true, false) => state.steps.iter().map(|r| r.multiplier).collect(),
         },
+        memory_in_state: m.memory_in_state,
     }
 }
 

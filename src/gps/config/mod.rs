@@ -173,6 +173,10 @@ pub struct MdgpsSettings {
     /// standard error of the paired difference; else θ stays, and ε halves where it
     /// walked less or gained nothing.
     pub verify: bool,
+    /// A recurrent network's memory in the C-step's planned state, beside the biped's
+    /// (the paper's suggestion): the dynamics, π̄ and the controller see it, where
+    /// otherwise its variation is noise in π̄. Only for a recurrent network.
+    pub memory_in_state: bool,
     /// The S-step's optimizer, warm-started from θ each iteration.
     pub s_step: OptimizerConfig,
 }
@@ -189,6 +193,7 @@ impl Default for MdgpsSettings {
             guard: true,
             step_rule: false,
             verify: false,
+            memory_in_state: false,
             s_step: OptimizerConfig::default(),
         }
     }
@@ -490,6 +495,8 @@ mod tests {
                 "mdgps.cost_torque_weight",
             ),
             (|c| c.gps.adaptive_guiding = true, "gps.adaptive_guiding"),
+            // The smoke network is feed-forward: it has no memory to plan.
+            (|c| c.mdgps.memory_in_state = true, "mdgps.memory_in_state"),
             (
                 |c| c.gps.acceptance = Acceptance::OwnSuccess,
                 "gps.acceptance",

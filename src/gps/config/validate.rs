@@ -195,6 +195,11 @@ impl TrainConfig {
             ensure!(v.is_finite() && v > 0.0, "{key} must be a positive number");
         }
         m.s_step.validate().context("in [mdgps.s_step]")?;
+        ensure!(
+            !m.memory_in_state
+                || self.policy.architecture == crate::policy::Architecture::Recurrent,
+            "mdgps.memory_in_state needs a recurrent network (policy.architecture = \"recurrent\")"
+        );
         let g = &self.gps;
         for (on, key) in [
             (g.curriculum.is_some(), "gps.curriculum"),
