@@ -22,8 +22,9 @@ RES, NAMES, interval, metrics = grid.RES, grid.NAMES, grid.interval, grid.metric
 
 RECORDS = [("screening", "n10"), ("screening", "step-rule"), ("screening", "adam"),
            ("verify", "verify"), ("verify", "verify-adam"), ("memory", "memory")]
-# The networks the settings were screened on; the check, chosen on them, then ran on the
-# other eight, whose pairs judge the choice without its selection.
+# The networks the settings were screened on, at seed 0; the check, chosen on them, then
+# ran on the other eight and on two more seeds of deep 50 and recurrent 50, whose pairs
+# judge the choice without its selection.
 SCREENED = {"deep50", "rnn20", "shallow50", "deep50-relu"}
 
 
@@ -75,6 +76,14 @@ def main():
         if any("mdgps/rejected" in r for c, _, _ in pairs
                for r in metrics(os.path.join(RES, "mdgps", record, "cells", c["id"]))):
             print(f"steps rejected by the check: {rejected} of {steps}\n")
+            # What the C-step's model predicts a step gains per trial (the mean over the
+            # terrains that stepped) against what the check's paired trials showed.
+            both = [(r["mdgps/predicted_gain"], r["mdgps/check_gain"]) for c, _, _ in pairs
+                    for r in metrics(os.path.join(RES, "mdgps", record, "cells", c["id"]))
+                    if "mdgps/check_gain" in r and "mdgps/predicted_gain" in r]
+            print(f"gain per trial over {len(both)} checked steps: predicted {st.mean(p for p, _ in both):.0f} "
+                  f"(median {st.median(p for p, _ in both):.0f}), shown by the check {st.mean(g for _, g in both):.0f} "
+                  f"(median {st.median(g for _, g in both):.0f})\n")
         if multipliers:
             print(f"the step rule's multipliers: median {st.median(multipliers):.2f}, "
                   f"at the floor 0.5 {sum(m <= 0.5 for m in multipliers)} and at the ceiling 3 "
@@ -94,13 +103,19 @@ def main():
             print(f"| validation − θ⁰, {side} | " + " | ".join(
                 f"{st.mean(curve[k][side]):+.2f}" if curve[k][side] else "–" for k in sorted(curve)) + " |")
         print()
+        for base in ("deep50", "rnn50"):
+            ps = sorted((c for c, _, _ in pairs if c["variant"]["base"] == base), key=lambda c: c["seed"])
+            if len(ps) > 1:
+                print(f"{NAMES[base]} over {len(ps)} seeds: validation {st.mean(c['val_success'] for c in ps):.2f}, "
+                      f"test {st.mean(c['test_success'] for c in ps):.2f} "
+                      f"({' / '.join('%.2f' % c['test_success'] for c in ps)})\n")
         summary.append((label, len(pairs), diff("val_success", vs_default), diff("val_success", vs_twin),
                         diff("test_success", vs_default)))
-        fresh = [p for p in pairs if p[0]["variant"]["base"] not in SCREENED]
+        fresh = [p for p in pairs if not (p[0]["variant"]["base"] in SCREENED and p[0]["seed"] == 0)]
         if label == "verify" and fresh:
             d8 = [(c, d) for c, d, _ in fresh]
             t8 = [(c, t) for c, _, t in fresh]
-            summary.append((f"{label}, the {len(fresh)} networks not screened", len(fresh),
+            summary.append((f"{label}, the {len(fresh)} pairs it was not chosen on", len(fresh),
                             diff("val_success", d8), diff("val_success", t8), diff("test_success", d8)))
     print("| setting | pairs | validation − defaults | validation − IS-GPS | test − defaults |\n|---|---|---|---|---|")
     for label, n, v, vt, t in summary:
