@@ -49,6 +49,7 @@ def main():
         print("| network | seed | θ⁰ train / val / test | defaults | IS-GPS twin | this setting | iteration s (median) this / defaults | on-policy samples this / defaults |")
         print("|---|---|---|---|---|---|---|---|")
         rejected, steps, multipliers = 0, 0, []
+        all_it, all_dit = [], []
         for c, d, t in pairs:
             z = c["initial_success"]
             rate = lambda x: f"{x['train_success']:.2f} / {x['val_success']:.2f} / {x['test_success']:.2f}"
@@ -56,6 +57,8 @@ def main():
             drows = metrics(os.path.join(RES, "mdgps", "grid", "cells", d["id"]))
             it = grid.iteration_seconds(rows, True)
             dit = grid.iteration_seconds(drows, True)
+            all_it += it
+            all_dit += dit
             for r in rows:
                 if r.get("step", 0) > 0:
                     steps += 1
@@ -84,6 +87,15 @@ def main():
             print(f"gain per trial over {len(both)} checked steps: predicted {st.mean(p for p, _ in both):.0f} "
                   f"(median {st.median(p for p, _ in both):.0f}), shown by the check {st.mean(g for _, g in both):.0f} "
                   f"(median {st.median(g for _, g in both):.0f})\n")
+        if label == "memory":
+            # What the C-step's model promises in the larger state.
+            for c, d, _ in pairs:
+                def mean_of(rec, cell, key):
+                    xs = [r[key] for r in metrics(os.path.join(RES, "mdgps", rec, "cells", cell["id"])) if key in r]
+                    return st.mean(xs)
+                print(f"{NAMES[c['variant']['base']]}: the C-step's predicted gain per terrain {mean_of(record, c, 'mdgps/predicted_gain'):.4g} "
+                      f"and η {mean_of(record, c, 'mdgps/eta'):.4g}, against the defaults' "
+                      f"{mean_of('grid', d, 'mdgps/predicted_gain'):.4g} and {mean_of('grid', d, 'mdgps/eta'):.4g}\n")
         if multipliers:
             print(f"the step rule's multipliers: median {st.median(multipliers):.2f}, "
                   f"at the floor 0.5 {sum(m <= 0.5 for m in multipliers)} and at the ceiling 3 "
@@ -104,22 +116,31 @@ def main():
                 f"{st.mean(curve[k][side]):+.2f}" if curve[k][side] else "–" for k in sorted(curve)) + " |")
         print()
         for base in ("deep50", "rnn50"):
-            ps = sorted((c for c, _, _ in pairs if c["variant"]["base"] == base), key=lambda c: c["seed"])
+            ps = sorted((p for p in pairs if p[0]["variant"]["base"] == base), key=lambda p: p[0]["seed"])
             if len(ps) > 1:
-                print(f"{NAMES[base]} over {len(ps)} seeds: validation {st.mean(c['val_success'] for c in ps):.2f}, "
-                      f"test {st.mean(c['test_success'] for c in ps):.2f} "
-                      f"({' / '.join('%.2f' % c['test_success'] for c in ps)})\n")
+                mean = lambda i, key: st.mean(p[i][key] for p in ps)
+                print(f"{NAMES[base]} over {len(ps)} seeds: validation {mean(0, 'val_success'):.2f}, "
+                      f"test {mean(0, 'test_success'):.2f} "
+                      f"({' / '.join('%.2f' % p[0]['test_success'] for p in ps)}); the defaults' test "
+                      f"{mean(1, 'test_success'):.2f}, the IS-GPS twins' {mean(2, 'test_success'):.2f}\n")
+        cost = (f"{st.mean(c['on_policy_samples'] for c, _, _ in pairs) * grid.STEPS / 1e6:.2f} / "
+                f"{st.mean(d['on_policy_samples'] for _, d, _ in pairs) * grid.STEPS / 1e6:.2f} / "
+                f"{st.mean(t['on_policy_samples'] for _, _, t in pairs) * grid.STEPS / 1e6:.2f}",
+                f"{st.median(all_it):.0f} / {st.median(all_dit):.0f}")
         summary.append((label, len(pairs), diff("val_success", vs_default), diff("val_success", vs_twin),
-                        diff("test_success", vs_default)))
+                        diff("test_success", vs_default), cost))
         fresh = [p for p in pairs if not (p[0]["variant"]["base"] in SCREENED and p[0]["seed"] == 0)]
         if label == "verify" and fresh:
             d8 = [(c, d) for c, d, _ in fresh]
             t8 = [(c, t) for c, _, t in fresh]
             summary.append((f"{label}, the {len(fresh)} pairs it was not chosen on", len(fresh),
-                            diff("val_success", d8), diff("val_success", t8), diff("test_success", d8)))
-    print("| setting | pairs | validation − defaults | validation − IS-GPS | test − defaults |\n|---|---|---|---|---|")
-    for label, n, v, vt, t in summary:
-        print(f"| {label} | {n} | {interval(v)} | {interval(vt)} | {interval(t)} |")
+                            diff("val_success", d8), diff("val_success", t8), diff("test_success", d8), None))
+    print("| setting | pairs | validation − defaults | validation − IS-GPS | test − defaults "
+          "| on-policy steps per cell, this / defaults / IS-GPS (M) | iteration s, this / defaults (median) |")
+    print("|---|---|---|---|---|---|---|")
+    for label, n, v, vt, t, cost in summary:
+        steps, seconds = cost or ("", "")
+        print(f"| {label} | {n} | {interval(v)} | {interval(vt)} | {interval(t)} | {steps} | {seconds} |")
 
 
 if __name__ == "__main__":
