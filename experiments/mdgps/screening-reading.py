@@ -85,8 +85,8 @@ def main():
                     for r in metrics(os.path.join(RES, "mdgps", record, "cells", c["id"]))
                     if "mdgps/check_gain" in r and "mdgps/predicted_gain" in r]
             print(f"gain per trial over {len(both)} checked steps: predicted {st.mean(p for p, _ in both):.0f} "
-                  f"(median {st.median(p for p, _ in both):.0f}), shown by the check {st.mean(g for _, g in both):.0f} "
-                  f"(median {st.median(g for _, g in both):.0f})\n")
+                  f"(median {round(st.median(p for p, _ in both))}), shown by the check {round(st.mean(g for _, g in both))} "
+                  f"(median {round(st.median(g for _, g in both))})\n")
         if label == "memory":
             # What the C-step's model promises in the larger state.
             for c, d, _ in pairs:
