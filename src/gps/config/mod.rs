@@ -171,7 +171,9 @@ pub struct MdgpsSettings {
     /// S-step's policy, drawn on the noise of the iteration's samples on every training
     /// terrain, must walk as often and raise their return (the C-step's) by more than one
     /// standard error of the paired difference; else θ stays, and ε halves where it
-    /// walked less or gained nothing.
+    /// walked less or gained nothing. Off by default, so that the MDGPS grid's cells stay
+    /// what they ran; on, it did better than the defaults on validation over 16 pairs
+    /// (`experiments/results/mdgps/README.md#screening`).
     pub verify: bool,
     /// A recurrent network's memory in the C-step's planned state, beside the biped's
     /// (the paper's suggestion): the dynamics, π̄ and the controller see it, where
