@@ -79,9 +79,10 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         state.on_policy_samples += run.setup.train.len() * config.mdgps.samples;
         // 2. The guard, the check and the step rule.
         let undone = guard(&run, &mut state, &mut theta, &log)?;
-        let check = match config.mdgps.verify && !undone {
-            true => Some(verify(&run, &mut state, &mut theta, &log, k)?),
-            false => None,
+        let check = if config.mdgps.verify && !undone {
+            Some(verify(&run, &mut state, &mut theta, &log, k)?)
+        } else {
+            None
         };
         let rejected = check.as_ref().is_some_and(|c| c.verdict != Verdict::Better);
         if config.mdgps.step_rule {
@@ -89,9 +90,10 @@ pub fn train(config: TrainConfig, options: &TrainOptions) -> Result<Summary> {
         }
         let iteration_seconds = t0.elapsed().as_secs_f64();
         // 3. θ, saved (unless it is a policy saved before), evaluated and committed.
-        let name = match rejected {
-            true => run.state.best_checkpoint.clone(),
-            false => save(&mut run, &state, &theta, undone, k)?,
+        let name = if rejected {
+            run.state.best_checkpoint.clone()
+        } else {
+            save(&mut run, &state, &theta, undone, k)?
         };
         let t0 = Instant::now();
         let eval = last_evaluation.of(&run.setup, &name, &theta)?;
