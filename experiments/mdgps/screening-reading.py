@@ -87,6 +87,14 @@ def main():
             print(f"gain per trial over {len(both)} checked steps: predicted {st.mean(p for p, _ in both):.0f} "
                   f"(median {round(st.median(p for p, _ in both))}), shown by the check {round(st.mean(g for _, g in both))} "
                   f"(median {round(st.median(g for _, g in both))})\n")
+        if label == "verify-adam":
+            # Does the Adam S-step add to the check? Against the check's cell of the
+            # same network and seed.
+            checked = {(c["variant"]["base"], c["seed"]): c
+                       for c in cells("verify") if c["variant"]["label"] == "verify"}
+            both = [(c, checked[k]) for c, _, _ in pairs if (k := (c["variant"]["base"], c["seed"])) in checked]
+            print(f"against the check alone over {len(both)} pairs: train {interval(diff('train_success', both))}, "
+                  f"validation {interval(diff('val_success', both))}, test {interval(diff('test_success', both))}\n")
         if label == "memory":
             # What the C-step's model promises in the larger state.
             for c, d, _ in pairs:
