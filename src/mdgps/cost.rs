@@ -123,7 +123,7 @@ pub fn with_free_states(cost: &QuadraticCost, n: usize, free: usize) -> Quadrati
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::rollout::Outcome;
     use crate::task::Failure;
@@ -146,14 +146,27 @@ mod tests {
                 s
             })
             .collect();
+        let actions = (0..len)
+            .map(|t| std::array::from_fn(|k| 80.0 * ((t * 13 + k * 5) as f64).cos()))
+            .collect();
+        trial_along(&terrain.name, states, actions, failure)
+    }
+
+    /// A trial on `terrain` along `states` and `actions`, failing at step `failure`: what
+    /// the C-step's fits read, the rest empty.
+    pub(crate) fn trial_along(
+        terrain: &str,
+        states: Vec<[f64; STATE_DIM]>,
+        actions: Vec<[f64; ACTION_DIM]>,
+        failure: Option<usize>,
+    ) -> Trajectory {
+        let len = actions.len();
         Trajectory {
-            terrain: terrain.name.clone(),
+            terrain: terrain.into(),
             noise_seed: 0,
             control_dt: 0.01,
             features: vec![[0.0; crate::task::FEATURE_DIM]; len],
-            actions: (0..len)
-                .map(|t| std::array::from_fn(|k| 80.0 * ((t * 13 + k * 5) as f64).cos()))
-                .collect(),
+            actions,
             rewards: vec![0.0; len],
             foot_contacts: vec![[true, true]; len],
             outcome: Outcome {

@@ -111,11 +111,6 @@ pub struct LocalModel {
     pub planned: Vec<Vec<DVector<f64>>>,
 }
 
-/// The network's mean actions along a sample, its memory carried from the start.
-pub fn network_means(inference: &InferencePolicy, sample: &Trajectory) -> Vec<DVector<f64>> {
-    network_along(inference, sample).0
-}
-
 /// The network's mean actions along a sample and its memory entering each step and
 /// after the last (a recurrent network's; empty vectors for a feed-forward one).
 fn network_along(
@@ -146,14 +141,19 @@ pub fn planned_states(
     sample: &Trajectory,
     memory: bool,
 ) -> Vec<DVector<f64>> {
+    let memories = memory.then(|| network_along(inference, sample).1);
+    with_memory(sample, memories.as_deref())
+}
+
+/// `sample`'s states, each followed by the network's memory entering that step, if given.
+fn with_memory(sample: &Trajectory, memories: Option<&[DVector<f64>]>) -> Vec<DVector<f64>> {
     let states = vectors(&sample.states);
-    if !memory {
+    let Some(memories) = memories else {
         return states;
-    }
-    let (_, memories) = network_along(inference, sample);
+    };
     states
         .iter()
-        .zip(&memories)
+        .zip(memories)
         .map(|(x, h)| DVector::from_iterator(x.len() + h.len(), x.iter().chain(h).copied()))
         .collect()
 }
@@ -211,12 +211,14 @@ impl LocalModel {
         (strength, policy_std): (f64, f64),
         memory: bool,
     ) -> Result<Self> {
-        let means: Vec<Vec<DVector<f64>>> =
-            walked.iter().map(|s| network_means(inference, s)).collect();
-        let planned = walked
+        // One pass of the network along each sample gives its means and its memory.
+        let (planned, means): (Sequences, Sequences) = walked
             .iter()
-            .map(|s| planned_states(inference, s, memory))
-            .collect();
+            .map(|s| {
+                let (means, memories) = network_along(inference, s);
+                (with_memory(s, memory.then_some(&memories[..])), means)
+            })
+            .unzip();
         let noise = DMatrix::identity(ACTION_DIM, ACTION_DIM) * policy_std.powi(2);
         Self::from_means(
             walked,
@@ -539,8 +541,6 @@ mod tests {
     use super::*;
     use crate::biped::STATE_DIM;
     use crate::mdgps::dynamics::LinearGaussianDynamics;
-    use crate::rollout::Outcome;
-    use crate::task::Failure;
 
     /// A trial of the known linear system `x' = 0.9 x + B u + c` over `len` steps,
     /// failing at `failure`.
@@ -566,22 +566,7 @@ mod tests {
             f: vec![c; len],
             cov: vec![DMatrix::identity(n, n); len],
         };
-        let trajectory = Trajectory {
-            terrain: "linear".into(),
-            noise_seed: 0,
-            control_dt: 0.01,
-            states,
-            features: vec![[0.0; crate::task::FEATURE_DIM]; len],
-            actions,
-            rewards: vec![0.0; len],
-            foot_contacts: vec![[true, true]; len],
-            outcome: Outcome {
-                success: failure.is_none(),
-                failure: failure.map(|s| (Failure::TrunkTilt, s)),
-                distance: 0.0,
-                mean_speed: 0.0,
-            },
-        };
+        let trajectory = crate::mdgps::cost::tests::trial_along("linear", states, actions, failure);
         (trajectory, model)
     }
 
